@@ -1,6 +1,8 @@
 """`mdlt dance` on an 11-minute song: frame count, timestamps, speed; and live (--stream) against offline.
 
     .venv/bin/python bench/dance.py [--model CKPT] [--minutes 11] [--stream-seconds 30]
+    .venv/bin/python bench/dance.py --validation data/models/transformer-0 [--raw data/raw/synthetic]
+        [--pairs data/pairs/synthetic.parquet] [--val-seconds S]
 
 Without --model a small untrained MDLT-M (d_model 32, 2 blocks; its normaliser fitted on the song) is
 made: the paper-size models generate far more slowly per frame on a CPU (the generation bench measures
@@ -12,12 +14,22 @@ Reports: features, generation and total time and × real time (offline), the bas
 itself (the song's duration); and for the first --stream-seconds of the song, the live latency per
 frame and the AJE between the live and the offline trajectory (`mdlt.metrics.aje`, rad), plus the
 mean absolute difference of the live and offline features per feature group.
+
+With --validation MODEL_DIR (a training run's folder: best.pt and run.json, whose `val_tracks` are the
+fold's validation tracks) it measures instead, on each validation track (its music found by
+`mdlt.data.dataset.list_tracks` in --raw; the whole track, or its first --val-seconds), the live and
+the offline generation of `mdlt dance` (`mdlt.dance.generate_poses`, the same model and normaliser)
+against the true poses of the pairs table: AJE(live, true), AJE(offline, true) and AJE(live, offline),
+over the frames where the pairs table has a pose (the dance may end before the music), before and
+after the safety filter, per track and on average. On whole tracks the offline figure is what the evaluate stage
+scores (generation from the pairs table's features: the same recipe on the same audio).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -26,17 +38,17 @@ import numpy as np
 import soundfile as sf
 import torch
 
-from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio
-from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from mdlt.audio import FeatureConfig, Normaliser, extract_features, features_from_signal, load_audio
+from mdlt.checkpoint import Checkpoint, save_checkpoint
 from mdlt.config import load_params
-from mdlt.dance import DanceConfig, run_dance
+from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint, run_dance
+from mdlt.data.dataset import list_tracks
+from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.data.synthetic import MusicPlan, genre_style, render_music
-from mdlt.generate import generate
 from mdlt.metrics import aje
 from mdlt.models import build_model, config_from_params
 from mdlt.robot import RobotConfig
 from mdlt.robot.safety import Limits, limit_trajectory
-from mdlt.stream import stream_dance
 
 RATE = 44100
 FEATURE_GROUPS = {"mfcc": (0, 20), "dmfcc": (20, 40), "chroma": (40, 52), "onset": (52, 53), "beat": (53, 54),
@@ -64,12 +76,99 @@ def make_checkpoint(path: Path, song: Path) -> Path:
     return path
 
 
+def first_seconds(song: Path, seconds: float | None, out: Path) -> Path:
+    """`song` itself, or its first `seconds` written to `out` in the same format (samples unchanged)."""
+    if seconds is None:
+        return song
+    info = sf.info(song)
+    data, rate = sf.read(song, frames=int(round(seconds * info.samplerate)), always_2d=True)
+    sf.write(out, data, rate, subtype=info.subtype)
+    return out
+
+
+def validation(args: argparse.Namespace) -> int:
+    """Live against offline against the true poses on the validation tracks of a trained model's fold."""
+    params = load_params("params.yaml")
+    dataset = args.dataset or params["dataset"]
+    raw, pairs_path = args.raw or Path(f"data/raw/{dataset}"), args.pairs or Path(f"data/pairs/{dataset}.parquet")
+    run = json.loads((args.validation / "run.json").read_text())
+    ckpt = args.validation / "best.pt"
+    checkpoint, recipe = load_dance_checkpoint(ckpt)
+    val = list(run["val_tracks"])
+    leaked = sorted(set(val) & set(checkpoint.train_tracks))
+    if leaked:
+        raise SystemExit(f"{ckpt}: trained on the validation tracks {leaked}")
+    audio = {t.track: t.audio_path for t in list_tracks(dataset, raw)}
+    pairs = read_table(pairs_path, "pairs")
+    missing = sorted(set(val) - set(audio)) + sorted(set(val) - set(pairs["track"]))
+    if missing:
+        raise SystemExit(f"validation tracks {missing} are not in {raw} and {pairs_path}")
+    if not set(recipe.columns) <= set(pairs.columns):
+        raise SystemExit(f"{pairs_path}: its feature columns are not those of the checkpoint's recipe")
+    config = DanceConfig.from_params(params)
+    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
+    limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
+    print(f"model {ckpt} ({checkpoint.variant}, step {checkpoint.step}, fold {run.get('fold')}); "
+          f"validation tracks {', '.join(val)}; music {raw}, true poses {pairs_path}")
+    print(f"stream: chunk {config.stream.chunk_s} s, context {config.stream.context_s} s; "
+          f"{'whole tracks' if args.val_seconds is None else f'first {args.val_seconds:g} s of each track'}")
+    print("AJE (rad) over the frames with a true pose; generated | after the safety filter")
+    print(f"{'track':8} {'frames':>6}  {'live/true':>9} {'off/true':>9} {'live/off':>9} | "
+          f"{'live/true':>9} {'off/true':>9} {'live/off':>9}  stream speed, latency median/worst")
+    rows, notes = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for track in val:
+            true_rows = pairs[pairs["track"] == track].sort_values("frame")
+            frames = true_rows["frame"].to_numpy()
+            if not np.array_equal(frames, np.arange(len(frames))):
+                raise SystemExit(f"{pairs_path}: the frames of {track} are not 0..{len(frames) - 1}")
+            if not np.allclose(true_rows["t"].to_numpy(), frames / recipe.fps):
+                raise SystemExit(f"{pairs_path}: {track} is not at the checkpoint's {recipe.fps} fps")
+            song = first_seconds(audio[track], args.val_seconds, Path(tmp) / f"{track}{audio[track].suffix}")
+            live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
+            offline = generate_poses(song, model, normaliser, recipe, config, stream=False, progress=False)
+            # Does the pairs table come from this music? Its features are the same recipe on the whole
+            # track (a clip's differ: the MFCC's dB reference is the clip's maximum, the beats are its own).
+            whole = offline.features if args.val_seconds is None else extract_features(audio[track], recipe)
+            m = min(len(whole), len(frames))
+            table_features = true_rows[list(recipe.columns)].to_numpy()[:m]
+            gap = np.abs(whole[:m] - table_features).mean() / np.abs(table_features).mean()
+            if len(whole) < len(frames) or gap > 1e-4:
+                notes.append(f"{track}: the pairs table has {len(frames)} frames, its music {len(whole)}, and their "
+                             f"features differ by {gap:.1%} (mean |difference| / mean |value|): the pairs table "
+                             f"was made from other audio; scored on the overlap")
+            n = min(len(frames), len(offline.poses))
+            true = true_rows[list(ANGLE_COLUMNS)].to_numpy(np.float64)[:n]
+            safe = [limit_trajectory(q, 1 / recipe.fps, limits)[0][:n] for q in (live.poses, offline.poses)]
+            row = [aje(live.poses[:n], true), aje(offline.poses[:n], true), aje(live.poses[:n], offline.poses[:n]),
+                   aje(safe[0], true), aje(safe[1], true), aje(safe[0], safe[1])]
+            rows.append(row)
+            print(f"{track:8} {n:6d}  {row[0]:9.4f} {row[1]:9.4f} {row[2]:9.4f} | {row[3]:9.4f} {row[4]:9.4f} "
+                  f"{row[5]:9.4f}  {live.duration_s / live.features_s:.2f}× real time, "
+                  f"{1000 * np.median(live.latency_s):.0f}/{1000 * live.latency_s.max():.0f} ms", flush=True)
+    mean = np.mean(rows, axis=0)
+    print(f"{'mean':8} {'':6}  {mean[0]:9.4f} {mean[1]:9.4f} {mean[2]:9.4f} | {mean[3]:9.4f} {mean[4]:9.4f} "
+          f"{mean[5]:9.4f}")
+    for note in notes:
+        print("note: " + note)
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, help="a trained checkpoint (default: a small untrained MDLT-M)")
     parser.add_argument("--minutes", type=float, default=11.0)
     parser.add_argument("--stream-seconds", type=float, default=30.0)
+    parser.add_argument("--validation", type=Path, metavar="MODEL_DIR",
+                        help="a training run's folder (best.pt, run.json): live vs offline vs true poses on its "
+                             "validation tracks, instead of the song")
+    parser.add_argument("--dataset", help="with --validation: the data set (default: params.yaml dataset)")
+    parser.add_argument("--raw", type=Path, help="with --validation: its music (default data/raw/<dataset>)")
+    parser.add_argument("--pairs", type=Path, help="with --validation: the true poses (default data/pairs/<dataset>.parquet)")
+    parser.add_argument("--val-seconds", type=float, help="with --validation: only the first S s of each track")
     args = parser.parse_args()
+    if args.validation is not None:
+        return validation(args)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         song = make_song(tmp / "song.wav", args.minutes)
@@ -93,21 +192,18 @@ def main() -> int:
         print(result.safety.summary())
 
         # Live against offline on the song's first --stream-seconds (the same model and normaliser).
-        clip = tmp / "clip.wav"
-        data, rate = sf.read(song)
-        sf.write(clip, data[: int(args.stream_seconds * rate)], rate)
-        checkpoint = load_checkpoint(ckpt)
-        recipe = FeatureConfig(**checkpoint.features)
+        clip = first_seconds(song, args.stream_seconds, tmp / "clip.wav")
+        checkpoint, recipe = load_dance_checkpoint(ckpt)
         model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-        live = stream_dance(clip, model, normaliser, recipe, config.stream, config.device, progress=False)
-        offline_features = features_from_signal(load_audio(clip, recipe), recipe)
-        offline = generate(model, [normaliser.transform(offline_features)], device=config.device, progress=False)[0]
+        live = generate_poses(clip, model, normaliser, recipe, config, stream=True, progress=False)
+        offline = generate_poses(clip, model, normaliser, recipe, config, stream=False, progress=False)
+        offline_features = offline.features
         limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
-        safe_live, safe_offline = (limit_trajectory(q, 1 / recipe.fps, limits)[0] for q in (live.poses, offline))
+        safe_live, safe_offline = (limit_trajectory(q, 1 / recipe.fps, limits)[0] for q in (live.poses, offline.poses))
         print(f"stream ({args.stream_seconds:g} s, chunk {config.stream.chunk_s} s, context {config.stream.context_s} s): "
-              f"{live.compute_s:.1f} s of compute = {live.audio_s / live.compute_s:.2f}× real time; latency per frame "
+              f"{live.features_s:.1f} s of compute = {live.duration_s / live.features_s:.2f}× real time; latency per frame "
               f"median {1000 * np.median(live.latency_s):.0f} ms, worst {1000 * live.latency_s.max():.0f} ms")
-        print(f"AJE live vs offline: generated {aje(live.poses, offline):.4f} rad, "
+        print(f"AJE live vs offline: generated {aje(live.poses, offline.poses):.4f} rad, "
               f"after the safety filter {aje(safe_live, safe_offline):.4f} rad")
         print("live − offline features, mean |difference| / mean |offline| per group: " + ", ".join(
             f"{name} {np.abs(live.features[:, a:b] - offline_features[:, a:b]).mean() / max(np.abs(offline_features[:, a:b]).mean(), 1e-9):.3f}"

@@ -136,3 +136,31 @@ def test_inconsistent_checkpoint_or_wrists_are_refused(song, tmp_path) -> None:
         dance(song, bad, progress=False)
     with pytest.raises(ValueError, match="wrist_2/wrist_3"):
         dance(song, bad, robot=RobotConfig(wrist_2=7.0), progress=False)
+
+
+def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoints) -> None:
+    """`generate_poses` (what bench/dance.py compares): offline = the recipe on the whole file then
+    `generate`; live = the stream, same length; `dance` exports the offline poses through the filter."""
+    from mdlt.dance import DanceConfig, dance, generate_poses, load_dance_checkpoint
+    from mdlt.generate import generate
+    from mdlt.metrics import aje
+    from mdlt.robot.safety import limit_trajectory
+
+    checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
+    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
+    config = DanceConfig(device="cpu")
+    offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
+    live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
+    assert offline.poses.shape == live.poses.shape == (421, 4)  # 1 + 7 s · 30 720 Hz // 512
+    assert offline.features.shape == live.features.shape == (421, 438)
+    assert offline.latency_s is None and live.latency_s.shape == (421,) and live.generation_s == 0.0
+    assert offline.duration_s == pytest.approx(SONG_SECONDS, abs=1e-3) == live.duration_s
+    np.testing.assert_array_equal(offline.features, features_from_signal(load_audio(song, recipe), recipe))
+    expected = generate(model, [normaliser.transform(offline.features)], device="cpu", progress=False)[0]
+    np.testing.assert_allclose(offline.poses, expected, atol=1e-6)
+    # Live features differ from offline ones near the live edge (docs/robot.md), and so do the poses
+    # (0.11 rad with this untrained model), but they follow the same music.
+    assert 0.01 < aje(live.poses, offline.poses) < 0.5
+    safe, _ = limit_trajectory(offline.poses, 1 / recipe.fps, Limits.from_robot(RobotConfig(), joints=4))
+    table = dance(song, checkpoints["transformer"], config, progress=False).table
+    np.testing.assert_allclose(table[["q1", "q2", "q3", "q4"]].to_numpy(), safe, atol=1e-6)

@@ -2,8 +2,8 @@
 
 song → features with exactly the checkpoint's recipe (`Checkpoint.features`; any file librosa/soundfile
 reads, any rate or channel count, resampled by `mdlt.audio.load_audio`) → the checkpoint's normaliser
-→ `mdlt.generate.generate` (or, with `stream`, `mdlt.stream.stream_dance`) → the safety filter
-(`mdlt.robot.safety`, always on) → a table at the model's fps:
+→ `mdlt.generate.generate` (or, with `stream`, `mdlt.stream.stream_dance`; both in `generate_poses`)
+→ the safety filter (`mdlt.robot.safety`, always on) → a table at the model's fps:
 
     t                  seconds, frame i at i / fps
     q1..q4             the safe arm angles (rad) that drive the first four joints
@@ -158,6 +158,46 @@ def check_output_path(path: str | Path, suffixes: tuple[str, ...], what: str) ->
     return path
 
 
+@dataclass
+class Generated:
+    """The unfiltered poses of one song and what they took (`generate_poses`)."""
+
+    poses: np.ndarray  # (T, 4) generated arm angles, rad, before the safety filter
+    features: np.ndarray  # (T, F) the raw features they were generated from (live ones when streamed)
+    duration_s: float  # of the audio
+    features_s: float  # wall time of the feature extraction (offline) or of the whole stream
+    generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
+    latency_s: np.ndarray | None = None  # per frame, when streamed
+
+
+def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
+                   stream: bool = False, progress: bool = True) -> Generated:
+    """The poses `mdlt dance` generates for `song` before its safety filter, offline or live (`stream`).
+
+    Offline: the whole file through `load_audio` and the recipe, normalised, then `mdlt.generate.generate`;
+    live: `mdlt.stream.stream_dance` with `config.stream`. Either runs on `config.threads` torch threads
+    on `config.device`; both give 1 + samples // hop frames.
+    """
+    song = Path(song)
+    with torch_threads(config.threads):
+        begin = time.perf_counter()
+        if stream:
+            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress)
+            return Generated(result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0,
+                             result.latency_s)
+        samples = load_audio(song, recipe)
+        duration = len(samples) / recipe.sample_rate
+        if progress:  # one library call, no bar: say what is taking the time
+            print(f"features of {song.name} ({duration:.0f} s of audio) ...", file=sys.stderr, flush=True)
+        raw = features_from_signal(samples, recipe)
+        if not np.isfinite(raw).all():
+            raise BadAudioError(f"{song}: the features came out with NaN or infinite values")
+        features_s = time.perf_counter() - begin
+        begin = time.perf_counter()
+        poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
+        return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
+
+
 def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = DanceConfig(),
           robot: RobotConfig = RobotConfig(), variant: str | None = None, stream: bool = False,
           progress: bool = True) -> Dance:
@@ -167,31 +207,12 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
         raise FileNotFoundError(f"{song}: no such audio file")
     held_wrists(robot)
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
-    model = checkpoint.build_model("cpu")
-    normaliser = checkpoint.build_normaliser()
-    latency = None
-    with torch_threads(config.threads):
-        begin = time.perf_counter()
-        if stream:
-            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress)
-            poses, duration, latency = result.poses, result.audio_s, result.latency_s
-            features_s, generation_s = time.perf_counter() - begin, 0.0
-        else:
-            samples = load_audio(song, recipe)
-            duration = len(samples) / recipe.sample_rate
-            if progress:  # one library call, no bar: say what is taking the time
-                print(f"features of {song.name} ({duration:.0f} s of audio) ...", file=sys.stderr, flush=True)
-            raw = features_from_signal(samples, recipe)
-            if not np.isfinite(raw).all():
-                raise BadAudioError(f"{song}: the features came out with NaN or infinite values")
-            features_s = time.perf_counter() - begin
-            begin = time.perf_counter()
-            poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
-            generation_s = time.perf_counter() - begin
+    made = generate_poses(song, checkpoint.build_model("cpu"), checkpoint.build_normaliser(), recipe, config,
+                          stream, progress)
     limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
-    safe, report = limit_trajectory(poses, 1.0 / recipe.fps, limits)
-    return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, duration, report, features_s,
-                 generation_s, latency)
+    safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
+    return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,
+                 made.generation_s, made.latency_s)
 
 
 def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
@@ -261,5 +282,5 @@ def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, co
     return result
 
 
-__all__ = ["Dance", "DanceConfig", "VideoConfig", "dance", "load_dance_checkpoint", "run_dance",
-           "trajectory_table", "write_trajectory", "write_video"]
+__all__ = ["Dance", "DanceConfig", "Generated", "VideoConfig", "dance", "generate_poses", "load_dance_checkpoint",
+           "run_dance", "trajectory_table", "write_trajectory", "write_video"]
