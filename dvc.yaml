@@ -118,7 +118,8 @@ stages:
       - train.device
       - train.threads
       - train.val_threads
-      - train.pose_noise
+      - train.rollout_passes
+      - train.pose_offset
       - train.log_every
       - train.loss_smoothing
     outs:

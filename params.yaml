@@ -144,16 +144,19 @@ report:
 # Training (SPEC §5, src/mdlt/train.py): one run per variant and fold, into data/models/<variant>-<fold>/.
 # The defaults are calibrated for the embedded synthetic set on a 2-core CPU (README "Training"); the
 # paper's training is: dvc exp run -S train.steps=250000 -S train.eval_every=1000 -S 'train.folds=[0,1,2,3,4,5]'
+#   -S train.rollout_passes=1 -S train.pose_offset=0
 train:
-  folds: [0, 3]             # indices into the folds file (the paper: all, [0, 1, 2, 3, 4, 5])
-  steps: 150                # optimisation steps per run (the paper: 250 000); fits ~10 min for 2 variants x 2 folds
-  eval_every: 150           # validate by generating every validation track (the paper: every 1 000 steps)
+  folds: [0]                # indices into the folds file (the paper: all, [0, 1, 2, 3, 4, 5]); one fits ~15 min here
+  steps: 250                # optimisation steps per run (the paper: 250 000)
+  eval_every: 125           # validate by generating every validation track (the paper: every 1 000 steps)
   batch_size: 16            # windows per step (the paper: 16)
   lr: 1.0e-4                # Adam learning rate (the paper: 1e-4)
   seed: 0                   # model initialisation, window draws and dropout: same seed, same run
   device: auto              # auto (cuda if available), cpu, cuda, cuda:N
   threads: 0                # torch CPU threads for the training steps; 0 = all cores
   val_threads: 1            # threads for validation's generation (small steps: more threads are slower)
-  pose_noise: 0.0           # rad, Gaussian noise on the previous-pose input while training (0: the paper)
+  # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
+  rollout_passes: 4         # pose input = the model's own poses after 3 parallel rollout passes (~2x a step)
+  pose_offset: 0.2          # rad, one random offset per window on the pose input, as a free run drifts
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

@@ -89,7 +89,7 @@ def test_each_model_overfits_one_short_piece(variant: str) -> None:
     assert min(losses[-10:]) < losses[0] / 100, (losses[0], losses[-10:])
 
 
-def test_transformer_is_causal_in_poses_and_ignores_padding() -> None:
+def test_transformer_is_causal_in_poses_and_audio_and_ignores_padding() -> None:
     torch.manual_seed(1)
     model = MDLTTransformer(SMALL_T).eval()
     audio, _, prev = _piece(20)
@@ -101,6 +101,11 @@ def test_transformer_is_causal_in_poses_and_ignores_padding() -> None:
         changed[:, 12:] += 1.0                         # future previous poses
         assert torch.allclose(model(audio, changed, valid, start)[:, :12], out[:, :12], atol=1e-6)
         assert not torch.allclose(model(audio, changed, valid, start)[:, 12:], out[:, 12:], atol=1e-3)
+        # ...and in the audio: generation never has the music of later frames, so training must not either.
+        later_music = audio.clone()
+        later_music[:, 12:] = torch.rand(1, 8, 438)
+        assert torch.allclose(model(later_music, prev, valid, start)[:, :12], out[:, :12], atol=1e-6)
+        assert not torch.allclose(model(later_music, prev, valid, start)[:, 12:], out[:, 12:], atol=1e-3)
         # The last 6 frames are padding: whatever they hold leaves the 14 real frames unchanged.
         valid[:, 14:] = False
         padded = model(audio, prev, valid, start)

@@ -46,7 +46,9 @@ def test_another_seed_gives_other_music_and_dance(synthetic_root: Path, tmp_path
     for x, y in zip(pa, pb):
         ma, mb = load_motion(x.motion_path), load_motion(y.motion_path)
         n = min(ma.n_frames, mb.n_frames)
-        assert np.abs(ma.poses[:n, 17] - mb.poses[:n, 17]).mean() > 0.05
+        # The genre motif is the same for every seed: the choreography's variation (σ 0.08 rad) and the
+        # piece's timing and sections differ.
+        assert np.abs(ma.poses[:n, 17] - mb.poses[:n, 17]).mean() > 0.02
 
 
 @pytest.fixture(scope="module")

@@ -15,9 +15,9 @@ from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import write_folds
-from mdlt.models import MambaConfig, TransformerConfig, resolve_device
-from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, gather_windows, sample_windows, train_fold,
-                        window_loss)
+from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
+from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, gather_windows, rollout_inputs, sample_windows,
+                        start_at_pose, train_fold, window_loss)
 
 K = 8
 SMALL = {"transformer": TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
@@ -125,8 +125,46 @@ def test_loss_counts_real_frames_only_and_pulls_saturated_outputs_back() -> None
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
+def test_rollout_passes_feed_the_models_own_poses_as_a_free_run_would(data, variant: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(variant, SMALL[variant]).eval()  # no dropout: passes are comparable
+    table = data[2]
+    tracks = TrackSet.from_table(table, TRACKS, Normaliser.fit_tracks(table, TRACKS, FEATURE_COLUMNS), FEATURE_COLUMNS)
+    k = SMALL[variant].context
+    batch = sample_windows(tracks, 6, k, torch.Generator().manual_seed(3))
+    # The free run from each window's first pose input, one frame at a time (both models are causal
+    # in their pose input, so later inputs cannot change an earlier output).
+    free = batch.prev.clone()
+    with torch.no_grad():
+        for j in range(k - 1):
+            free[:, j + 1] = model(batch.audio, free, batch.valid, batch.start)[:, j]
+    free *= batch.valid[..., None]
+    torch.testing.assert_close(rollout_inputs(model, batch, k), free, atol=1e-6, rtol=0)
+    two = rollout_inputs(model, batch, 2)  # one pass: exact at positions 0 and 1, the true poses' successors after
+    torch.testing.assert_close(two[:, :2], free[:, :2], atol=1e-6, rtol=0)
+    assert (two[:, 2:] - free[:, 2:]).abs().max() > 1e-3
+    torch.testing.assert_close(rollout_inputs(model, batch, 1), batch.prev)
+
+
+@pytest.mark.parametrize("variant", ["transformer", "mamba"])
+def test_a_fresh_model_starts_at_the_given_pose(variant: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(variant, SMALL[variant]).eval()
+    pose = np.array([0.3, -1.2, 2.0, -0.5])
+    audio, prev = torch.rand(4, 8, len(FEATURE_COLUMNS)), torch.randn(4, 8, 4)
+    valid, start = torch.ones(4, 8, dtype=torch.bool), torch.zeros(4, dtype=torch.long)
+    before = model(audio, prev, valid, start)
+    start_at_pose(model, pose)
+    after = model(audio, prev, valid, start)
+    target = torch.as_tensor(pose, dtype=torch.float32)
+    error_before, error_after = (before - target).abs().mean(), (after - target).abs().mean()
+    assert error_after < 0.15 and error_before > 8 * error_after  # measured: 1.3 -> 0.1 rad
+
+
+@pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, tmp_path: Path, variant: str) -> None:
-    config = TrainConfig(steps=80, eval_every=40, batch_size=8, lr=3e-3, threads=1, log_every=5, loss_smoothing=0.5)
+    config = TrainConfig(steps=80, eval_every=40, batch_size=8, lr=3e-3, threads=1, log_every=5, loss_smoothing=0.5,
+                         rollout_passes=1, pose_offset=0.0)  # teacher forcing: the loss can fall near zero
     summary = _train(data, tmp_path, variant, config)
     assert summary["step"] == 80 and summary["resumed_from"] is None
     losses = pd.read_csv(tmp_path / "live" / "plots" / "metrics" / "train" / "loss.tsv", sep="\t")
@@ -199,8 +237,10 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
         TrainConfig.from_params({"batchsize": 4, "folds": [0]})
     with pytest.raises(ValueError, match="train.steps must be a positive integer"):
         TrainConfig(steps=0)
-    with pytest.raises(ValueError, match="train.pose_noise must be >= 0"):
-        TrainConfig(pose_noise=-0.1)
+    with pytest.raises(ValueError, match="train.pose_offset must be >= 0"):
+        TrainConfig(pose_offset=-0.1)
+    with pytest.raises(ValueError, match="train.rollout_passes must be a positive integer"):
+        TrainConfig(rollout_passes=0)
     assert not (tmp_path / "m").exists()  # nothing written for a refused run
 
 

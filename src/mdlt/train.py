@@ -12,8 +12,18 @@
   the "short way round" a wrapped loss points to is unreachable, and its gradient pushes an output
   near ±π further into tanh's saturation, where it sticks (seen: loss stuck at ~2 rad² for hundreds
   of steps). Within (-π, π) the two agree wherever prediction and target are less than π apart.
-* Optional `pose_noise` (default 0, the paper) adds Gaussian noise to the previous-pose input of real
-  frames, so that the model cannot lean on copying the previous pose alone.
+* Exposure bias: a model trained on true previous poses only (teacher forcing, the paper) learns to copy
+  them, and when it runs free on its own poses it settles on a nearly still pose (measured on the
+  embedded data: teacher-forced AJE 0.06 rad, free-running 0.44 rad, the mean pose 0.30). Two
+  options, off in the paper's setting, fight this. `pose_offset` adds one random offset per window
+  to the pose input, as a free run drifts, so the model must pull back to what the music says.
+  `rollout_passes` n > 1 replaces the pose input by the model's own poses: n - 1 parallel passes
+  without gradient, each feeding the previous pass's outputs (shifted right by one) back in, so that
+  window positions 1..n - 1 see exactly what a free run from the window's first pose would feed them
+  (a causal model reaches the sequential rollout in K passes); the window's first element keeps the
+  true (or zero start) pose. Costs about (n + 2) / 3 times a teacher-forced step.
+* A fresh model starts at the training mean pose (`start_at_pose`): small output weights and the
+  output bias at atanh(mean / π), so its first validation is the mean-pose baseline, not a random pose.
 * The feature normaliser is fitted on the fold's training tracks only and saved in every checkpoint.
 * Validation every `eval_every` steps (and at the end): batched autoregressive generation of all the
   fold's validation tracks, mean AJE and paper FID over them; `best.pt` keeps the best AJE.
@@ -46,6 +56,7 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.fileio import atomic_path
 from mdlt.folds import read_folds
+from mdlt.evaluate import mean_pose
 from mdlt.generate import generate, torch_threads
 from mdlt.metrics import aje, fid_paper, wrap_angle
 from mdlt.models import build_model, config_from_params, resolve_device
@@ -58,8 +69,8 @@ _RESUMABLE_CHANGES = ("steps", "eval_every", "device", "threads", "val_threads")
 class TrainConfig:
     """`params.yaml: train` (less `folds`, which the pipeline fans out over); defaults = params.yaml."""
 
-    steps: int = 150              # optimisation steps (the paper: 250 000)
-    eval_every: int = 150         # validate (generate all validation tracks) every this many steps
+    steps: int = 250              # optimisation steps (the paper: 250 000)
+    eval_every: int = 125         # validate (generate all validation tracks) every this many steps
     batch_size: int = 16          # windows per step (the paper: 16)
     lr: float = 1e-4              # Adam learning rate (the paper: 1e-4)
     seed: int = 0                 # model initialisation, window draws and dropout
@@ -67,8 +78,10 @@ class TrainConfig:
     threads: int = 0              # CPU threads for torch while training; 0 = all cores
     val_threads: int = 1          # CPU threads while generating for validation: its steps are small, and
                                   # more threads slow them down (5-50x when the machine is shared)
-    pose_noise: float = 0.0       # std (rad) of Gaussian noise on the pose INPUT of real frames: makes the
-                                  # model rely on the audio more than on copying the previous pose
+    rollout_passes: int = 4       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
+                                  # poses after n - 1 parallel rollout passes (see module docstring)
+    pose_offset: float = 0.2      # std (rad) of one random offset per window added to the pose INPUT (the
+                                  # drift of a free run): the model learns to pull back to the music
     log_every: int = 10           # steps between logged (smoothed) training losses
     loss_smoothing: float = 0.9   # exponential smoothing of the logged training loss
 
@@ -78,8 +91,10 @@ class TrainConfig:
                 raise ValueError(f"params.yaml: train.{key} must be a positive integer, got {getattr(self, key)!r}")
         if not isinstance(self.lr, (int, float)) or not self.lr > 0:
             raise ValueError(f"params.yaml: train.lr must be positive, got {self.lr!r}")
-        if not 0 <= self.pose_noise:
-            raise ValueError(f"params.yaml: train.pose_noise must be >= 0, got {self.pose_noise!r}")
+        if not isinstance(self.rollout_passes, int) or self.rollout_passes < 1:
+            raise ValueError(f"params.yaml: train.rollout_passes must be a positive integer, got {self.rollout_passes!r}")
+        if not 0 <= self.pose_offset:
+            raise ValueError(f"params.yaml: train.pose_offset must be >= 0, got {self.pose_offset!r}")
         if not 0 <= self.loss_smoothing < 1:
             raise ValueError(f"params.yaml: train.loss_smoothing must be in [0, 1), got {self.loss_smoothing!r}")
         for key in ("threads", "val_threads"):
@@ -166,6 +181,24 @@ def gather_windows(tracks: TrackSet, piece: torch.Tensor, end: torch.Tensor, con
 def sample_windows(tracks: TrackSet, batch: int, context: int, generator: torch.Generator) -> Windows:
     """One training batch (SPEC §5 sampler): random pieces and end frames, gathered at once."""
     return gather_windows(tracks, *draw_window_ends(tracks.lengths, batch, generator), context)
+
+
+def start_at_pose(model: nn.Module, pose: np.ndarray) -> None:
+    """Make `model`'s output layer start at `pose` (4,) rad: output weights / 10, bias atanh(pose / π)."""
+    bias = torch.atanh(torch.as_tensor(pose, dtype=torch.float32).clamp(-3.0, 3.0) / math.pi)
+    with torch.no_grad():
+        model.head.weight.mul_(0.1)
+        model.head.bias.copy_(bias.to(model.head.bias.device))
+
+
+def rollout_inputs(model: nn.Module, batch: Windows, passes: int) -> torch.Tensor:
+    """The pose input (B, K, 4) after `passes - 1` parallel rollout passes (module docstring); 1 = batch.prev."""
+    prev = batch.prev
+    with torch.no_grad():
+        for _ in range(passes - 1):
+            own = model(batch.audio, prev, batch.valid, batch.start)                  # (B, K, 4)
+            prev = torch.cat([prev[:, :1], own[:, :-1]], dim=1) * batch.valid[..., None]
+    return prev
 
 
 def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -257,7 +290,9 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
 
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
-    model = build_model(variant, model_config).to(device).train()
+    model = build_model(variant, model_config)
+    start_at_pose(model, mean_pose([train_set.piece(i)[1] for i in range(len(train_set.names))]))
+    model = model.to(device).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     run = {"variant": variant, "model_config": dataclasses.asdict(model_config),
            "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in _RESUMABLE_CHANGES},
@@ -299,9 +334,11 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     try:
         while step < config.steps:
             batch = sample_windows(train_set, config.batch_size, context, generator).to(device)
-            if config.pose_noise:
-                batch.prev = batch.prev + config.pose_noise * torch.randn_like(batch.prev) * batch.valid[..., None]
-            loss = window_loss(model(batch.audio, batch.prev, batch.valid, batch.start), batch.target, batch.valid)
+            if config.pose_offset:
+                offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
+                batch.prev = batch.prev + offset * batch.valid[..., None]
+            prev = rollout_inputs(model, batch, config.rollout_passes)
+            loss = window_loss(model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()

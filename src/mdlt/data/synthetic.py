@@ -3,10 +3,11 @@
 Every piece is generated from (seed, genre, piece index), so a seed gives the same files byte for
 byte. The music has the genre's tempo from the AIST++ id scheme (80 + 10·idx BPM, House 110 + 5·idx),
 a genre timbre and drum pattern, bass and chords, and sections of different intensity. The dance is
-a full-body SMPL pose sequence; its right arm moves through a genre motif with one key pose per beat
-(eased, so the arm slows into every beat), with an amplitude that follows the music's loudness, a
-different motif variant in the loud sections, per-piece variation and smoothed noise. The mapping from
-music to arm is therefore learnable from the audio features but not trivial.
+a full-body SMPL pose sequence; its right arm swings between two key poses, one key per beat (eased,
+so the arm slows into every beat), around a centre that rises with the section's intensity, with an
+amplitude that follows the music's loudness, a genre style, a small per-dancer variation and smoothed
+noise. What the arm does is thus audible in a short window of music (intensity, beat, backbeat, genre),
+so the mapping is learnable from the audio features, yet not trivial (docs/synthetic.md).
 
 The set is synthetic and says so: `SYNTHETIC.md` and `synthetic.json` (the generator's settings and
 each piece's tempo, key and sections) lie beside the AIST++-style folders.
@@ -27,6 +28,10 @@ from tqdm import tqdm
 
 from mdlt.data.aistpp import GENRES, MOTION_FPS, PIECES_PER_GENRE, music_tempo
 from mdlt.fileio import atomic_dir
+
+# rad, σ of each choreography's perturbation of its genre's key poses: no two dancers move the same,
+# yet the music decides most of the motion.
+_VARIATION = 0.08
 
 # Rhythm patterns on a 16-step bar (4 steps per beat): kick, snare, hi-hat. The kick sounds on every
 # beat (accented where the pattern has it); the pattern's off-beat kicks are played by the bass, so
@@ -56,7 +61,7 @@ class GenreStyle:
     odd_only: bool  # square-like timbre (odd harmonics only)
     minor: bool  # minor or major key
     keys_per_beat: float  # arm key poses per beat: 2 = moves on every half beat, 0.5 = every other beat
-    motif: np.ndarray = field(repr=False)  # (L, 4) arm key poses: pan, lift, elbow, wrist (rad)
+    motif: np.ndarray = field(repr=False)  # (2, 2, 4) [quiet, loud] x [on-key, off-key] arm poses: pan, lift, elbow, wrist (rad)
 
 
 def genre_style(genre: str) -> GenreStyle:
@@ -65,16 +70,15 @@ def genre_style(genre: str) -> GenreStyle:
         raise ValueError(f"unknown genre {genre!r}: expected one of {', '.join(GENRES)}")
     g = GENRES.index(genre)
     rng = np.random.default_rng(10_000 + g)
-    length = (4, 8)[g % 2]
-    low, high = np.array([-0.4, -1.0, 0.2, 0.1]), np.array([1.0, 1.0, 1.8, 0.8])
     # pan (forward of the frontal plane +), lift (above shoulder height +), elbow and wrist flexion.
-    # Successive key poses differ clearly, so the arm really moves on every beat.
-    motif = [rng.uniform(low, high)]
-    while len(motif) < length:
-        key = rng.uniform(low, high)
-        if np.linalg.norm(key - motif[-1]) > 0.8 and (len(motif) < length - 1 or np.linalg.norm(key - motif[0]) > 0.8):
-            motif.append(key)
-    motif = np.array(motif)
+    # Every dancer raises the arm as the music grows (the shared quiet and loud centre poses), each
+    # genre in its own way (a per-genre offset); around the centre the arm swings between an on-key
+    # and an off-key pose along a genre direction, wider when loud, so it really moves on every key.
+    centres = np.array([[0.2, -0.6, 1.1, 0.4], [0.5, 0.6, 0.8, 0.5]]) + rng.normal(0.0, 0.12, (2, 4))
+    direction = rng.normal(size=(2, 4))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    swing = direction * np.array([[0.25], [0.35]])  # half the swing, rad: quiet, loud
+    motif = np.stack([centres + swing, centres - swing], axis=1)  # (2, 2, 4)
     return GenreStyle(
         *_DRUMS[genre],
         rolloff=(0.9, 1.3, 1.7, 2.2)[g % 4],
@@ -266,12 +270,11 @@ def _rot(axis: str, angle: np.ndarray) -> Rotation:
     return Rotation.from_euler(axis, np.asarray(angle, dtype=np.float64).reshape(-1, 1))
 
 
-def arm_keyframes(style: GenreStyle, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """This piece's two motif variants (quiet and loud sections): the genre motif with variation."""
+def arm_keyframes(style: GenreStyle, rng: np.random.Generator) -> np.ndarray:
+    """This choreography's (2, 2, 4) key poses: the genre motif with a small personal variation."""
     low = np.array([-0.4, -1.3, 0.1, 0.05])
     high = np.array([1.2, 1.3, 2.0, 0.9])
-    variants = [np.clip(style.motif + rng.normal(0.0, 0.2, style.motif.shape), low, high) for _ in range(2)]
-    return variants[0], variants[1]
+    return np.clip(style.motif + rng.normal(0.0, _VARIATION, style.motif.shape), low, high)
 
 
 def dance(
@@ -282,19 +285,24 @@ def dance(
     beats = (t - plan.first_beat) / plan.beat_period  # position in beats
     loud = loudness(audio, sr, t)
     amp = 0.3 + 0.7 * loud  # arm amplitude follows loudness
-    quiet_motif, loud_motif = arm_keyframes(style, rng)
+    keyframes = arm_keyframes(style, rng)  # (2, 2, 4): [quiet, loud] x [on-key, off-key]
     neutral = np.array([0.3, -0.9, 0.6, 0.3]) + rng.normal(0.0, 0.05, 4)
 
-    # One key pose per 1/keys_per_beat beats, eased in and out so the arm slows into every key.
+    # One key pose per 1/keys_per_beat beats, eased in and out so the arm slows into every key. The
+    # arm swings between an on-key pose (keys 0, 2, ...: from the bar's first beat) and an off-key
+    # pose (the snare beats 2 and 4 at one key per beat), so what it does next is what a listener
+    # hears: the beat, the bar's backbeat, and how intense the section is.
     keys = np.maximum(beats, 0.0) * style.keys_per_beat
     k = np.floor(keys).astype(int)
     ease = (1.0 - np.cos(np.pi * (keys - k))) / 2.0
-    # Each key pose comes from the variant of the section it falls in, so a change of section
-    # changes the next key, never the pose mid-move.
+    # Each key pose blends the quiet and loud pairs by the intensity of the section the key falls in,
+    # so a change of section changes the next key, never the pose mid-move.
     key_index = np.arange(k.max() + 2)
     key_times = plan.first_beat + key_index / style.keys_per_beat * plan.beat_period
-    length = len(quiet_motif)
-    key_poses = np.where((plan.intensity_at(key_times) >= 0.9)[:, None], loud_motif[key_index % length], quiet_motif[key_index % length])
+    quiet = min(plan.section_intensity)
+    blend = np.clip((plan.intensity_at(key_times) - quiet) / (1.0 - quiet), 0.0, 1.0)[:, None]
+    swing = key_index % 2
+    key_poses = (1.0 - blend) * keyframes[0, swing] + blend * keyframes[1, swing]  # (keys, 4)
     start, end = key_poses[k], key_poses[k + 1]
     motif = start + (end - start) * ease[:, None]
     noise = gaussian_filter1d(rng.normal(0.0, 1.0, (n_frames, 4)), sigma=10.0, axis=0)
@@ -312,7 +320,7 @@ def dance(
     # The rest of the body moves with the beat as well, with its own phase.
     bounce = (1.0 + np.cos(2 * np.pi * beats)) / 2.0 * (0.4 + 0.6 * loud)  # 1 on the beat
     sway = np.sin(np.pi * beats)  # one side per beat
-    left = np.roll(quiet_motif, 1, axis=0)[k % length] * 0.5
+    left = keyframes[0, (k + 1) % 2] * 0.5  # the left arm mirrors the swing in opposition, smaller
     poses[:, 16] = (_rot("y", -left[:, 0]) * _rot("z", 0.9 - 0.5 * left[:, 1])).as_rotvec()
     poses[:, 18] = _rot("y", -(0.3 + left[:, 2] * ease)).as_rotvec()
     for knee, hip in ((4, 1), (5, 2)):

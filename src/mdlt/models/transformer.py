@@ -6,6 +6,12 @@ that frame. Both streams get a learned embedding of the ABSOLUTE frame index, co
 `window_positions` the same way in training and in generation (the published code used 0-based
 indices in training and 1-based ones in inference; SPEC §10).
 
+Every output is causal in the audio as well as in the poses (a causal encoder and a causal
+cross-attention mask, beyond the paper's key-padding masks): generation predicts frame t from the
+music up to frame t, and a training window's output j must see no more, or it learns to lean on the
+music of frames after j that generation never has. Without it, 19 of every 20 training outputs could
+hear the next beat coming; the free-running model then missed it (see README "Training").
+
 Pieces longer than the positional vocabulary: a window whose last real frame would fall at or beyond
 `max_positions` is shifted down as a whole so that its last real frame gets the last position
 (`max_positions - 1`). Positions inside a window therefore stay consecutive and distinct, and a
@@ -64,6 +70,9 @@ class MDLTTransformer(nn.Module):
         self.audio_embed = nn.Linear(config.audio_dim, d)
         self.pose_embed = nn.Linear(config.pose_dim, d)
         self.position_embed = nn.Embedding(config.max_positions, d)
+        # Small positions (GPT-2's 0.02), not nn.Embedding's N(0, 1): unit-size random vectors would drown
+        # the audio and pose embeddings until training has learned to ignore most of 8 001 of them.
+        nn.init.normal_(self.position_embed.weight, std=0.02)
         self.dropout = nn.Dropout(config.dropout)
         # Pre-norm blocks (as the published code) with a final LayerNorm on each side: stable to train.
         self.encoder = nn.TransformerEncoder(
@@ -94,7 +103,9 @@ class MDLTTransformer(nn.Module):
         tgt = self.dropout(self.pose_embed(prev_poses) + positions)   # (B, T, d)
         padding = ~valid                                              # True = ignore
         causal = torch.ones(t, t, dtype=torch.bool, device=audio.device).triu(1)  # True above the diagonal
-        memory = self.encoder(src, src_key_padding_mask=padding)      # (B, T, d)
-        out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True,
-                           tgt_key_padding_mask=padding, memory_key_padding_mask=padding)  # (B, T, d)
+        # Causal in the audio too (module docstring): frame j sees the music up to frame j only.
+        memory = self.encoder(src, mask=causal, is_causal=True, src_key_padding_mask=padding)  # (B, T, d)
+        out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True, memory_mask=causal,
+                           memory_is_causal=True, tgt_key_padding_mask=padding,
+                           memory_key_padding_mask=padding)                                   # (B, T, d)
         return torch.tanh(self.head(out)) * math.pi                   # (B, T, 4)
