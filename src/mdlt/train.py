@@ -21,7 +21,8 @@
   without gradient, each feeding the previous pass's outputs (shifted right by one) back in, so that
   window positions 1..n - 1 see exactly what a free run from the window's first pose would feed them
   (a causal model reaches the sequential rollout in K passes); the window's first element keeps the
-  true (or zero start) pose. Costs about (n + 2) / 3 times a teacher-forced step.
+  true (or zero start) pose. The passes run in training mode, dropout included, as the step itself
+  does. Costs about (n + 2) / 3 times a teacher-forced step.
 * A fresh model starts at the training mean pose (`start_at_pose`): small output weights and the
   output bias at atanh(mean / π), so its first validation is the mean-pose baseline, not a random pose.
 * The feature normaliser is fitted on the fold's training tracks only and saved in every checkpoint.
@@ -54,9 +55,9 @@ from tqdm import tqdm
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.evaluate import mean_pose
 from mdlt.fileio import atomic_path
 from mdlt.folds import read_folds
-from mdlt.evaluate import mean_pose
 from mdlt.generate import generate, torch_threads
 from mdlt.metrics import aje, fid_paper, wrap_angle
 from mdlt.models import build_model, config_from_params, resolve_device
