@@ -86,6 +86,12 @@ def first_seconds(song: Path, seconds: float | None, out: Path) -> Path:
     return out
 
 
+def live_and_offline(song: Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig):
+    """The unfiltered poses of `song` streamed live and generated offline, as `mdlt dance` makes them."""
+    return tuple(generate_poses(song, model, normaliser, recipe, config, stream=live, progress=False)
+                 for live in (True, False))
+
+
 def validation(args: argparse.Namespace) -> int:
     """Live against offline against the true poses on the validation tracks of a trained model's fold."""
     params = load_params("params.yaml")
@@ -125,8 +131,7 @@ def validation(args: argparse.Namespace) -> int:
             if not np.allclose(true_rows["t"].to_numpy(), frames / recipe.fps):
                 raise SystemExit(f"{pairs_path}: {track} is not at the checkpoint's {recipe.fps} fps")
             song = first_seconds(audio[track], args.val_seconds, Path(tmp) / f"{track}{audio[track].suffix}")
-            live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
-            offline = generate_poses(song, model, normaliser, recipe, config, stream=False, progress=False)
+            live, offline = live_and_offline(song, model, normaliser, recipe, config)
             # Does the pairs table come from this music? Its features are the same recipe on the whole
             # track (a clip's differ: the MFCC's dB reference is the clip's maximum, the beats are its own).
             whole = offline.features if args.val_seconds is None else extract_features(audio[track], recipe)
@@ -195,8 +200,7 @@ def main() -> int:
         clip = first_seconds(song, args.stream_seconds, tmp / "clip.wav")
         checkpoint, recipe = load_dance_checkpoint(ckpt)
         model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-        live = generate_poses(clip, model, normaliser, recipe, config, stream=True, progress=False)
-        offline = generate_poses(clip, model, normaliser, recipe, config, stream=False, progress=False)
+        live, offline = live_and_offline(clip, model, normaliser, recipe, config)
         offline_features = offline.features
         limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
         safe_live, safe_offline = (limit_trajectory(q, 1 / recipe.fps, limits)[0] for q in (live.poses, offline.poses))

@@ -292,7 +292,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     model = build_model(variant, model_config)
-    start_at_pose(model, mean_pose([train_set.piece(i)[1] for i in range(len(train_set.names))]))
+    start_at_pose(model, mean_pose([train_set.poses.numpy()]))  # all training frames, back to back
     model = model.to(device).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     run = {"variant": variant, "model_config": dataclasses.asdict(model_config),
