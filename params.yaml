@@ -157,6 +157,6 @@ train:
   val_threads: 1            # threads for validation's generation (small steps: more threads are slower)
   # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
   rollout_passes: 4         # pose input = the model's own poses after 3 parallel rollout passes (~2x a step)
-  pose_offset: 0.2          # rad, one random offset per window on the pose input, as a free run drifts
+  pose_offset: 0.7          # rad, one random offset per window on the pose input, as a free run drifts
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

@@ -256,6 +256,14 @@ def test_cli_train_runs_the_stage_call(data, tmp_path: Path, capsys: pytest.Capt
     assert "fold index 9 is out of range" in capsys.readouterr().err
 
 
+def test_train_config_defaults_are_params_yaml() -> None:
+    """`TrainConfig()` (the library's and `mdlt train`'s default) is the pipeline's `train:` section."""
+    import yaml
+
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    assert TrainConfig.from_params(params["train"]) == TrainConfig()
+
+
 def yaml_params(tmp_path: Path) -> Path:
     """The project's params.yaml with a tiny model and a 4-step training."""
     import dataclasses

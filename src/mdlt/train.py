@@ -16,7 +16,8 @@
   them, and when it runs free on its own poses it settles on a nearly still pose (measured on the
   embedded data: teacher-forced AJE 0.06 rad, free-running 0.44 rad, the mean pose 0.30). Two
   options, off in the paper's setting, fight this. `pose_offset` adds one random offset per window
-  to the pose input, as a free run drifts, so the model must pull back to what the music says.
+  to the pose input, as a free run drifts, so the model must pull back to what the music says; at
+  about the arm's range of motion (0.7 rad) the past poses tell their shape, not where the arm is.
   `rollout_passes` n > 1 replaces the pose input by the model's own poses: n - 1 parallel passes
   without gradient, each feeding the previous pass's outputs (shifted right by one) back in, so that
   window positions 1..n - 1 see exactly what a free run from the window's first pose would feed them
@@ -81,7 +82,7 @@ class TrainConfig:
                                   # more threads slow them down (5-50x when the machine is shared)
     rollout_passes: int = 4       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
                                   # poses after n - 1 parallel rollout passes (see module docstring)
-    pose_offset: float = 0.2      # std (rad) of one random offset per window added to the pose INPUT (the
+    pose_offset: float = 0.7      # std (rad) of one random offset per window added to the pose INPUT (the
                                   # drift of a free run): the model learns to pull back to the music
     log_every: int = 10           # steps between logged (smoothed) training losses
     loss_smoothing: float = 0.9   # exponential smoothing of the logged training loss
