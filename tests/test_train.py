@@ -256,12 +256,16 @@ def test_cli_train_runs_the_stage_call(data, tmp_path: Path, capsys: pytest.Capt
     assert "fold index 9 is out of range" in capsys.readouterr().err
 
 
-def test_train_config_defaults_are_params_yaml() -> None:
-    """`TrainConfig()` (the library's and `mdlt train`'s default) is the pipeline's `train:` section."""
+def project_params() -> dict:
+    """The repository's params.yaml."""
     import yaml
 
-    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
-    assert TrainConfig.from_params(params["train"]) == TrainConfig()
+    return yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+
+
+def test_train_config_defaults_are_params_yaml() -> None:
+    """`TrainConfig()` (the library's and `mdlt train`'s default) is the pipeline's `train:` section."""
+    assert TrainConfig.from_params(project_params()["train"]) == TrainConfig()
 
 
 def yaml_params(tmp_path: Path) -> Path:
@@ -270,7 +274,7 @@ def yaml_params(tmp_path: Path) -> Path:
 
     import yaml
 
-    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    params = project_params()
     params["model"]["transformer"] = {k: v for k, v in dataclasses.asdict(SMALL["transformer"]).items()
                                       if k not in ("audio_dim", "pose_dim")}
     params["train"] = {**params["train"], "steps": 4, "eval_every": 4, "batch_size": 4, "threads": 1}
