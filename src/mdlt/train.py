@@ -13,8 +13,8 @@
   near ±π further into tanh's saturation, where it sticks (seen: loss stuck at ~2 rad² for hundreds
   of steps). Within (-π, π) the two agree wherever prediction and target are less than π apart.
 * Exposure bias: a model trained on true previous poses only (teacher forcing, the paper) learns to copy
-  them, and when it runs free on its own poses it settles on a nearly still pose (measured on the
-  embedded data: teacher-forced AJE 0.06 rad, free-running 0.44 rad, the mean pose 0.30). Two
+  them, and when it runs free on its own poses it settles on a nearly still pose (measured on an
+  earlier embedded data set: teacher-forced AJE 0.06 rad, free-running 0.44, the mean pose 0.30). Two
   options, off in the paper's setting, fight this. `pose_offset` adds one random offset per window
   to the pose input, as a free run drifts, so the model must pull back to what the music says; at
   about the arm's range of motion (0.7 rad) the past poses tell their shape, not where the arm is.
