@@ -93,6 +93,8 @@ model:
     feedforward: 2048       # hidden units of each block's feed-forward layer
     dropout: 0.1
     context: 20             # K: frames per window, in training and generation
+    generation: crossfade   # sliding (the paper: the last K frames for every frame; jitters) or crossfade:
+                            # a window every K/2 frames, each frame a blend of two (models/transformer.py)
     max_positions: 8001     # positional vocabulary: longest piece in frames + 1 (paper: up to 8000); longer
                             # pieces are generated with the window shifted to the vocabulary's end
   mamba:                    # MDLT-M: Mamba blocks over summed audio and previous-pose embeddings

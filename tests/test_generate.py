@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -49,6 +51,40 @@ def test_transformer_teacher_forced_generation_equals_training_windows() -> None
             window_audio, window_prev, valid, start, last = _training_window(audio, poses, t)
             expected.append(model(window_audio, window_prev, valid, start)[0, last].numpy())
     np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
+
+
+def test_transformer_crossfade_windows_are_trained_positions_with_weights_summing_to_one() -> None:
+    model = MDLTTransformer(dataclasses.replace(SMALL_T, generation="crossfade"))
+    assert [model.generation_windows(t) for t in (0, 3, 4, 5, 7)] == [
+        [(0, 1.0)], [(0, 1.0)], [(4, 0.25), (0, 0.75)], [(4, 0.5), (0, 0.5)], [(4, 1.0)]]  # K = 8: h = 4
+    for t in range(40):
+        windows = model.generation_windows(t)
+        assert sum(w for _, w in windows) == pytest.approx(1.0)
+        assert all(0 <= lo <= t and t - lo + 1 <= K for lo, _ in windows)
+
+
+def test_transformer_crossfade_generation_blends_training_window_outputs() -> None:
+    model = MDLTTransformer(dataclasses.replace(SMALL_T, generation="crossfade")).eval()
+    audio, poses = _features(30, 1), _poses(30, 2)
+    generated = generate(model, [audio], device="cpu", teacher_poses=[poses], progress=False)[0]
+    prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])
+    h = K // 2
+    with torch.no_grad():
+        def output(lo: int, t: int) -> np.ndarray:
+            """Frame t's output of the K-frame training window from frame lo (causal: t - lo < K)."""
+            end = min(lo + K, 30)
+            window = [torch.from_numpy(x[lo:end])[None] for x in (audio, prev)]
+            return model(*window, torch.ones(1, end - lo, dtype=torch.bool), torch.tensor([lo]))[0, t - lo].numpy()
+        expected = [output(0, t) if t < h else
+                    (t % h + 1) / h * output(t - t % h, t) + (1 - (t % h + 1) / h) * output(t - t % h - h, t)
+                    for t in range(30)]
+    np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
+
+
+@pytest.mark.parametrize("change", [{"generation": "smooth"}, {"generation": "crossfade", "context": 1}])
+def test_transformer_bad_generation_setting_is_refused(change: dict) -> None:
+    with pytest.raises(ValueError, match="generation|crossfade"):
+        dataclasses.replace(SMALL_T, **change)
 
 
 def test_mamba_teacher_forced_generation_equals_parallel_forward() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -18,10 +20,13 @@ def song(tmp_path_factory):
     return make_song(tmp_path_factory.mktemp("stream") / "song.flac", 4.0, rate=22050, channels=1, seed=1)
 
 
-@pytest.mark.parametrize("variant", ["transformer", "mamba"])
-def test_incremental_generation_equals_batched_generation(variant, song, tmp_path) -> None:
+@pytest.mark.parametrize("variant, generation", [("transformer", "sliding"), ("transformer", "crossfade"),
+                                                ("mamba", None)])
+def test_incremental_generation_equals_batched_generation(variant, generation, song, tmp_path) -> None:
     checkpoint = load_checkpoint(make_checkpoint(tmp_path / "m.pt", variant, song))
     model = checkpoint.build_model()
+    if generation:
+        model.config = dataclasses.replace(model.config, generation=generation)
     features = checkpoint.build_normaliser().transform(extract_features(song, FeatureConfig()))[:60]
     offline = generate(model, [features], device="cpu", progress=False)[0]
     step = IncrementalGenerator(model, "cpu")

@@ -78,10 +78,13 @@ class IncrementalGenerator:
             k = self.model.context
             self.audio = (self.audio + [audio])[-k:]
             self.prevs = (self.prevs + [self.prev])[-k:]
-            window = torch.stack(self.audio, dim=1)                             # (1, W, 438)
-            valid = torch.ones(window.shape[:2], dtype=torch.bool, device=self.device)
-            start = torch.tensor([self.t - window.shape[1] + 1], device=self.device)
-            pose = self.model(window, torch.stack(self.prevs, dim=1), valid, start)[:, -1]
+            pose = 0
+            for lo, weight in self.model.generation_windows(self.t):
+                n = self.t - lo + 1                                             # frames in the window (<= K)
+                window = torch.stack(self.audio[-n:], dim=1)                    # (1, n, 438)
+                valid = torch.ones(window.shape[:2], dtype=torch.bool, device=self.device)
+                start = torch.tensor([lo], device=self.device)
+                pose = pose + weight * self.model(window, torch.stack(self.prevs[-n:], dim=1), valid, start)[:, -1]
         self.prev = pose
         self.t += 1
         return pose[0].cpu().numpy()

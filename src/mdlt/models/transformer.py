@@ -16,6 +16,15 @@ Pieces longer than the positional vocabulary: a window whose last real frame wou
 `max_positions` is shifted down as a whole so that its last real frame gets the last position
 (`max_positions - 1`). Positions inside a window therefore stay consecutive and distinct, and a
 generation past the vocabulary keeps seeing the end of the vocabulary instead of crashing.
+
+Which windows generate frame t (`generation_windows`): `sliding`, the paper's, runs the last K frames
+for every frame, so each frame comes from a window one frame later than the previous one's. The output
+depends on where its window begins, while one window's consecutive outputs are smooth (measured on the
+embedded set: 68 % of generated frames over the UR3's acceleration limit, 2 % within single windows
+with the true poses fed in). `crossfade` starts a window every h = K // 2 frames and blends the two
+windows that hold frame t, the newer one fading in over its first h frames: weights (r + 1) / h and
+the rest, r = t mod h. Both windows are at most 2h <= K frames long, positions every training window
+trains (the model is causal), and the blend changes by 1/h per frame, so there is no jump.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ class TransformerConfig:
     feedforward: int = 2048      # hidden units of each block's feed-forward layer
     dropout: float = 0.1         # on the embeddings and inside every block
     context: int = 20            # K: frames per window, in training and in generation
+    generation: str = "sliding"  # sliding (the paper: the last K frames per frame) or crossfade (module docstring)
     max_positions: int = 8001    # positional vocabulary: longest piece in frames + 1 (the paper: up to 8000)
     audio_dim: int = 438         # audio features per frame (SPEC §3)
     pose_dim: int = 4            # joint angles q1..q4 per frame
@@ -46,6 +56,10 @@ class TransformerConfig:
         if not 1 <= self.context <= self.max_positions:
             raise ValueError(f"model.transformer: context must be in 1..max_positions ({self.max_positions}), "
                              f"got {self.context}")
+        if self.generation not in ("sliding", "crossfade"):
+            raise ValueError(f"model.transformer: generation must be sliding or crossfade, got {self.generation!r}")
+        if self.generation == "crossfade" and self.context < 2:
+            raise ValueError("model.transformer: crossfade generation needs a context of at least 2 frames")
 
 
 def window_positions(start: torch.Tensor, valid: torch.Tensor, max_positions: int) -> torch.Tensor:
@@ -88,6 +102,16 @@ class MDLTTransformer(nn.Module):
     @property
     def context(self) -> int:
         return self.config.context
+
+    def generation_windows(self, t: int) -> list[tuple[int, float]]:
+        """(first frame, weight) of the windows whose outputs at frame t, weighted, give frame t's pose."""
+        k = self.config.context
+        if self.config.generation == "sliding" or t < k // 2:
+            return [(max(0, t - k + 1), 1.0)]
+        hop = k // 2
+        newest = t - t % hop
+        weight = (t % hop + 1) / hop
+        return [(newest, weight), (newest - hop, 1.0 - weight)] if weight < 1 else [(newest, 1.0)]
 
     def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor,
                 start: torch.Tensor) -> torch.Tensor:
