@@ -5,9 +5,10 @@ zero pose before frame 0), then fed back. All pieces of a batch start together a
 windows of every piece still running have the same length and need no padding; pieces are sorted by
 length and the batch shrinks to those still running.
 
-* MDLT-T re-reads the windows [s, t] of `model.generation_windows(t)` (`sliding`, the paper's: the
-  last K frames; `crossfade`: two windows, blended; see mdlt.models.transformer), each with the same
-  absolute positions a training window from frame s gets, and keeps their weighted outputs at frame t.
+* MDLT-T (`model.frame_pose`) re-reads the windows [s, t] of `model.generation_windows(t)`
+  (`sliding`, the paper's: the last K frames; `crossfade`: two windows, blended; see
+  mdlt.models.transformer), each with the same absolute positions a training window from frame s
+  gets, and keeps their weighted outputs at frame t.
 * MDLT-M advances its recurrent state by one frame: the cost per frame does not depend on t.
 """
 
@@ -101,12 +102,7 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
                 state = [(conv[:n], ssm[:n]) for conv, ssm in state]
                 pose, state = model.step(audio[:n, t], prev[:n, t], state)         # (n, 4)
             else:
-                pose = 0
-                for lo, weight in model.generation_windows(t):
-                    window = audio[:n, lo:t + 1]                                     # (n, W, 438)
-                    valid = torch.ones(window.shape[:2], dtype=torch.bool, device=device)
-                    start = torch.full((n,), lo, dtype=torch.long, device=device)
-                    pose = pose + weight * model(window, prev[:n, lo:t + 1], valid, start)[:, -1]  # (n, 4)
+                pose = model.frame_pose(audio[:n, :t + 1], prev[:n, :t + 1], t)     # (n, 4)
             poses[:n, t] = pose
             if teacher is None and t + 1 < t_max:
                 prev[:n, t + 1] = pose

@@ -78,13 +78,7 @@ class IncrementalGenerator:
             k = self.model.context
             self.audio = (self.audio + [audio])[-k:]
             self.prevs = (self.prevs + [self.prev])[-k:]
-            pose = 0
-            for lo, weight in self.model.generation_windows(self.t):
-                n = self.t - lo + 1                                             # frames in the window (<= K)
-                window = torch.stack(self.audio[-n:], dim=1)                    # (1, n, 438)
-                valid = torch.ones(window.shape[:2], dtype=torch.bool, device=self.device)
-                start = torch.tensor([lo], device=self.device)
-                pose = pose + weight * self.model(window, torch.stack(self.prevs[-n:], dim=1), valid, start)[:, -1]
+            pose = self.model.frame_pose(torch.stack(self.audio, dim=1), torch.stack(self.prevs, dim=1), self.t)
         self.prev = pose
         self.t += 1
         return pose[0].cpu().numpy()

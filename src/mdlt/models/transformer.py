@@ -113,6 +113,17 @@ class MDLTTransformer(nn.Module):
         weight = (t % hop + 1) / hop
         return [(newest, weight), (newest - hop, 1.0 - weight)] if weight < 1 else [(newest, 1.0)]
 
+    def frame_pose(self, audio: torch.Tensor, prev_poses: torch.Tensor, t: int) -> torch.Tensor:
+        """Frame t's pose (B, 4) in generation: audio (B, W, 438) and prev_poses (B, W, 4) are the
+        frames up to t (W at least the longest generation window), its windows' outputs weighted."""
+        pose = 0
+        for lo, weight in self.generation_windows(t):
+            n = t - lo + 1                                                   # frames in the window
+            valid = torch.ones(audio.shape[0], n, dtype=torch.bool, device=audio.device)
+            start = torch.full((audio.shape[0],), lo, dtype=torch.long, device=audio.device)
+            pose = pose + weight * self(audio[:, -n:], prev_poses[:, -n:], valid, start)[:, -1]
+        return pose
+
     def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor,
                 start: torch.Tensor) -> torch.Tensor:
         """Poses (B, T, 4) in radians of a batch of windows.
