@@ -74,6 +74,23 @@ def test_beat_tracker_finds_the_tempo_of_the_music_id(dataset: str, request: pyt
         assert min(abs(ratio - r) / r for r in (0.5, 1.0, 2.0)) < 0.05, (music_id, ratio)
 
 
+def test_every_genre_has_its_own_timbre_and_rhythm() -> None:
+    """SPEC §2.3: genre-specific timbre and rhythm, for all ten genres (BR and JS once sounded alike)."""
+    from mdlt.data.synthetic import _tone, genre_style
+
+    sr = 22050
+    spectra = {}
+    for genre in GENRES:
+        tone = _tone(220.0, sr, sr, genre_style(genre))  # one second: FFT bin k is k Hz
+        harmonics = np.abs(np.fft.rfft(tone))[220 * np.arange(1, 13)]
+        spectra[genre] = harmonics / np.linalg.norm(harmonics)
+    for i, a in enumerate(GENRES):
+        for b in GENRES[i + 1 :]:
+            assert np.linalg.norm(spectra[a] - spectra[b]) > 0.06, (a, b)
+    patterns = {(s.kick, s.snare, s.hat) for s in map(genre_style, GENRES)}
+    assert len(patterns) == len(GENRES)
+
+
 def _arm_speed(poses: np.ndarray) -> np.ndarray:
     """Summed angular speed (rad/s) of the right shoulder, elbow and wrist rotations, per frame step."""
     speed = 0.0

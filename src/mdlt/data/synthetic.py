@@ -38,14 +38,14 @@ _VARIATION = 0.08
 # the syncopation colours the rhythm without misleading a beat tracker about the tempo.
 _DRUMS = {
     "BR": ("x.....x...x.....", "....x.......x...", "x.x.x.x.x.x.x.x."),
-    "PO": ("x...x...x...x...", "....x.......x...", "..x...x...x...x."),
+    "PO": ("x...x...x...x...", "....x.......x...", "x.x.x.x.x.x.x.x."),
     "LO": ("x.......x.x.....", "....x.......x...", "xxxxxxxxxxxxxxxx"),
     "MH": ("x..x......x.....", "....x.......x...", "x.x.x.x.x.x.x.x."),
     "LH": ("x.....x.x.......", "....x.......x..x", "x...x...x...x..."),
     "HO": ("x...x...x...x...", "....x.......x...", "..x...x...x...x."),
     "WA": ("x...x...x...x...", "....x.......x...", "x.xxx.xxx.xxx.xx"),
     "KR": ("x..x....x.x..x..", "....x.......x...", "x...x...x...x..."),
-    "JS": ("x.....x...x.....", "....x.......x...", "x..x..x.x..x..x."),
+    "JS": ("x.......x..x....", "....x.......x...", "x..x..x.x..x..x."),
     "JB": ("x.......x.......", "........x.......", "....x.......x..."),
 }
 
@@ -81,8 +81,9 @@ def genre_style(genre: str) -> GenreStyle:
     motif = np.stack([centres + swing, centres - swing], axis=1)  # (2, 2, 4)
     return GenreStyle(
         *_DRUMS[genre],
-        rolloff=(0.9, 1.3, 1.7, 2.2)[g % 4],
-        odd_only=g % 3 == 1,
+        # Five brightnesses, with and without odd-only harmonics: a timbre of its own for each genre.
+        rolloff=(0.9, 1.1, 1.35, 1.65, 2.1)[g % 5],
+        odd_only=g >= 5,
         minor=genre in ("KR", "WA", "LH", "MH", "BR"),
         keys_per_beat=2.0 if genre in ("KR", "WA") else 0.5 if genre == "JB" else 1.0,
         motif=motif,
