@@ -1,10 +1,12 @@
 """Generation speed of MDLT-T and MDLT-M at the paper configuration (`mdlt.generate.generate`).
 
 * frames/s at batch 1 and batched over 10 pieces, against generating the 10 pieces one at a time;
-* against re-running the whole window / sequence per frame: MDLT-T with the window re-padded to K
-  and the full masked forward per frame at batch 1 is what `generate` does already, so its baseline
-  is the unbatched loop; MDLT-M's baseline re-runs the parallel forward over the whole prefix for
-  every new frame (cost grows with t) instead of one recurrent step;
+* against re-running the whole window / sequence per frame: MDLT-T's paper (`sliding`) generation
+  re-runs the last K frames per frame, which is what `generate` does already, so its baseline is
+  the unbatched loop; its `crossfade` generation (params.yaml's) extends two windows by one frame
+  from their cached keys and values, against re-running both windows per frame from scratch;
+  MDLT-M's baseline re-runs the parallel forward over the whole prefix for every new frame (cost
+  grows with t) instead of one recurrent step;
 * MDLT-M's cost per frame around minute 1 and minute 10 of one piece (recurrent steps from frame 0).
 Run: `.venv/bin/python bench/generate.py [--seconds S] [--minutes M] [--threads N]`.
 """
@@ -32,6 +34,24 @@ def frames_per_second(model: torch.nn.Module, features: list[np.ndarray]) -> flo
     began = time.perf_counter()
     generate(model, features, device="cpu", progress=False)
     return sum(len(f) for f in features) / (time.perf_counter() - began)
+
+
+@torch.no_grad()
+def transformer_window_rerun_fps(model: torch.nn.Module, audio: np.ndarray) -> float:
+    """The straightforward crossfade generation: every window of `generation_windows(t)` re-run from
+    its first frame for every frame t (the full forward; nothing cached)."""
+    x = torch.from_numpy(audio)[None]
+    prev = torch.zeros(1, len(audio), 4)
+    began = time.perf_counter()
+    for t in range(len(audio)):
+        pose = 0
+        for lo, weight in model.generation_windows(t):
+            n = t - lo + 1
+            pose = pose + weight * model(x[:, lo:t + 1], prev[:, lo:t + 1], torch.ones(1, n, dtype=torch.bool),
+                                         torch.tensor([lo]))[:, -1]
+        if t + 1 < len(audio):
+            prev[:, t + 1] = pose
+    return len(audio) / (time.perf_counter() - began)
 
 
 @torch.no_grad()
@@ -74,19 +94,26 @@ def main() -> None:
     frames = int(args.seconds * FPS)
     ten = pieces(10, frames)
     print(f"torch {torch.__version__}, {args.threads} CPU thread(s), paper configurations, {frames}-frame pieces")
-    for variant, config in (("transformer", TransformerConfig(max_positions=1800)), ("mamba", MambaConfig())):
+    runs = (("transformer", "sliding", TransformerConfig(max_positions=1800)),
+            ("transformer", "crossfade", TransformerConfig(max_positions=1800, generation="crossfade")),
+            ("mamba", "", MambaConfig()))
+    for variant, generation, config in runs:
         torch.manual_seed(0)
         model = build_model(variant, config).eval()
         single = frames_per_second(model, ten[:1])
         batched = frames_per_second(model, ten)
-        print(f"{variant:11s}: batch 1 {single:8.0f} frames/s ({single / FPS:5.1f}x real time); batch 10 "
-              f"{batched:8.0f} frames/s -> {batched / single:.1f}x the 10 pieces one at a time")
+        print(f"{variant:11s} {generation:9s}: batch 1 {single:8.0f} frames/s ({single / FPS:5.1f}x real time); "
+              f"batch 10 {batched:8.0f} frames/s -> {batched / single:.1f}x the 10 pieces one at a time")
+        if generation == "crossfade":
+            naive = transformer_window_rerun_fps(model, ten[0])
+            print(f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
+                  f"{single / naive:.1f}x faster")
         if variant == "mamba":
             naive = mamba_prefix_rerun_fps(model, ten[0][: min(frames, 300)])
-            print(f"{'':11s}  re-running the whole prefix per frame (first {min(frames, 300)} frames): "
+            print(f"{'':21s}  re-running the whole prefix per frame (first {min(frames, 300)} frames): "
                   f"{naive:8.0f} frames/s -> recurrent step {single / naive:.1f}x faster (and it grows with t)")
             cost = mamba_cost_per_frame(model, args.minutes)
-            print(f"{'':11s}  recurrent step at minute 1: {cost[1]:.3f} ms/frame; at minute {args.minutes}: "
+            print(f"{'':21s}  recurrent step at minute 1: {cost[1]:.3f} ms/frame; at minute {args.minutes}: "
                   f"{cost[args.minutes]:.3f} ms/frame (ratio {cost[args.minutes] / cost[1]:.2f})")
 
 

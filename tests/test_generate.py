@@ -136,6 +136,20 @@ def test_transformer_generates_past_its_positional_vocabulary() -> None:
     assert generated.shape == (100, 4) and np.isfinite(generated).all()
 
 
+def test_transformer_crossfade_steps_equal_forwards_of_their_windows_past_the_vocabulary() -> None:
+    """The cached window steps (and the re-run windows near the vocabulary's end, whose positions
+    shift) give exactly what a forward of each window [lo, t] gives, at every frame."""
+    model = MDLTTransformer(dataclasses.replace(SMALL_T, generation="crossfade")).eval()  # vocabulary 64
+    audio, poses = _features(100, 9), _poses(100, 10)
+    generated = generate(model, [audio], device="cpu", teacher_poses=[poses], progress=False)[0]
+    prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])
+    with torch.no_grad():
+        expected = [sum(weight * model(torch.from_numpy(audio[lo:t + 1])[None], torch.from_numpy(prev[lo:t + 1])[None],
+                                       torch.ones(1, t + 1 - lo, dtype=torch.bool), torch.tensor([lo]))[0, -1].numpy()
+                        for lo, weight in model.generation_windows(t)) for t in range(100)]
+    np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
+
+
 def test_bad_input_is_refused_with_a_clear_error() -> None:
     model = _model("mamba")
     with pytest.raises(ValueError, match=r"features\[1\]: expected shape \(T>0, 438\)"):

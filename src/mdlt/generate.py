@@ -5,17 +5,20 @@ zero pose before frame 0), then fed back. All pieces of a batch start together a
 windows of every piece still running have the same length and need no padding; pieces are sorted by
 length and the batch shrinks to those still running.
 
-* MDLT-T (`model.frame_pose`) re-reads the windows [s, t] of `model.generation_windows(t)`
-  (`sliding`, the paper's: the last K frames; `crossfade`: two windows, blended; see
-  mdlt.models.transformer), each with the same absolute positions a training window from frame s
-  gets, and keeps their weighted outputs at frame t.
-* MDLT-M advances its recurrent state by one frame: the cost per frame does not depend on t.
+Both models advance a generation state by one frame (`model.step`), so the cost per frame does not
+depend on t:
+* MDLT-T blends the outputs at frame t of the windows [s, t] of `model.generation_windows(t)`
+  (`sliding`, the paper's: the last K frames, re-run every frame; `crossfade`: two windows, each
+  extended by one frame from its cached keys and values; see mdlt.models.transformer), each with the
+  same absolute positions a training window from frame s gets.
+* MDLT-M advances its recurrent state.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import torch
@@ -38,6 +41,17 @@ def torch_threads(threads: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def first_rows(state: Any, n: int) -> Any:
+    """A generation state cut to its first n pieces (every tensor in it sliced on dim 0)."""
+    if isinstance(state, torch.Tensor):
+        return state[:n]
+    if isinstance(state, dict):
+        return {key: first_rows(value, n) for key, value in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(first_rows(value, n) for value in state)
+    return state
 
 
 def _checked(arrays: Sequence[np.ndarray], width: int, what: str) -> list[np.ndarray]:
@@ -94,15 +108,11 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
     was_training = model.training
     model.to(device).eval()
     try:
-        state = model.initial_state(batch, device) if isinstance(model, MDLTMamba) else None
+        state = model.initial_state(batch, device)
         for t in tqdm(range(t_max), desc=f"generating {batch} piece(s)", unit="frame",
                       disable=not progress, leave=False):
             n = int(running[t])
-            if isinstance(model, MDLTMamba):
-                state = [(conv[:n], ssm[:n]) for conv, ssm in state]
-                pose, state = model.step(audio[:n, t], prev[:n, t], state)         # (n, 4)
-            else:
-                pose = model.frame_pose(audio[:n, :t + 1], prev[:n, :t + 1], t)     # (n, 4)
+            pose, state = model.step(audio[:n, t], prev[:n, t], first_rows(state, n))  # (n, 4)
             poses[:n, t] = pose
             if teacher is None and t + 1 < t_max:
                 prev[:n, t + 1] = pose

@@ -62,25 +62,15 @@ class IncrementalGenerator:
         self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
         config = model.config
-        self.t = 0
         self.prev = torch.zeros(1, config.pose_dim, device=self.device)  # the zero pose before frame 0
-        self.state = model.initial_state(1, self.device) if isinstance(model, MDLTMamba) else None
-        self.audio: list[torch.Tensor] = []  # MDLT-T: the last K frames
-        self.prevs: list[torch.Tensor] = []
+        self.state = model.initial_state(1, self.device)
 
     @torch.no_grad()
     def step(self, features: np.ndarray) -> np.ndarray:
         """The pose (4,) of the next frame from its normalised features (438,)."""
         audio = torch.as_tensor(np.asarray(features, np.float32), device=self.device)[None]
-        if isinstance(self.model, MDLTMamba):
-            pose, self.state = self.model.step(audio, self.prev, self.state)
-        else:
-            k = self.model.context
-            self.audio = (self.audio + [audio])[-k:]
-            self.prevs = (self.prevs + [self.prev])[-k:]
-            pose = self.model.frame_pose(torch.stack(self.audio, dim=1), torch.stack(self.prevs, dim=1), self.t)
+        pose, self.state = self.model.step(audio, self.prev, self.state)
         self.prev = pose
-        self.t += 1
         return pose[0].cpu().numpy()
 
 

@@ -25,12 +25,18 @@ with the true poses fed in). `crossfade` starts a window every h = K // 2 frames
 windows that hold frame t, the newer one fading in over its first h frames: weights (r + 1) / h and
 the rest, r = t mod h. Both windows are at most 2h <= K frames long, positions every training window
 trains (the model is causal), and the blend changes by 1/h per frame, so there is no jump.
+
+Generation steps one frame at a time (`step`). A crossfade window only grows at its end, and the model
+is causal, so its earlier frames' keys and values in every attention layer never change: each window
+keeps them and runs only the new frame through the layers, instead of its whole length again
+(`bench/generate.py`). A sliding window loses its first frame every frame, so it is re-run.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -74,6 +80,12 @@ def window_positions(start: torch.Tensor, valid: torch.Tensor, max_positions: in
     return positions.clamp(0, max_positions - 1)  # padded tail elements (masked anyway)
 
 
+# Generation state (`step`): the frame index t, the last K input frames, and per open crossfade window
+# (keyed by its first frame) the keys and values of its frames in every attention layer.
+KeyValues = tuple[torch.Tensor, torch.Tensor]  # (B, n, d) each
+TransformerState = dict[str, Any]
+
+
 class MDLTTransformer(nn.Module):
     """MDLT-T: (audio, previous poses, valid mask, window start) -> poses in radians."""
 
@@ -113,16 +125,79 @@ class MDLTTransformer(nn.Module):
         weight = (t % hop + 1) / hop
         return [(newest, weight), (newest - hop, 1.0 - weight)] if weight < 1 else [(newest, 1.0)]
 
-    def frame_pose(self, audio: torch.Tensor, prev_poses: torch.Tensor, t: int) -> torch.Tensor:
-        """Frame t's pose (B, 4) in generation: audio (B, W, 438) and prev_poses (B, W, 4) are the
-        frames up to t (W at least the longest generation window), its windows' outputs weighted."""
-        pose = 0
+    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> TransformerState:
+        """The generation state before a piece's first frame (no frames, no open windows)."""
+        c = self.config
+        return {"t": 0, "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
+                "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "windows": {}}
+
+    @torch.no_grad()
+    def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
+             state: TransformerState) -> tuple[torch.Tensor, TransformerState]:
+        """One frame in generation (eval mode): audio (B, 438), prev_pose (B, 4) -> pose (B, 4), next state.
+
+        The pose is the weighted output at frame t of the windows of `generation_windows(t)`. A crossfade
+        window keeps the keys and values of its frames in every attention layer (the model is causal,
+        so a frame's keys never change as the window grows) and adds one frame per step; a sliding
+        window, or one that would run past the positional vocabulary (its positions then shift), is
+        re-run from the last K frames.
+        """
+        t, k = state["t"], self.config.context
+        recent_audio = torch.cat([state["audio"], audio[:, None]], dim=1)[:, -k:]     # (B, <=K, 438)
+        recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]   # (B, <=K, 4)
+        pose, windows = 0, {}
         for lo, weight in self.generation_windows(t):
-            n = t - lo + 1                                                   # frames in the window
-            valid = torch.ones(audio.shape[0], n, dtype=torch.bool, device=audio.device)
-            start = torch.full((audio.shape[0],), lo, dtype=torch.long, device=audio.device)
-            pose = pose + weight * self(audio[:, -n:], prev_poses[:, -n:], valid, start)[:, -1]
-        return pose
+            if self.config.generation == "crossfade" and lo + k <= self.config.max_positions:
+                out, windows[lo] = self._extend_window(audio, prev_pose, t, state["windows"].get(lo))
+            else:
+                n = t - lo + 1
+                valid = torch.ones(audio.shape[0], n, dtype=torch.bool, device=audio.device)
+                start = torch.full((audio.shape[0],), lo, dtype=torch.long, device=audio.device)
+                out = self(recent_audio[:, -n:], recent_prev[:, -n:], valid, start)[:, -1]
+            pose = pose + weight * out
+        return pose, {"t": t + 1, "audio": recent_audio, "prev": recent_prev, "windows": windows}
+
+    def _extend_window(self, audio: torch.Tensor, prev_pose: torch.Tensor, position: int,
+                       cache: list[KeyValues] | None) -> tuple[torch.Tensor, list[KeyValues]]:
+        """Add frame `position` to a window: its output (B, 4), and the window's keys and values per
+        attention layer (encoder self, decoder self, decoder cross), each (B, n, d)."""
+        layers = [*self.encoder.layers, *self.decoder.layers]
+        cache = cache or [None] * (len(self.encoder.layers) + 2 * len(self.decoder.layers))
+        new_cache: list[KeyValues] = []
+
+        def attend(attention: nn.MultiheadAttention, query: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
+            """`attention` of the new frame (B, d) over the window so far plus `source`'s keys and values."""
+            d, heads = query.shape[-1], attention.num_heads
+            w, b = attention.in_proj_weight, attention.in_proj_bias
+            q = nn.functional.linear(query, w[:d], b[:d])                                  # (B, d)
+            key, value = nn.functional.linear(source, w[d:], b[d:]).chunk(2, dim=-1)         # (B, d) each
+            old = cache[len(new_cache)]
+            if old is not None:
+                key, value = torch.cat([old[0], key[:, None]], 1), torch.cat([old[1], value[:, None]], 1)
+            else:
+                key, value = key[:, None], value[:, None]                                    # (B, n, d)
+            new_cache.append((key, value))
+            split = lambda x: x.unflatten(-1, (heads, d // heads)).transpose(1, 2)           # (B, H, n, d/H)
+            out = nn.functional.scaled_dot_product_attention(split(q[:, None]), split(key), split(value))
+            return attention.out_proj(out.transpose(1, 2).flatten(1))                        # (B, d)
+
+        def feedforward(layer: nn.Module, x: torch.Tensor) -> torch.Tensor:
+            return layer.linear2(layer.activation(layer.linear1(x)))
+
+        place = self.position_embed.weight[position]                                         # (d,)
+        x = self.audio_embed(audio) + place                                                  # (B, d)
+        for layer in layers[: len(self.encoder.layers)]:                                     # pre-norm blocks
+            h = layer.norm1(x)
+            x = x + attend(layer.self_attn, h, h)
+            x = x + feedforward(layer, layer.norm2(x))
+        memory = self.encoder.norm(x)                                                        # (B, d)
+        y = self.pose_embed(prev_pose) + place
+        for layer in layers[len(self.encoder.layers):]:
+            h = layer.norm1(y)
+            y = y + attend(layer.self_attn, h, h)
+            y = y + attend(layer.multihead_attn, layer.norm2(y), memory)
+            y = y + feedforward(layer, layer.norm3(y))
+        return torch.tanh(self.head(self.decoder.norm(y))) * math.pi, new_cache
 
     def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor,
                 start: torch.Tensor) -> torch.Tensor:
