@@ -120,6 +120,7 @@ stages:
       - train.val_threads
       - train.rollout_passes
       - train.pose_offset
+      - train.tempogram_dropout
       - train.log_every
       - train.loss_smoothing
     outs:

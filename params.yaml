@@ -160,5 +160,7 @@ train:
   # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
   rollout_passes: 4         # pose input = the model's own poses after 3 parallel rollout passes (~2x a step)
   pose_offset: 0.7          # rad, one random offset per window on the pose input, as a free run drifts
+  tempogram_dropout: 0.0    # share of training windows whose tempogram is replaced by a constant (0 = the paper;
+                            # 0.5 measured in docs/pipeline.md: helps MDLT-T, not MDLT-M)
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

@@ -16,8 +16,8 @@ from mdlt.cli import main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
-from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, gather_windows, rollout_inputs, sample_windows,
-                        start_at_pose, train_fold, window_loss)
+from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, rollout_inputs,
+                        sample_windows, start_at_pose, train_fold, window_loss)
 
 K = 8
 SMALL = {"transformer": TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
@@ -111,6 +111,22 @@ def test_vectorised_sampler_equals_a_per_sample_loop_on_the_same_draws(data) -> 
     assert torch.equal(again.audio, fast.audio)
     _, many = draw_window_ends(tracks.lengths[:1], 20000, torch.Generator().manual_seed(1))
     assert many.min() == 0 and many.max() == tracks.lengths[0] - 1
+
+
+def test_tempogram_dropout_replaces_the_tempogram_of_a_share_of_the_windows_only(data) -> None:
+    tracks = _track_set(data[2])
+    tempogram = torch.tensor([c.startswith("tempo_") for c in FEATURE_COLUMNS])
+    assert int(tempogram.sum()) == 384
+    batch = sample_windows(tracks, 400, K, torch.Generator().manual_seed(0))
+    before = batch.audio.clone()
+    drop_tempogram(batch, tempogram, 0.3, torch.Generator().manual_seed(1))
+    changed = (batch.audio != before).any(dim=2)                                       # (B, K)
+    dropped = changed.any(dim=1)
+    assert 0.25 < float(dropped.float().mean()) < 0.35
+    assert torch.equal(batch.audio[:, :, ~tempogram], before[:, :, ~tempogram])      # other features kept
+    assert torch.all(batch.audio[dropped][..., tempogram][batch.valid[dropped]] == 0.5)
+    assert torch.equal(batch.audio[~dropped], before[~dropped])
+    assert not (changed & ~batch.valid).any()                                          # padding stays zero
 
 
 def test_loss_counts_real_frames_only_and_pulls_saturated_outputs_back() -> None:
@@ -241,6 +257,8 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
         TrainConfig(pose_offset=-0.1)
     with pytest.raises(ValueError, match="train.rollout_passes must be a positive integer"):
         TrainConfig(rollout_passes=0)
+    with pytest.raises(ValueError, match=r"train.tempogram_dropout must be in \[0, 1\)"):
+        TrainConfig(tempogram_dropout=1.0)
     assert not (tmp_path / "m").exists()  # nothing written for a refused run
 
 

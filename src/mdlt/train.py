@@ -24,6 +24,11 @@
   (a causal model reaches the sequential rollout in K passes); the window's first element keeps the
   true (or zero start) pose. The passes run in training mode, dropout included, as the step itself
   does. Costs about (n + 2) / 3 times a teacher-forced step.
+* Tempogram dropout (`tempogram_dropout`, off in the paper's setting): the tempogram is 384 of the
+  438 features, and with few training pieces of constant tempo it is a fingerprint of the piece; a
+  held-out piece at a tempo no training piece has gets a tempogram outside the fitted range. Replacing
+  it by a constant in a share of the training windows makes the model predict from the other
+  features as well (docs/pipeline.md).
 * A fresh model starts at the training mean pose (`start_at_pose`): small output weights and the
   output bias at atanh(mean / π), so its first validation is the mean-pose baseline, not a random pose.
 * The feature normaliser is fitted on the fold's training tracks only and saved in every checkpoint.
@@ -84,6 +89,8 @@ class TrainConfig:
                                   # poses after n - 1 parallel rollout passes (see module docstring)
     pose_offset: float = 0.7      # std (rad) of one random offset per window added to the pose INPUT (the
                                   # drift of a free run): the model learns to pull back to the music
+    tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
+                                  # (see module docstring; 0 = the paper)
     log_every: int = 10           # steps between logged (smoothed) training losses
     loss_smoothing: float = 0.9   # exponential smoothing of the logged training loss
 
@@ -97,6 +104,8 @@ class TrainConfig:
             raise ValueError(f"params.yaml: train.rollout_passes must be a positive integer, got {self.rollout_passes!r}")
         if not 0 <= self.pose_offset:
             raise ValueError(f"params.yaml: train.pose_offset must be >= 0, got {self.pose_offset!r}")
+        if not isinstance(self.tempogram_dropout, (int, float)) or not 0 <= self.tempogram_dropout < 1:
+            raise ValueError(f"params.yaml: train.tempogram_dropout must be in [0, 1), got {self.tempogram_dropout!r}")
         if not 0 <= self.loss_smoothing < 1:
             raise ValueError(f"params.yaml: train.loss_smoothing must be in [0, 1), got {self.loss_smoothing!r}")
         for key in ("threads", "val_threads"):
@@ -183,6 +192,13 @@ def gather_windows(tracks: TrackSet, piece: torch.Tensor, end: torch.Tensor, con
 def sample_windows(tracks: TrackSet, batch: int, context: int, generator: torch.Generator) -> Windows:
     """One training batch (SPEC §5 sampler): random pieces and end frames, gathered at once."""
     return gather_windows(tracks, *draw_window_ends(tracks.lengths, batch, generator), context)
+
+
+def drop_tempogram(batch: Windows, columns: torch.Tensor, share: float, generator: torch.Generator) -> None:
+    """Replace the tempogram (`columns`, (438,) bool) of a random `share` of the windows by the middle
+    of the normalised range, 0.5, in place (module docstring)."""
+    dropped = torch.rand(len(batch.audio), generator=generator) < share                 # (B,)
+    batch.audio[dropped[:, None, None] & columns & batch.valid[..., None]] = 0.5
 
 
 def start_at_pose(model: nn.Module, pose: np.ndarray) -> None:
@@ -331,11 +347,15 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     # save_dvc_exp=False: outside `dvc exp run`, dvclive would otherwise commit an experiment to git.
     live = Live(str(out / "live"), dvcyaml=False, save_dvc_exp=False, resume=resumed is not None, report=None)
     context = model_config.context
+    tempogram = torch.tensor([c.startswith("tempo_") for c in columns])
     bar = tqdm(total=config.steps, initial=step, desc=f"train {variant} {chosen['name']}", unit="step",
                disable=not progress, dynamic_ncols=True)
     try:
         while step < config.steps:
-            batch = sample_windows(train_set, config.batch_size, context, generator).to(device)
+            batch = sample_windows(train_set, config.batch_size, context, generator)
+            if config.tempogram_dropout:
+                drop_tempogram(batch, tempogram, config.tempogram_dropout, generator)
+            batch = batch.to(device)
             if config.pose_offset:
                 offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
                 batch.prev = batch.prev + offset * batch.valid[..., None]

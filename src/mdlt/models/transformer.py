@@ -161,7 +161,6 @@ class MDLTTransformer(nn.Module):
                        cache: list[KeyValues] | None) -> tuple[torch.Tensor, list[KeyValues]]:
         """Add frame `position` to a window: its output (B, 4), and the window's keys and values per
         attention layer (encoder self, decoder self, decoder cross), each (B, n, d)."""
-        layers = [*self.encoder.layers, *self.decoder.layers]
         cache = cache or [None] * (len(self.encoder.layers) + 2 * len(self.decoder.layers))
         new_cache: list[KeyValues] = []
 
@@ -186,13 +185,13 @@ class MDLTTransformer(nn.Module):
 
         place = self.position_embed.weight[position]                                         # (d,)
         x = self.audio_embed(audio) + place                                                  # (B, d)
-        for layer in layers[: len(self.encoder.layers)]:                                     # pre-norm blocks
+        for layer in self.encoder.layers:                                                    # pre-norm blocks
             h = layer.norm1(x)
             x = x + attend(layer.self_attn, h, h)
             x = x + feedforward(layer, layer.norm2(x))
         memory = self.encoder.norm(x)                                                        # (B, d)
         y = self.pose_embed(prev_pose) + place
-        for layer in layers[len(self.encoder.layers):]:
+        for layer in self.decoder.layers:
             h = layer.norm1(y)
             y = y + attend(layer.self_attn, h, h)
             y = y + attend(layer.multihead_attn, layer.norm2(y), memory)
