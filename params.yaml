@@ -97,6 +97,9 @@ model:
                             # a window every K/2 frames, each frame a blend of two (models/transformer.py)
     max_positions: 8001     # positional vocabulary: longest piece in frames + 1 (paper: up to 8000); longer
                             # pieces are generated with the window shifted to the vocabulary's end
+    frame_gain: 4.0         # audio embedding input gains about 0.5 (the middle of the normalised range) for
+    tempogram_gain: 0.25    # the 54 frame features and the 384 tempogram columns (paper: 1, 1; see
+                            # src/mdlt/models/embedding.py and docs/pipeline.md: they decide what a short run learns)
   mamba:                    # MDLT-M: Mamba blocks over summed audio and previous-pose embeddings
     d_model: 128
     layers: 6               # Mamba blocks
@@ -105,6 +108,8 @@ model:
     expand: 2               # inner width = expand * d_model
     dropout: 0.1
     context: 120            # K: frames per training window (generation runs the whole piece recurrently)
+    frame_gain: 4.0         # audio embedding input gains, as for MDLT-T (paper: 1, 1)
+    tempogram_gain: 0.25
 
 # `mdlt dance` (SPEC §7, src/mdlt/dance.py, docs/robot.md): a song to a safe UR3 trajectory, video, URScript.
 dance:

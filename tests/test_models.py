@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -70,6 +71,24 @@ def test_config_from_params_names_unknown_keys() -> None:
         config_from_params("mamba", {"n_layers": 3})
     with pytest.raises(ValueError, match="heads"):
         TransformerConfig(d_model=30, heads=8)
+
+
+@pytest.mark.parametrize("variant", ["transformer", "mamba"])
+def test_audio_gains_scale_each_feature_group_about_the_middle_and_keep_the_parameters(variant: str) -> None:
+    small = {"transformer": SMALL_T, "mamba": SMALL_M}[variant]
+    plain = build_model(variant, small)
+    gained = build_model(variant, dataclasses.replace(small, frame_gain=4.0, tempogram_gain=0.25))
+    gained.load_state_dict(plain.state_dict())          # the same parameters: gains are not weights
+    audio = torch.rand(2, 5, 438) * 0.8 + 0.1
+    expected = audio.clone()
+    expected[..., :54] = 0.5 + 4.0 * (audio[..., :54] - 0.5)
+    expected[..., 54:] = 0.5 + 0.25 * (audio[..., 54:] - 0.5)
+    torch.testing.assert_close(gained.audio_embed(audio), plain.audio_embed(expected), rtol=0, atol=1e-6)
+    assert not torch.allclose(gained.audio_embed(audio), plain.audio_embed(audio), atol=1e-3)
+    with pytest.raises(ValueError, match=f"model.{variant}.tempogram_gain must be a positive"):
+        config_from_params(variant, {"tempogram_gain": 0})
+    with pytest.raises(ValueError, match=f"model.{variant}.tempogram_dim must be in 0..438"):
+        config_from_params(variant, {"tempogram_dim": 500})
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -249,6 +250,10 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
     write_table(table[table["track"] != "mHO2"], fewer, "pairs")
     with pytest.raises(ValueError, match=r"names track\(s\) \['mHO2'\] that .*fewer.parquet does not hold"):
         train_fold(fewer, folds, 0, "mamba", tmp_path / "m", SMALL["mamba"], FeatureConfig(), FAST)
+    with pytest.raises(ValueError, match=r"model.mamba: audio_dim 438 and tempogram_dim 300 do not match the "
+                                         r"features \(438 columns, the last 384 the tempogram\)"):
+        train_fold(pairs, folds, 0, "mamba", tmp_path / "m", dataclasses.replace(SMALL["mamba"], tempogram_dim=300),
+                   FeatureConfig(), FAST)
     with pytest.raises(ValueError, match="train: unknown key.*batchsize"):
         TrainConfig.from_params({"batchsize": 4, "folds": [0]})
     with pytest.raises(ValueError, match="train.steps must be a positive integer"):
@@ -288,8 +293,6 @@ def test_train_config_defaults_are_params_yaml() -> None:
 
 def yaml_params(tmp_path: Path) -> Path:
     """The project's params.yaml with a tiny model and a 4-step training."""
-    import dataclasses
-
     import yaml
 
     params = project_params()

@@ -301,6 +301,12 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     device = resolve_device(config.device)
     torch.set_num_threads(config.threads or os.cpu_count() or 1)
     columns = feature_config.columns
+    tempogram = torch.tensor([c.startswith("tempo_") for c in columns])
+    if (len(columns), int(tempogram.sum())) != (model_config.audio_dim, model_config.tempogram_dim) \
+            or not tempogram[len(columns) - int(tempogram.sum()):].all():
+        raise ValueError(f"model.{variant}: audio_dim {model_config.audio_dim} and tempogram_dim "
+                         f"{model_config.tempogram_dim} do not match the features ({len(columns)} columns, "
+                         f"the last {int(tempogram.sum())} the tempogram)")
     normaliser = Normaliser.fit_tracks(table, chosen["train"], columns)
     train_set = TrackSet.from_table(table, chosen["train"], normaliser, columns)
     val_set = TrackSet.from_table(table, chosen["val"], normaliser, columns)
@@ -347,7 +353,6 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     # save_dvc_exp=False: outside `dvc exp run`, dvclive would otherwise commit an experiment to git.
     live = Live(str(out / "live"), dvcyaml=False, save_dvc_exp=False, resume=resumed is not None, report=None)
     context = model_config.context
-    tempogram = torch.tensor([c.startswith("tempo_") for c in columns])
     bar = tqdm(total=config.steps, initial=step, desc=f"train {variant} {chosen['name']}", unit="step",
                disable=not progress, dynamic_ncols=True)
     try:

@@ -21,6 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mdlt.models.embedding import AudioEmbedding, check_gains
+
 try:  # the CUDA kernels; optional
     from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
 except ImportError:  # pragma: no cover - depends on the installation
@@ -36,8 +38,14 @@ class MambaConfig:
     expand: int = 2              # inner width = expand * d_model
     dropout: float = 0.1         # on each block's output before the residual add
     context: int = 120           # K: frames per training window (generation runs the whole piece)
+    frame_gain: float = 1.0      # audio embedding input gains about 0.5, the middle of the normalised range:
+    tempogram_gain: float = 1.0  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
     audio_dim: int = 438         # audio features per frame (SPEC §3)
+    tempogram_dim: int = 384     # the tempogram: the last columns of the audio features (SPEC §3)
     pose_dim: int = 4            # joint angles q1..q4 per frame
+
+    def __post_init__(self) -> None:
+        check_gains("model.mamba", self.audio_dim, self.tempogram_dim, self.frame_gain, self.tempogram_gain)
 
     @property
     def d_inner(self) -> int:
@@ -183,7 +191,8 @@ class MDLTMamba(nn.Module):
     def __init__(self, config: MambaConfig = MambaConfig()) -> None:
         super().__init__()
         self.config = config
-        self.audio_embed = nn.Linear(config.audio_dim, config.d_model)
+        self.audio_embed = AudioEmbedding(config.audio_dim, config.d_model, config.tempogram_dim,
+                                          config.frame_gain, config.tempogram_gain)
         self.pose_embed = nn.Linear(config.pose_dim, config.d_model)
         self.blocks = nn.ModuleList(MambaBlock(config) for _ in range(config.layers))
         self.norm = nn.RMSNorm(config.d_model, eps=1e-5)

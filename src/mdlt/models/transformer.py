@@ -28,8 +28,9 @@ trains (the model is causal), and the blend changes by 1/h per frame, so there i
 
 Generation steps one frame at a time (`step`). A crossfade window only grows at its end, and the model
 is causal, so its earlier frames' keys and values in every attention layer never change: each window
-keeps them and runs only the new frame through the layers, instead of its whole length again
-(`bench/generate.py`). A sliding window loses its first frame every frame, so it is re-run.
+keeps them and runs only the new frame through the layers, instead of its whole length again, and the
+two open windows do so together, as a batch of two (`bench/generate.py`). A sliding window loses its
+first frame every frame, so it is re-run.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from typing import Any
 
 import torch
 from torch import nn
+
+from mdlt.models.embedding import AudioEmbedding, check_gains
 
 
 @dataclass(frozen=True)
@@ -53,10 +56,14 @@ class TransformerConfig:
     context: int = 20            # K: frames per window, in training and in generation
     generation: str = "sliding"  # sliding (the paper: the last K frames per frame) or crossfade (module docstring)
     max_positions: int = 8001    # positional vocabulary: longest piece in frames + 1 (the paper: up to 8000)
+    frame_gain: float = 1.0      # audio embedding input gains about 0.5, the middle of the normalised range:
+    tempogram_gain: float = 1.0  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
     audio_dim: int = 438         # audio features per frame (SPEC §3)
+    tempogram_dim: int = 384     # the tempogram: the last columns of the audio features (SPEC §3)
     pose_dim: int = 4            # joint angles q1..q4 per frame
 
     def __post_init__(self) -> None:
+        check_gains("model.transformer", self.audio_dim, self.tempogram_dim, self.frame_gain, self.tempogram_gain)
         if self.d_model % self.heads:
             raise ValueError(f"model.transformer: heads ({self.heads}) must divide d_model ({self.d_model})")
         if not 1 <= self.context <= self.max_positions:
@@ -80,9 +87,9 @@ def window_positions(start: torch.Tensor, valid: torch.Tensor, max_positions: in
     return positions.clamp(0, max_positions - 1)  # padded tail elements (masked anyway)
 
 
-# Generation state (`step`): the frame index t, the last K input frames, and per open crossfade window
-# (keyed by its first frame) the keys and values of its frames in every attention layer.
-KeyValues = tuple[torch.Tensor, torch.Tensor]  # (B, n, d) each
+# Generation state (`step`): the frame index t, the last K input frames, and (crossfade) per attention
+# layer the keys and values of the two open windows, (B, 2 slots, 2h frames, heads, d / heads) each.
+KeyValues = tuple[torch.Tensor, torch.Tensor]
 TransformerState = dict[str, Any]
 
 
@@ -93,7 +100,8 @@ class MDLTTransformer(nn.Module):
         super().__init__()
         self.config = config
         d = config.d_model
-        self.audio_embed = nn.Linear(config.audio_dim, d)
+        self.audio_embed = AudioEmbedding(config.audio_dim, d, config.tempogram_dim, config.frame_gain,
+                                          config.tempogram_gain)
         self.pose_embed = nn.Linear(config.pose_dim, d)
         self.position_embed = nn.Embedding(config.max_positions, d)
         # Small positions (GPT-2's 0.02), not nn.Embedding's N(0, 1): unit-size random vectors would drown
@@ -128,75 +136,90 @@ class MDLTTransformer(nn.Module):
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> TransformerState:
         """The generation state before a piece's first frame (no frames, no open windows)."""
         c = self.config
+        cache = []
+        if c.generation == "crossfade":  # one (keys, values) pair per attention layer
+            shape = (batch, 2, 2 * (c.context // 2), c.heads, c.d_model // c.heads)
+            cache = [(torch.zeros(shape, device=device), torch.zeros(shape, device=device))
+                     for _ in range(len(self.encoder.layers) + 2 * len(self.decoder.layers))]
         return {"t": 0, "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
-                "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "windows": {}}
+                "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "cache": cache}
 
     @torch.no_grad()
     def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
              state: TransformerState) -> tuple[torch.Tensor, TransformerState]:
         """One frame in generation (eval mode): audio (B, 438), prev_pose (B, 4) -> pose (B, 4), next state.
 
-        The pose is the weighted output at frame t of the windows of `generation_windows(t)`. A crossfade
-        window keeps the keys and values of its frames in every attention layer (the model is causal,
-        so a frame's keys never change as the window grows) and adds one frame per step; a sliding
-        window, or one that would run past the positional vocabulary (its positions then shift), is
-        re-run from the last K frames.
+        The pose is the weighted output at frame t of the windows of `generation_windows(t)`. Crossfade
+        windows are extended by one frame from their cached keys and values (`_extend_windows`, which
+        updates the state's cache in place); a sliding window, or a window that would run past the
+        positional vocabulary (its positions then shift), is re-run from the last K frames.
         """
         t, k = state["t"], self.config.context
         recent_audio = torch.cat([state["audio"], audio[:, None]], dim=1)[:, -k:]     # (B, <=K, 438)
         recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]   # (B, <=K, 4)
-        pose, windows = 0, {}
-        for lo, weight in self.generation_windows(t):
-            if self.config.generation == "crossfade" and lo + k <= self.config.max_positions:
-                out, windows[lo] = self._extend_window(audio, prev_pose, t, state["windows"].get(lo))
-            else:
+        windows = self.generation_windows(t)
+        if self.config.generation == "crossfade" and windows[0][0] + k <= self.config.max_positions:
+            pose = self._extend_windows(audio, prev_pose, t, windows, state["cache"])
+        else:
+            pose = 0
+            for lo, weight in windows:
                 n = t - lo + 1
                 valid = torch.ones(audio.shape[0], n, dtype=torch.bool, device=audio.device)
                 start = torch.full((audio.shape[0],), lo, dtype=torch.long, device=audio.device)
-                out = self(recent_audio[:, -n:], recent_prev[:, -n:], valid, start)[:, -1]
-            pose = pose + weight * out
-        return pose, {"t": t + 1, "audio": recent_audio, "prev": recent_prev, "windows": windows}
+                pose = pose + weight * self(recent_audio[:, -n:], recent_prev[:, -n:], valid, start)[:, -1]
+        return pose, {"t": t + 1, "audio": recent_audio, "prev": recent_prev, "cache": state["cache"]}
 
-    def _extend_window(self, audio: torch.Tensor, prev_pose: torch.Tensor, position: int,
-                       cache: list[KeyValues] | None) -> tuple[torch.Tensor, list[KeyValues]]:
-        """Add frame `position` to a window: its output (B, 4), and the window's keys and values per
-        attention layer (encoder self, decoder self, decoder cross), each (B, n, d)."""
-        cache = cache or [None] * (len(self.encoder.layers) + 2 * len(self.decoder.layers))
-        new_cache: list[KeyValues] = []
+    def _extend_windows(self, audio: torch.Tensor, prev_pose: torch.Tensor, t: int,
+                        windows: list[tuple[int, float]], cache: list[KeyValues]) -> torch.Tensor:
+        """Frame t's pose (B, 4): both open crossfade windows extended by frame t in one batched pass.
+
+        The window starting at frame j·h (h = K // 2) lives in slot j % 2 of every layer's cache and
+        holds at most 2h frames; before frame h, slot 1 repeats window 0 (weight 0). Frame t enters
+        each window at index t - (window start): the newest window's is t mod h, the older one's h
+        more. Keys beyond a window's frames are stale (from its slot's previous window) and masked.
+        """
+        h, device = self.config.context // 2, audio.device
+        newest = (t // h) % 2
+        index = [t % h, t % h]
+        index[1 - newest] += h if t >= h else 0
+        index = torch.tensor(index, device=device)                                            # (2,)
+        mask = (torch.arange(2 * h, device=device) <= index[:, None])[:, None, None]          # (2, 1, 1, 2h)
+        slots = torch.arange(2, device=device)
+        weights = torch.zeros(2, device=device)
+        for lo, weight in windows:
+            weights[(lo // h) % 2] += weight
+        layer = iter(cache)
 
         def attend(attention: nn.MultiheadAttention, query: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
-            """`attention` of the new frame (B, d) over the window so far plus `source`'s keys and values."""
+            """`attention` of the new frame (B, 2, d) in each slot over that window's frames so far."""
             d, heads = query.shape[-1], attention.num_heads
             w, b = attention.in_proj_weight, attention.in_proj_bias
-            q = nn.functional.linear(query, w[:d], b[:d])                                  # (B, d)
-            key, value = nn.functional.linear(source, w[d:], b[d:]).chunk(2, dim=-1)         # (B, d) each
-            old = cache[len(new_cache)]
-            if old is not None:
-                key, value = torch.cat([old[0], key[:, None]], 1), torch.cat([old[1], value[:, None]], 1)
-            else:
-                key, value = key[:, None], value[:, None]                                    # (B, n, d)
-            new_cache.append((key, value))
-            split = lambda x: x.unflatten(-1, (heads, d // heads)).transpose(1, 2)           # (B, H, n, d/H)
-            out = nn.functional.scaled_dot_product_attention(split(q[:, None]), split(key), split(value))
-            return attention.out_proj(out.transpose(1, 2).flatten(1))                        # (B, d)
+            q = nn.functional.linear(query, w[:d], b[:d]).unflatten(-1, (heads, 1, d // heads))   # (B, 2, H, 1, d/H)
+            key, value = nn.functional.linear(source, w[d:], b[d:]).unflatten(-1, (2, heads, d // heads)).unbind(2)
+            keys, values = next(layer)                                                          # (B, 2, 2h, H, d/H)
+            keys[:, slots, index], values[:, slots, index] = key, value
+            out = nn.functional.scaled_dot_product_attention(q, keys.transpose(2, 3), values.transpose(2, 3),
+                                                             attn_mask=mask)                    # (B, 2, H, 1, d/H)
+            return attention.out_proj(out.flatten(2))                                           # (B, 2, d)
 
         def feedforward(layer: nn.Module, x: torch.Tensor) -> torch.Tensor:
             return layer.linear2(layer.activation(layer.linear1(x)))
 
-        place = self.position_embed.weight[position]                                         # (d,)
-        x = self.audio_embed(audio) + place                                                  # (B, d)
-        for layer in self.encoder.layers:                                                    # pre-norm blocks
-            h = layer.norm1(x)
-            x = x + attend(layer.self_attn, h, h)
-            x = x + feedforward(layer, layer.norm2(x))
-        memory = self.encoder.norm(x)                                                        # (B, d)
-        y = self.pose_embed(prev_pose) + place
-        for layer in self.decoder.layers:
-            h = layer.norm1(y)
-            y = y + attend(layer.self_attn, h, h)
-            y = y + attend(layer.multihead_attn, layer.norm2(y), memory)
-            y = y + feedforward(layer, layer.norm3(y))
-        return torch.tanh(self.head(self.decoder.norm(y))) * math.pi, new_cache
+        place = self.position_embed.weight[t]                                                   # (d,)
+        x = (self.audio_embed(audio) + place)[:, None].expand(-1, 2, -1)                        # (B, 2, d)
+        for enc in self.encoder.layers:                                                         # pre-norm blocks
+            x_norm = enc.norm1(x)
+            x = x + attend(enc.self_attn, x_norm, x_norm)
+            x = x + feedforward(enc, enc.norm2(x))
+        memory = self.encoder.norm(x)                                                           # (B, 2, d)
+        y = (self.pose_embed(prev_pose) + place)[:, None].expand(-1, 2, -1)
+        for dec in self.decoder.layers:
+            y_norm = dec.norm1(y)
+            y = y + attend(dec.self_attn, y_norm, y_norm)
+            y = y + attend(dec.multihead_attn, dec.norm2(y), memory)
+            y = y + feedforward(dec, dec.norm3(y))
+        out = torch.tanh(self.head(self.decoder.norm(y))) * math.pi                             # (B, 2, 4)
+        return (out * weights[:, None]).sum(1)                                                  # (B, 4)
 
     def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor,
                 start: torch.Tensor) -> torch.Tensor:
