@@ -121,6 +121,7 @@ stages:
       - train.rollout_passes
       - train.pose_offset
       - train.tempogram_dropout
+      - train.velocity_weight
       - train.log_every
       - train.loss_smoothing
     outs:

@@ -151,7 +151,8 @@ report:
 # Training (SPEC §5, src/mdlt/train.py): one run per variant and fold, into data/models/<variant>-<fold>/.
 # The defaults are calibrated for the embedded synthetic set on a 2-core CPU (README "Training"); the
 # paper's training is: dvc exp run -S train.steps=250000 -S train.eval_every=1000 -S 'train.folds=[0,1,2,3,4,5]'
-#   -S train.rollout_passes=1 -S train.pose_offset=0
+#   -S train.rollout_passes=1 -S train.pose_offset=0 -S train.velocity_weight=0, and model.<variant>.frame_gain=1,
+#   tempogram_gain=1 for both variants
 train:
   folds: [0]                # indices into the folds file (the paper: all, [0, 1, 2, 3, 4, 5]); one fits ~15 min here
   steps: 250                # optimisation steps per run (the paper: 250 000)
@@ -167,5 +168,7 @@ train:
   pose_offset: 0.7          # rad, one random offset per window on the pose input, as a free run drifts
   tempogram_dropout: 0.0    # share of training windows whose tempogram is replaced by a constant (0 = the paper;
                             # 0.5 measured in docs/pipeline.md: helps MDLT-T, not MDLT-M)
+  velocity_weight: 100.0    # weight of the squared error of frame-to-frame changes, added to the L2 loss (0 = the
+                            # paper): halves the jitter of models that follow the frame features (docs/pipeline.md)
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +142,22 @@ def test_loss_counts_real_frames_only_and_pulls_saturated_outputs_back() -> None
     assert torch.all(near_pi.grad > 0)
 
 
+def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() -> None:
+    # True q1 crosses +π (3.1 -> -3.13 wraps to a change of +0.053); the other joints stay at 0.
+    target = torch.zeros(1, 4, 4)
+    target[0, :, 0] = torch.tensor([3.0, 3.1, -3.13, 0.0])
+    valid = torch.tensor([[True, True, True, False]])  # frame 3 is padding
+    change = 2 * math.pi - 6.23
+    predicted = torch.zeros(1, 4, 4)
+    predicted[0, :3, 0] = torch.tensor([2.9, 3.0, 3.0 + change])  # offset by -0.1, then the true changes
+    plain = window_loss(predicted, target, valid).item()
+    assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(plain, abs=1e-6)
+    predicted[0, 2, 0] = 3.0                                            # frame 2 still: misses a change
+    predicted[0, 3, 1] = 9.0                                            # padding: never counted
+    expected = window_loss(predicted, target, valid).item() + 100.0 * change ** 2 / (2 * 4)
+    assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(expected, rel=1e-5)
+
+
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_rollout_passes_feed_the_models_own_poses_as_a_free_run_would(data, variant: str) -> None:
     torch.manual_seed(0)
@@ -181,7 +198,8 @@ def test_a_fresh_model_starts_at_the_given_pose(variant: str) -> None:
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, tmp_path: Path, variant: str) -> None:
     config = TrainConfig(steps=80, eval_every=40, batch_size=8, lr=3e-3, threads=1, log_every=5, loss_smoothing=0.5,
-                         rollout_passes=1, pose_offset=0.0)  # teacher forcing: the loss can fall near zero
+                         rollout_passes=1, pose_offset=0.0, velocity_weight=0.0)  # teacher forcing, plain L2:
+    # the loss can fall near zero
     summary = _train(data, tmp_path, variant, config)
     assert summary["step"] == 80 and summary["resumed_from"] is None
     losses = pd.read_csv(tmp_path / "live" / "plots" / "metrics" / "train" / "loss.tsv", sep="\t")
@@ -264,6 +282,8 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
         TrainConfig(rollout_passes=0)
     with pytest.raises(ValueError, match=r"train.tempogram_dropout must be in \[0, 1\)"):
         TrainConfig(tempogram_dropout=1.0)
+    with pytest.raises(ValueError, match="train.velocity_weight must be >= 0"):
+        TrainConfig(velocity_weight=-1.0)
     assert not (tmp_path / "m").exists()  # nothing written for a refused run
 
 

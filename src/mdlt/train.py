@@ -29,6 +29,10 @@
   held-out piece at a tempo no training piece has gets a tempogram outside the fitted range. Replacing
   it by a constant in a share of the training windows makes the model predict from the other
   features as well (docs/pipeline.md).
+* Velocity loss (`velocity_weight`, 0 in the paper's setting): adds the weighted squared error of the
+  frame-to-frame changes against the true ones (wrapped), over pairs of real frames. A model that
+  follows the frame features frame by frame jitters (docs/pipeline.md); this pulls it towards the
+  dance's own smoothness within each training window.
 * A fresh model starts at the training mean pose (`start_at_pose`): small output weights and the
   output bias at atanh(mean / π), so its first validation is the mean-pose baseline, not a random pose.
 * The feature normaliser is fitted on the fold's training tracks only and saved in every checkpoint.
@@ -91,6 +95,7 @@ class TrainConfig:
                                   # drift of a free run): the model learns to pull back to the music
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
                                   # (see module docstring; 0 = the paper)
+    velocity_weight: float = 100.0  # weight of the loss on frame-to-frame changes (module docstring; 0 = the paper)
     log_every: int = 10           # steps between logged (smoothed) training losses
     loss_smoothing: float = 0.9   # exponential smoothing of the logged training loss
 
@@ -106,6 +111,8 @@ class TrainConfig:
             raise ValueError(f"params.yaml: train.pose_offset must be >= 0, got {self.pose_offset!r}")
         if not isinstance(self.tempogram_dropout, (int, float)) or not 0 <= self.tempogram_dropout < 1:
             raise ValueError(f"params.yaml: train.tempogram_dropout must be in [0, 1), got {self.tempogram_dropout!r}")
+        if not isinstance(self.velocity_weight, (int, float)) or not 0 <= self.velocity_weight:
+            raise ValueError(f"params.yaml: train.velocity_weight must be >= 0, got {self.velocity_weight!r}")
         if not 0 <= self.loss_smoothing < 1:
             raise ValueError(f"params.yaml: train.loss_smoothing must be in [0, 1), got {self.loss_smoothing!r}")
         for key in ("threads", "val_threads"):
@@ -219,9 +226,18 @@ def rollout_inputs(model: nn.Module, batch: Windows, passes: int) -> torch.Tenso
     return prev
 
 
-def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the real frames and the 4 joints (targets already wrapped; see module)."""
-    return ((predicted - target).square().sum(-1) * valid).sum() / (valid.sum() * predicted.shape[-1])
+def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                velocity_weight: float = 0.0) -> torch.Tensor:
+    """Mean squared error over the real frames and the 4 joints (targets already wrapped; see module),
+    plus `velocity_weight` times that of the frame-to-frame changes over pairs of real frames."""
+    joints = predicted.shape[-1]
+    loss = ((predicted - target).square().sum(-1) * valid).sum() / (valid.sum() * joints)
+    if velocity_weight:
+        pairs = valid[:, 1:] & valid[:, :-1]                                                  # (B, K-1)
+        true_change = torch.remainder(target.diff(dim=1) + math.pi, 2 * math.pi) - math.pi  # across ±π too
+        error = ((predicted.diff(dim=1) - true_change).square().sum(-1) * pairs).sum()
+        loss = loss + velocity_weight * error / (pairs.sum().clamp(min=1) * joints)
+    return loss
 
 
 def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1) -> dict[str, float]:
@@ -365,7 +381,8 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
                 offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
                 batch.prev = batch.prev + offset * batch.valid[..., None]
             prev = rollout_inputs(model, batch, config.rollout_passes)
-            loss = window_loss(model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid)
+            loss = window_loss(model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
+                               config.velocity_weight)
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
