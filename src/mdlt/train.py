@@ -318,8 +318,9 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     torch.set_num_threads(config.threads or os.cpu_count() or 1)
     columns = feature_config.columns
     tempogram = torch.tensor([c.startswith("tempo_") for c in columns])
-    if (len(columns), int(tempogram.sum())) != (model_config.audio_dim, model_config.tempogram_dim) \
-            or not tempogram[len(columns) - int(tempogram.sum()):].all():
+    # The model scales its last tempogram_dim inputs as the tempogram (models/embedding.py).
+    if not torch.equal(tempogram, torch.arange(model_config.audio_dim)
+                       >= model_config.audio_dim - model_config.tempogram_dim):
         raise ValueError(f"model.{variant}: audio_dim {model_config.audio_dim} and tempogram_dim "
                          f"{model_config.tempogram_dim} do not match the features ({len(columns)} columns, "
                          f"the last {int(tempogram.sum())} the tempogram)")

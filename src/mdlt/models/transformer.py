@@ -179,15 +179,14 @@ class MDLTTransformer(nn.Module):
         more. Keys beyond a window's frames are stale (from its slot's previous window) and masked.
         """
         h, device = self.config.context // 2, audio.device
-        newest = (t // h) % 2
-        index = [t % h, t % h]
-        index[1 - newest] += h if t >= h else 0
-        index = torch.tensor(index, device=device)                                            # (2,)
-        mask = (torch.arange(2 * h, device=device) <= index[:, None])[:, None, None]          # (2, 1, 1, 2h)
-        slots = torch.arange(2, device=device)
-        weights = torch.zeros(2, device=device)
+        index, weights = [t % h] * 2, [0.0, 0.0]                                              # per slot
+        if t >= h:
+            index[1 - (t // h) % 2] += h                                                      # the older window
         for lo, weight in windows:
             weights[(lo // h) % 2] += weight
+        index, weights = torch.tensor(index, device=device), torch.tensor(weights, device=device)  # (2,) each
+        mask = (torch.arange(2 * h, device=device) <= index[:, None])[:, None, None]          # (2, 1, 1, 2h)
+        slots = torch.arange(2, device=device)
         layer = iter(cache)
 
         def attend(attention: nn.MultiheadAttention, query: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
