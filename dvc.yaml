@@ -116,14 +116,12 @@ stages:
       - train.lr
       - train.seed
       - train.device
-      - train.threads
-      - train.val_threads
+      - train.val_generation
+      - train.start_at_pose
       - train.rollout_passes
       - train.pose_offset
       - train.tempogram_dropout
       - train.velocity_weight
-      - train.log_every
-      - train.loss_smoothing
     outs:
       - data/models/${item.variant}-${item.fold}:
           persist: true

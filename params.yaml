@@ -78,10 +78,15 @@ robot:
 
 # Cross-validation (SPEC §6, src/mdlt/folds.py): aistpp-genre (per genre, one piece out),
 # aistpp-all (one piece per genre out), or phantomdance (contiguous blocks of sorted ids).
-# The synthetic set uses the AIST++ protocols over its genres.
+# The synthetic set uses the AIST++ protocols over its genres. Every fold has three disjoint sets:
+# test (the protocol's held-out pieces, scored once by evaluate), select (taken from the training
+# side: best.pt and every tuning decision) and train (the rest).
 protocol: aistpp-all
 folds:
   phantomdance_folds: 10    # number of blocks for the phantomdance protocol (260 ids: 26 each)
+  select_per_genre: 1       # selection pieces per genre (AIST++ protocols); 0 = none: best.pt is the last checkpoint
+  phantomdance_select: 26   # selection ids per fold (phantomdance protocol); 0 = none
+  select_seed: 0            # seeds which training-side pieces are drawn for selection
 
 # Models (SPEC §5, src/mdlt/models/): the paper's architectures. `mdlt model-info` prints their sizes.
 model:
@@ -93,10 +98,11 @@ model:
     feedforward: 2048       # hidden units of each block's feed-forward layer
     dropout: 0.1
     context: 20             # K: frames per window, in training and generation
-    generation: crossfade   # sliding (the paper: the last K frames for every frame; jitters) or crossfade:
-                            # a window every K/2 frames, each frame a blend of two (models/transformer.py)
     max_positions: 8001     # positional vocabulary: longest piece in frames + 1 (paper: up to 8000); longer
                             # pieces are generated with the window shifted to the vocabulary's end
+    position_init_std: 0.02 # initial positional embedding std (paper: 1.0, nn.Embedding's default)
+    causal_encoder: true    # encoder self-attention causal (paper: false, bidirectional)
+    causal_cross_attention: true  # decoder frame j sees the audio up to j only (paper: false, all frames)
     frame_gain: 4.0         # audio embedding input gains about 0.5 (the middle of the normalised range) for
     tempogram_gain: 0.25    # the 54 frame features and the 384 tempogram columns (paper: 1, 1; see
                             # src/mdlt/models/embedding.py and docs/pipeline.md: they decide what a short run learns)
@@ -114,6 +120,8 @@ model:
 # `mdlt dance` (SPEC §7, src/mdlt/dance.py, docs/robot.md): a song to a safe UR3 trajectory, video, URScript.
 dance:
   device: auto              # where the model runs: auto (cuda if available), cpu, cuda
+  generation: crossfade     # MDLT-T: crossfade (a window every K/2 frames, each frame a blend of two) or sliding
+                            # (the paper: the last K frames for every frame; jitters); models/transformer.py
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
   limit_fraction: 1.0       # the safety filter keeps within this fraction of the `robot:` limits (e.g. 0.5 for a first run)
   urscript:
@@ -131,8 +139,9 @@ dance:
     context_s: 8.0          # seconds of past audio the live features see (tempogram window 6.4 s + margin)
 
 # Evaluation (SPEC §6, src/mdlt/evaluate.py): the model and three baselines scored on each fold's
-# validation tracks. `mdlt evaluate` does the same by hand.
+# test tracks. `mdlt evaluate` does the same by hand.
 evaluate:
+  generation: [crossfade, sliding]  # MDLT-T generated each way from the same checkpoint; the first is the headline
   seed: 0                   # draws of the random-dance baseline (a training track per validation track)
   nn_window: 60             # frames per retrieval window of the nearest-neighbour (audio) baseline
   clip_seconds: 2.0         # clip length of the kinetic features behind FID_k and Div_k
@@ -149,20 +158,20 @@ report:
   video_fps: 30             # frames per second of the video (the dance is subsampled to it)
 
 # Training (SPEC §5, src/mdlt/train.py): one run per variant and fold, into data/models/<variant>-<fold>/.
-# The defaults are calibrated for the embedded synthetic set on a 2-core CPU (README "Training"); the
-# paper's training is: dvc exp run -S train.steps=250000 -S train.eval_every=1000 -S 'train.folds=[0,1,2,3,4,5]'
-#   -S train.rollout_passes=1 -S train.pose_offset=0 -S train.velocity_weight=0, and model.<variant>.frame_gain=1,
-#   tempogram_gain=1 for both variants
+# The defaults are for the embedded synthetic set on a 2-core CPU, chosen on selection pieces
+# (docs/pipeline.md); the paper's method is one command: README "The paper's configuration".
 train:
-  folds: [0]                # indices into the folds file (the paper: all, [0, 1, 2, 3, 4, 5]); one fits ~15 min here
+  folds: [0, 1, 2]          # indices into the folds file (the paper: all, [0, 1, 2, 3, 4, 5])
   steps: 250                # optimisation steps per run (the paper: 250 000)
-  eval_every: 125           # validate by generating every validation track (the paper: every 1 000 steps)
+  eval_every: 125           # validate by generating the select (and test) tracks (the paper: every 1 000 steps)
   batch_size: 16            # windows per step (the paper: 16)
   lr: 1.0e-4                # Adam learning rate (the paper: 1e-4)
   seed: 0                   # model initialisation, window draws and dropout: same seed, same run
   device: auto              # auto (cuda if available), cpu, cuda, cuda:N
   threads: 0                # torch CPU threads for the training steps; 0 = all cores
   val_threads: 1            # threads for validation's generation (small steps: more threads are slower)
+  val_generation: crossfade # MDLT-T's generation when validating, which picks best.pt (the paper: sliding)
+  start_at_pose: true       # a fresh model's output starts at the training mean pose (the paper: false)
   # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
   rollout_passes: 4         # pose input = the model's own poses after 3 parallel rollout passes (~2x a step)
   pose_offset: 0.7          # rad, one random offset per window on the pose input, as a free run drifts

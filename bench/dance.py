@@ -15,8 +15,8 @@ itself (the song's duration); and for the first --stream-seconds of the song, th
 frame and the AJE between the live and the offline trajectory (`mdlt.metrics.aje`, rad), plus the
 mean absolute difference of the live and offline features per feature group.
 
-With --validation MODEL_DIR (a training run's folder: best.pt and run.json, whose `val_tracks` are the
-fold's validation tracks) it measures instead, on each validation track (its music found by
+With --validation MODEL_DIR (a training run's folder: best.pt and run.json, whose `test_tracks` are the
+fold's test tracks) it measures instead, on each test track (its music found by
 `mdlt.data.dataset.list_tracks` in --raw; the whole track, or its first --val-seconds), the live and
 the offline generation of `mdlt dance` (`mdlt.dance.generate_poses`, the same model and normaliser)
 against the true poses of the pairs table: AJE(live, true), AJE(offline, true) and AJE(live, offline),
@@ -93,29 +93,29 @@ def live_and_offline(song: Path, model, normaliser, recipe: FeatureConfig, confi
 
 
 def validation(args: argparse.Namespace) -> int:
-    """Live against offline against the true poses on the validation tracks of a trained model's fold."""
+    """Live against offline against the true poses on the test tracks of a trained model's fold."""
     params = load_params("params.yaml")
     dataset = args.dataset or params["dataset"]
     raw, pairs_path = args.raw or Path(f"data/raw/{dataset}"), args.pairs or Path(f"data/pairs/{dataset}.parquet")
     run = json.loads((args.validation / "run.json").read_text())
     ckpt = args.validation / "best.pt"
     checkpoint, recipe = load_dance_checkpoint(ckpt)
-    val = list(run["val_tracks"])
-    leaked = sorted(set(val) & set(checkpoint.train_tracks))
+    val = list(run["test_tracks"])
+    leaked = sorted(set(val) & (set(checkpoint.train_tracks) | set(checkpoint.select_tracks)))
     if leaked:
-        raise SystemExit(f"{ckpt}: trained on the validation tracks {leaked}")
+        raise SystemExit(f"{ckpt}: trained or selected on the test tracks {leaked}")
     audio = {t.track: t.audio_path for t in list_tracks(dataset, raw)}
     pairs = read_table(pairs_path, "pairs")
     missing = sorted(set(val) - set(audio)) + sorted(set(val) - set(pairs["track"]))
     if missing:
-        raise SystemExit(f"validation tracks {missing} are not in {raw} and {pairs_path}")
+        raise SystemExit(f"test tracks {missing} are not in {raw} and {pairs_path}")
     if not set(recipe.columns) <= set(pairs.columns):
         raise SystemExit(f"{pairs_path}: its feature columns are not those of the checkpoint's recipe")
     config = DanceConfig.from_params(params)
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
     limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
     print(f"model {ckpt} ({checkpoint.variant}, step {checkpoint.step}, fold {run.get('fold')}); "
-          f"validation tracks {', '.join(val)}; music {raw}, true poses {pairs_path}")
+          f"test tracks {', '.join(val)}; music {raw}, true poses {pairs_path}")
     print(f"stream: chunk {config.stream.chunk_s} s, context {config.stream.context_s} s; "
           f"{'whole tracks' if args.val_seconds is None else f'first {args.val_seconds:g} s of each track'}")
     print("AJE (rad) over the frames with a true pose; generated | after the safety filter")
@@ -166,7 +166,7 @@ def main() -> int:
     parser.add_argument("--stream-seconds", type=float, default=30.0)
     parser.add_argument("--validation", type=Path, metavar="MODEL_DIR",
                         help="a training run's folder (best.pt, run.json): live vs offline vs true poses on its "
-                             "validation tracks, instead of the song")
+                             "test tracks, instead of the song")
     parser.add_argument("--dataset", help="with --validation: the data set (default: params.yaml dataset)")
     parser.add_argument("--raw", type=Path, help="with --validation: its music (default data/raw/<dataset>)")
     parser.add_argument("--pairs", type=Path, help="with --validation: the true poses (default data/pairs/<dataset>.parquet)")

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-from mdlt.generate import generate
+from mdlt.generate import generate, set_generation
 from mdlt.models import MambaConfig, TransformerConfig, build_model
 
 FPS = 60
@@ -95,11 +95,12 @@ def main() -> None:
     ten = pieces(10, frames)
     print(f"torch {torch.__version__}, {args.threads} CPU thread(s), paper configurations, {frames}-frame pieces")
     runs = (("transformer", "sliding", TransformerConfig(max_positions=1800)),
-            ("transformer", "crossfade", TransformerConfig(max_positions=1800, generation="crossfade")),
+            ("transformer", "crossfade", TransformerConfig(max_positions=1800)),
             ("mamba", "", MambaConfig()))
     for variant, generation, config in runs:
         torch.manual_seed(0)
         model = build_model(variant, config).eval()
+        set_generation(model, generation or None)
         single = frames_per_second(model, ten[:1])
         batched = frames_per_second(model, ten)
         print(f"{variant:11s} {generation:9s}: batch 1 {single:8.0f} frames/s ({single / FPS:5.1f}x real time); "

@@ -2,6 +2,7 @@
 
 import argparse
 
+from mdlt.cli import stage_main
 from mdlt.config import load_params
 from mdlt.data.download import download
 
@@ -16,4 +17,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("download", main)

@@ -3,6 +3,7 @@
 import argparse
 
 from mdlt.audio import FeatureConfig, write_features
+from mdlt.cli import stage_main
 from mdlt.config import load_params, section
 from mdlt.data.dataset import list_tracks
 
@@ -28,4 +29,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("features", main)

@@ -4,8 +4,9 @@ import argparse
 import json
 from pathlib import Path
 
-from mdlt.config import load_params
-from mdlt.folds import write_folds
+from mdlt.cli import stage_main
+from mdlt.config import load_params, section
+from mdlt.folds import FoldsConfig, write_folds
 
 
 def main() -> None:
@@ -16,8 +17,8 @@ def main() -> None:
     args = parser.parse_args()
     params = load_params(args.params)
     tracks = sorted(json.loads(Path(args.pairs_info).read_text())["per_track"])
-    write_folds(tracks, params["protocol"], args.out, params["folds"]["phantomdance_folds"])
+    write_folds(tracks, params["protocol"], args.out, FoldsConfig.from_params(section(params, "folds")))
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("folds", main)

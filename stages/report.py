@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from mdlt.cli import stage_main
 from mdlt.config import load_params, section
 from mdlt.report import ReportConfig, bar_lines, write_report
 from mdlt.robot import RobotConfig
@@ -28,4 +29,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("report", main)

@@ -2,6 +2,7 @@
 
 import argparse
 
+from mdlt.cli import stage_main
 from mdlt.config import load_params
 from mdlt.data.schema import write_table
 from mdlt.retarget import RetargetConfig, retarget_dataset
@@ -21,4 +22,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("retarget", main)

@@ -2,6 +2,7 @@
 
 import argparse
 
+from mdlt.cli import stage_main
 from mdlt.config import load_params
 from mdlt.sync import write_pairs
 
@@ -20,4 +21,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("sync", main)

@@ -3,6 +3,7 @@
 import argparse
 import json
 
+from mdlt.cli import stage_main
 from mdlt.config import load_params
 from mdlt.train import train_from_params
 
@@ -21,4 +22,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    stage_main("train", main)

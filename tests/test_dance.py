@@ -149,6 +149,7 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
     config = DanceConfig(device="cpu")
+    model.generation = config.generation  # as `dance` sets it (an inference setting)
     offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
     live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
     assert offline.poses.shape == live.poses.shape == (421, 4)  # 1 + 7 s · 30 720 Hz // 512

@@ -54,13 +54,14 @@ def _pairs(seed: int = 0) -> pd.DataFrame:
     return pd.concat(tables, ignore_index=True)
 
 
-def _checkpoint(pairs: pd.DataFrame, train_tracks: list[str]) -> Checkpoint:
+def _checkpoint(pairs: pd.DataFrame, train_tracks: list[str], select_tracks: list[str]) -> Checkpoint:
     """An untrained tiny MDLT-T with the normaliser fitted on the training tracks only."""
     torch.manual_seed(0)
     model = build_model("transformer", config_from_params("transformer", TINY_TRANSFORMER))
     normaliser = Normaliser.fit_tracks(pairs, train_tracks)
     return Checkpoint("transformer", dict(TINY_TRANSFORMER), model.state_dict(), normaliser.to_dict(),
-                      dataclasses.asdict(FeatureConfig(fps=FPS)), sorted(train_tracks), step=7)
+                      dataclasses.asdict(FeatureConfig(fps=FPS)), sorted(train_tracks), sorted(select_tracks),
+                      "select", step=7)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -79,7 +80,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     pairs = _pairs()
     write_table(pairs, root / "pairs.parquet", "pairs")
     folds = write_folds(TRACKS, "aistpp-all", root / "folds.json")
-    save_checkpoint(_checkpoint(pairs, folds[1]["train"]), root / "best.pt")
+    save_checkpoint(_checkpoint(pairs, folds[1]["train"], folds[1]["select"]), root / "best.pt")
     return {"root": root, "pairs": root / "pairs.parquet", "folds": root / "folds.json", "model": root / "best.pt"}
 
 
@@ -95,7 +96,9 @@ def test_every_method_is_scored_on_the_fold_tracks(evaluated: dict) -> None:
     result = evaluated["result"]
     assert result["fold"] == "all-1" and result["variant"] == "transformer" and result["step"] == 7
     assert [t["track"] for t in result["tracks"]] == ["mBR1", "mHO1"]
-    assert set(result["methods"]) == {"model", "mean_pose", "random_dance", "nearest_neighbour", "ground_truth"}
+    assert set(result["methods"]) == {"model", "model_sliding", "mean_pose", "random_dance", "nearest_neighbour",
+                                      "ground_truth"}
+    assert result["generation"] == "crossfade" and result["scored"] == "test" and result["selection"] == "select"
     for method in result["methods"].values():
         assert set(method["per_track"]) == {"mBR1", "mHO1"}
         assert set(method["genres"]) == {"BR", "HO"}
@@ -123,7 +126,9 @@ def test_baselines_are_what_they_claim(files: dict[str, Path], evaluated: dict) 
     # random dance: seeded, an unbroken stretch of a training dance at least as long as the track
     draws = random_dance(train, [len(true["mBR1"]), len(true["mHO1"])], np.random.default_rng(0))
     for q in draws:
-        assert any(np.array_equal(q, d[s:s + len(q)]) for d in train for s in range(len(d) - len(q) + 1))
+        if any(len(d) >= len(q) for d in train):
+            assert any(np.array_equal(q, d[s:s + len(q)]) for d in train for s in range(len(d) - len(q) + 1))
+    assert any(len(d) >= len(true["mBR1"]) for d in train)  # so the check above ran at least once
     # no training dance long enough: one is tiled from its start
     (tiled,) = random_dance(train, [1000], np.random.default_rng(0))
     assert len(tiled) == 1000 and any(np.array_equal(tiled[:len(d)], d) and np.array_equal(tiled[len(d):2 * len(d)], d)
@@ -155,33 +160,53 @@ def test_generated_angles_are_written_in_the_angles_schema(files: dict[str, Path
     checkpoint = load_checkpoint(files["model"])
     pairs = _pairs()
     features = pairs.loc[pairs.track == "mHO1", list(FEATURE_COLUMNS)].to_numpy()
-    (expected,) = generate(checkpoint.build_model(), [checkpoint.build_normaliser().transform(features)],
-                           device="cpu", progress=False)
+    model, audio = checkpoint.build_model(), [checkpoint.build_normaliser().transform(features)]
+    (expected,) = generate(model, audio, device="cpu", progress=False, generation="crossfade")
     got = table.loc[table.track == "mHO1", list(ANGLE_COLUMNS)].to_numpy()
     assert np.allclose(got, expected, atol=1e-5)
+    # The same checkpoint generated the paper's way, scored beside it (an inference setting).
+    (sliding,) = generate(model, audio, device="cpu", progress=False, generation="sliding")
+    true = pairs.loc[pairs.track == "mHO1", list(ANGLE_COLUMNS)].to_numpy(np.float64)
+    assert not np.allclose(sliding, expected, atol=1e-3)
+    assert evaluated["result"]["methods"]["model_sliding"]["per_track"]["mHO1"]["aje"] == pytest.approx(
+        metrics.aje(sliding.astype(np.float64), true), rel=1e-5)
     q = got.astype(np.float64)
     assert evaluated["result"]["methods"]["model"]["per_track"]["mHO1"]["aje"] == pytest.approx(
         metrics.aje(q, pairs.loc[pairs.track == "mHO1", list(ANGLE_COLUMNS)].to_numpy(np.float64)), rel=1e-5)
 
 
 def test_dishonest_evaluations_are_refused(files: dict[str, Path]) -> None:
+    from mdlt.folds import read_folds
+
+    fold = read_folds(files["folds"])[1]
     with pytest.raises(ValueError, match="training tracks"):
-        evaluate_files(files["model"], files["pairs"], tracks=["mBR0"], progress=False)
-    with pytest.raises(ValueError, match="trained on other tracks than fold all-0"):
+        evaluate_files(files["model"], files["pairs"], tracks=fold["train"][:1], progress=False)
+    with pytest.raises(ValueError, match="selection tracks the checkpoint was chosen on"):
+        evaluate_files(files["model"], files["pairs"], tracks=[fold["select"][0], "mHO1"], progress=False)
+    with pytest.raises(ValueError, match="train tracks are not those of fold all-0"):
         evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=0, progress=False)
+    # Tuning may look at the selection pieces, when it says so; the result says what was scored.
+    tuned = evaluate_files(files["model"], files["pairs"], tracks=fold["select"][:1], progress=False,
+                           allow_select=True, config=EvalConfig(generation=("crossfade",)))
+    assert tuned["scored"] == "select" and "model_sliding" not in tuned["methods"]
     with pytest.raises(ValueError, match="not in the pairs table"):
         evaluate_files(files["model"], files["pairs"], tracks=["mJS1"], progress=False)
     with pytest.raises(ValueError, match="unknown evaluate keys"):
         EvalConfig.from_params({"seeds": 1})
+    for bad in (["smooth"], [], ["sliding", "sliding"]):
+        with pytest.raises(ValueError, match="evaluate.generation"):
+            EvalConfig.from_params({"generation": bad})
 
 
 def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], capsys: pytest.CaptureFixture) -> None:
     out = files["root"] / "cli.json"
     code = cli_main(["evaluate", "--model", str(files["model"]), "--pairs", str(files["pairs"]),
-                     "--tracks", "mHO1", "--out", str(out), "--params", str(files["root"] / "absent.yaml")])
+                     "--tracks", "mHO1", "--out", str(out), "--params", str(files["root"] / "absent.yaml"),
+                     "--generation", "sliding"])
     assert code == 0
     printed = capsys.readouterr().out
     assert "nearest_neighbour" in printed and "fid_k" in printed
     result = json.loads(out.read_text())
-    assert [t["track"] for t in result["tracks"]] == ["mHO1"]
+    assert [t["track"] for t in result["tracks"]] == ["mHO1"] and result["generation"] == "sliding"
+    assert "model_crossfade" not in result["methods"]
     assert cli_main(["evaluate", "--model", str(files["root"] / "none.pt"), "--pairs", str(files["pairs"])]) == 2

@@ -1,4 +1,4 @@
-"""Cross-validation protocols."""
+"""Cross-validation protocols: train, select and test sets per fold."""
 
 from __future__ import annotations
 
@@ -9,27 +9,35 @@ from pathlib import Path
 import pytest
 
 from mdlt.data.aistpp import GENRES
-from mdlt.folds import make_folds, read_folds, write_folds
+from mdlt.folds import FoldsConfig, make_folds, read_folds, write_folds
 
 AISTPP = [f"m{g}{i}" for g in GENRES for i in range(6)]
 
 
 def _check_partition(folds: list[dict], tracks: list[str]) -> None:
+    """Per fold, three disjoint sets covering the tracks; over folds, every track tested once."""
     for fold in folds:
-        assert not set(fold["train"]) & set(fold["val"]), fold["name"]
-    validated = Counter(t for f in folds for t in f["val"])
-    assert set(validated) == set(tracks) and set(validated.values()) == {1}
+        sets = [set(fold[s]) for s in ("train", "select", "test")]
+        assert sum(map(len, sets)) == len(set.union(*sets)), fold["name"]
+    tested = Counter(t for f in folds for t in f["test"])
+    assert set(tested) == set(tracks) and set(tested.values()) == {1}
 
 
 def test_aistpp_all() -> None:
     folds = make_folds(AISTPP, "aistpp-all")
     assert len(folds) == 6
     for k, fold in enumerate(folds):
-        assert len(fold["val"]) == 10 and len(fold["train"]) == 50
-        assert sorted(t[1:3] for t in fold["val"]) == sorted(GENRES)  # one piece per genre
-        assert {t[-1] for t in fold["val"]} == {str(k)}
-        assert set(fold["train"]) | set(fold["val"]) == set(AISTPP)
+        assert len(fold["test"]) == 10 and len(fold["select"]) == 10 and len(fold["train"]) == 40
+        assert sorted(t[1:3] for t in fold["test"]) == sorted(GENRES)  # one piece per genre
+        assert sorted(t[1:3] for t in fold["select"]) == sorted(GENRES)  # and one selection piece per genre
+        assert {t[-1] for t in fold["test"]} == {str(k)}
+        assert set(fold["train"]) | set(fold["select"]) | set(fold["test"]) == set(AISTPP)
     _check_partition(folds, AISTPP)
+    # The draw is seeded: the same settings give the same sets, another seed other selection pieces.
+    assert make_folds(AISTPP, "aistpp-all") == folds
+    other = make_folds(AISTPP, "aistpp-all", FoldsConfig(select_seed=1))
+    assert [f["test"] for f in other] == [f["test"] for f in folds]
+    assert [f["select"] for f in other] != [f["select"] for f in folds]
 
 
 def test_aistpp_genre() -> None:
@@ -39,29 +47,38 @@ def test_aistpp_genre() -> None:
     assert per_genre == {g: 6 for g in GENRES}
     for fold in folds:
         genre = fold["name"].split("-")[0]
-        assert len(fold["train"]) == 5 and len(fold["val"]) == 1
-        assert {t[1:3] for t in fold["train"] + fold["val"]} == {genre}
+        assert len(fold["train"]) == 4 and len(fold["select"]) == 1 and len(fold["test"]) == 1
+        assert {t[1:3] for t in fold["train"] + fold["select"] + fold["test"]} == {genre}
     _check_partition(folds, AISTPP)
 
 
 def test_phantomdance() -> None:
     ids = [f"{i:04d}" for i in range(260)]
-    folds = make_folds(list(reversed(ids)), "phantomdance", 10)
+    folds = make_folds(list(reversed(ids)), "phantomdance", FoldsConfig(phantomdance_folds=10))
     assert len(folds) == 10
     for k, fold in enumerate(folds):
-        assert fold["val"] == ids[26 * k : 26 * (k + 1)]  # contiguous blocks of the sorted ids
-        assert len(fold["train"]) == 234
+        assert fold["test"] == ids[26 * k : 26 * (k + 1)]  # contiguous blocks of the sorted ids
+        assert len(fold["select"]) == 26 and len(fold["train"]) == 208
     _check_partition(folds, ids)
 
 
 def test_synthetic_set_follows_the_same_rules() -> None:
     tracks = [f"m{g}{i}" for g in ("BR", "HO", "JS") for i in range(6)]
     folds = make_folds(tracks, "aistpp-all")
-    assert len(folds) == 6 and all(len(f["val"]) == 3 and len(f["train"]) == 15 for f in folds)
+    assert len(folds) == 6 and all((len(f["train"]), len(f["select"]), len(f["test"])) == (12, 3, 3) for f in folds)
     _check_partition(folds, tracks)
     genre_folds = make_folds(tracks, "aistpp-genre")
-    assert len(genre_folds) == 18 and all(len(f["train"]) == 5 for f in genre_folds)
+    assert len(genre_folds) == 18 and all(len(f["train"]) == 4 for f in genre_folds)
     _check_partition(genre_folds, tracks)
+
+
+def test_too_small_for_a_selection_set_is_one_clear_error_or_the_documented_fallback() -> None:
+    tracks = [f"m{g}{i}" for g in ("BR", "HO") for i in range(2)]  # one training-side piece per genre
+    with pytest.raises(ValueError, match=r"fold all-0: BR has 1 training piece.*folds.select_per_genre: 0"):
+        make_folds(tracks, "aistpp-all")
+    folds = make_folds(tracks, "aistpp-all", FoldsConfig(select_per_genre=0))
+    assert all(f["select"] == [] and len(f["train"]) == 2 for f in folds)
+    _check_partition(folds, tracks)
 
 
 def test_bad_inputs() -> None:
@@ -71,6 +88,10 @@ def test_bad_inputs() -> None:
         make_folds([t for t in AISTPP if t != "mHO3"], "aistpp-all")
     with pytest.raises(ValueError, match="unknown AIST"):
         make_folds(["0001", "0002"], "aistpp-all")
+    with pytest.raises(ValueError, match="folds: unknown key"):
+        FoldsConfig.from_params({"select": 1})
+    with pytest.raises(ValueError, match="folds.select_per_genre must be an integer"):
+        FoldsConfig(select_per_genre=-1)
 
 
 def test_folds_file_round_trip_and_checks(tmp_path: Path) -> None:
@@ -78,7 +99,20 @@ def test_folds_file_round_trip_and_checks(tmp_path: Path) -> None:
     folds = write_folds(AISTPP, "aistpp-all", path)
     assert read_folds(path) == folds
     data = json.loads(path.read_text())
-    data["folds"][0]["train"].append(data["folds"][0]["val"][0])
-    path.write_text(json.dumps(data))
-    with pytest.raises(ValueError, match="trains and validates on"):
+    for first, second in (("train", "test"), ("select", "test"), ("train", "select")):
+        broken = json.loads(json.dumps(data))
+        broken["folds"][0][first].append(broken["folds"][0][second][0])
+        path.write_text(json.dumps(broken))
+        with pytest.raises(ValueError, match=f"in both {first} and {second}"):
+            read_folds(path)
+    old = {"folds": [{"name": f["name"], "train": f["train"], "val": f["test"]} for f in folds]}
+    path.write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="before the selection sets"):
         read_folds(path)
+
+
+def test_params_yaml_folds_section_is_the_default() -> None:
+    import yaml
+
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    assert FoldsConfig.from_params(params["folds"]) == FoldsConfig()

@@ -54,7 +54,7 @@ def test_transformer_teacher_forced_generation_equals_training_windows() -> None
 
 
 def test_transformer_crossfade_windows_are_trained_positions_with_weights_summing_to_one() -> None:
-    model = MDLTTransformer(dataclasses.replace(SMALL_T, generation="crossfade"))
+    model = MDLTTransformer(SMALL_T, generation="crossfade")
     assert [model.generation_windows(t) for t in (0, 3, 4, 5, 7)] == [
         [(0, 1.0)], [(0, 1.0)], [(4, 0.25), (0, 0.75)], [(4, 0.5), (0, 0.5)], [(4, 1.0)]]  # K = 8: h = 4
     for t in range(40):
@@ -64,7 +64,7 @@ def test_transformer_crossfade_windows_are_trained_positions_with_weights_summin
 
 
 def test_transformer_crossfade_generation_blends_training_window_outputs() -> None:
-    model = MDLTTransformer(dataclasses.replace(SMALL_T, generation="crossfade")).eval()
+    model = MDLTTransformer(SMALL_T, generation="crossfade").eval()
     audio, poses = _features(30, 1), _poses(30, 2)
     generated = generate(model, [audio], device="cpu", teacher_poses=[poses], progress=False)[0]
     prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])
@@ -81,10 +81,10 @@ def test_transformer_crossfade_generation_blends_training_window_outputs() -> No
     np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
 
 
-@pytest.mark.parametrize("change", [{"generation": "smooth"}, {"generation": "crossfade", "context": 1}])
-def test_transformer_bad_generation_setting_is_refused(change: dict) -> None:
+@pytest.mark.parametrize("generation, context", [("smooth", 4), ("crossfade", 1)])
+def test_transformer_bad_generation_setting_is_refused(generation: str, context: int) -> None:
     with pytest.raises(ValueError, match="generation|crossfade"):
-        dataclasses.replace(SMALL_T, **change)
+        MDLTTransformer(dataclasses.replace(SMALL_T, context=context), generation=generation)
 
 
 def test_mamba_teacher_forced_generation_equals_parallel_forward() -> None:
@@ -139,7 +139,7 @@ def test_transformer_generates_past_its_positional_vocabulary() -> None:
 def test_transformer_crossfade_steps_equal_forwards_of_their_windows_past_the_vocabulary() -> None:
     """The cached window steps (and the re-run windows near the vocabulary's end, whose positions
     shift) give exactly what a forward of each window [lo, t] gives, at every frame."""
-    model = MDLTTransformer(dataclasses.replace(SMALL_T, generation="crossfade")).eval()  # vocabulary 64
+    model = MDLTTransformer(SMALL_T, generation="crossfade").eval()  # vocabulary 64
     audio, poses = _features(100, 9), _poses(100, 10)
     generated = generate(model, [audio], device="cpu", teacher_poses=[poses], progress=False)[0]
     prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])

@@ -73,4 +73,4 @@ def test_summary_of_a_folds_file(tmp_path: Path) -> None:
 
     text = summarise(path)
     assert "3 folds of protocol aistpp-all over 6 tracks" in text
-    assert "all-1: train   4, val   2: mBR1, mHO1" in text
+    assert "all-1: train   2, select   2 (mBR2, mHO2), test   2: mBR1, mHO1" in text

@@ -209,3 +209,27 @@ def test_mamba_mixer_has_the_parameters_of_mamba_ssm() -> None:
         "A_log": (256, 16), "D": (256,), "out_proj.weight": (128, 256)}
     dt = torch.nn.functional.softplus(mixer.dt_proj.bias)  # mamba_ssm's init: dt in [1e-3, 0.1]
     assert 1e-3 - 1e-6 <= dt.min() and dt.max() <= 0.1 + 1e-6
+
+
+def test_the_papers_transformer_hears_later_music_and_generates_both_ways() -> None:
+    """The paper's switches (bidirectional encoder, full cross-attention) make window outputs depend on
+    later audio; generation still runs both ways (crossfade without the cache: non-causal)."""
+    from mdlt.generate import generate
+
+    config = TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
+                               dropout=0.0, context=6, max_positions=64, causal_encoder=False,
+                               causal_cross_attention=False, position_init_std=1.0)
+    torch.manual_seed(0)
+    model = MDLTTransformer(config).eval()
+    audio, prev = torch.rand(1, 6, 438), torch.rand(1, 6, 4)
+    valid, start = torch.ones(1, 6, dtype=torch.bool), torch.zeros(1, dtype=torch.long)
+    changed = audio.clone()
+    changed[:, -1] += 1.0
+    before, after = model(audio, prev, valid, start), model(changed, prev, valid, start)
+    assert not torch.allclose(before[:, 0], after[:, 0])  # frame 0 heard frame 5's music
+    features = np.random.default_rng(0).random((30, 438)).astype(np.float32)
+    for generation in ("sliding", "crossfade"):
+        poses = generate(model, [features], device="cpu", progress=False, generation=generation)[0]
+        assert poses.shape == (30, 4) and np.isfinite(poses).all()
+    assert model.generation == "sliding"  # the call's mode is not kept
+    assert abs(model.position_embed.weight.std().item() - 1.0) < 0.05

@@ -32,6 +32,9 @@ def _summary(aje: float, bas: float) -> dict:
 
 def _result(variant: str, fold: int) -> dict:
     methods = {}
+    if variant == "transformer":  # the same checkpoint generated the other way: AJE 0.1 higher
+        methods["model_sliding"] = {"per_track": {}, "all": _summary(AJE["model"][variant][fold] + 0.1, 0.4),
+                                    "genres": {}}
     for method in METHODS:
         aje = AJE[method][variant][fold] if method == "model" else AJE[method][fold]
         summary = _summary(aje, BAS[method])
@@ -39,7 +42,8 @@ def _result(variant: str, fold: int) -> dict:
                            "genres": {"BR": _summary(aje - 0.1 * (method != "ground_truth"), BAS[method]),
                                       "HO": summary}}
     return {"version": 1, "variant": variant, "step": 100, "fps": FPS, "fold": f"all-{fold}", "fold_index": fold,
-            "config": {"clip_seconds": 2.0, "nn_window": 60},
+            "config": {"clip_seconds": 2.0, "nn_window": 60}, "generation": "crossfade" if variant == "transformer" else None,
+            "select_tracks": [f"mBR{fold + 2}", f"mHO{fold + 2}"], "selection": "select",
             "tracks": [{"track": t, "genre": t[1:3], "frames": n} for t, n in TRACK_FRAMES.items()],
             "methods": methods}
 
@@ -76,8 +80,10 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict:
             generated[list(ANGLE_COLUMNS)] = np.concatenate([_angles(n, 0.8) for n in TRACK_FRAMES.values()]).astype(np.float32)
             write_table(generated, evals / f"{variant}-{fold}.parquet", "angles")
             live = models / f"{variant}-{fold}" / "live" / "plots" / "metrics"
-            (live / "val").mkdir(parents=True)
-            (live / "val" / "aje.tsv").write_text("step\taje\n0\t0.9\n100\t0.5\n")  # dvclive 3 layout
+            (live / "select").mkdir(parents=True)
+            (live / "select" / "aje.tsv").write_text("step\taje\n0\t0.9\n100\t0.5\n")  # dvclive 3 layout
+            # the paper's selection figure of the run (lowest test AJE over training): 0.05 below the result
+            (live.parents[2] / "summary.json").write_text(json.dumps({"paper_aje": AJE["model"][variant][fold] - 0.05}))
     (evals / "mamba-7.json").write_text("{}")  # a stale result of a fold not configured: ignored
     robot = RobotConfig(render=RenderConfig(width=64, height=64))
     config = ReportConfig(video_seconds=1.5, video_fps=12)
@@ -91,11 +97,15 @@ def test_metrics_json_holds_mean_and_std_across_folds(report: dict) -> None:
     metrics = json.loads((report["out"] / "metrics.json").read_text())
     assert metrics == json.loads(json.dumps(report["metrics"]))
     t_aje = metrics["transformer"]["all"]["aje"]
-    assert (t_aje["mean"], t_aje["std"], t_aje["folds"]) == pytest.approx((0.3, 0.1, 2))
+    assert (t_aje["mean"], t_aje["std"], t_aje["folds"]) == pytest.approx((0.3, 0.1 * 2 ** 0.5, 2))  # sample std
     assert metrics["mamba"]["all"]["aje"]["std"] == pytest.approx(0.0)
     assert metrics["transformer"]["genres"]["BR"]["aje"]["mean"] == pytest.approx(0.2)
     assert metrics["baselines"]["random_dance"]["all"]["aje"]["mean"] == pytest.approx(0.5)
     assert metrics["baselines"]["random_dance"]["all"]["fid"]["mean"] == pytest.approx(1.0)  # 2 × AJE
+    assert metrics["generation"]["transformer"] == "crossfade"
+    assert metrics["transformer_sliding"]["all"]["aje"]["mean"] == pytest.approx(0.4)
+    assert metrics["paper_selection"]["transformer"]["mean"] == pytest.approx(0.25)
+    assert metrics["paper_selection"]["mamba"]["std"] == pytest.approx(0.0)
     # AJE bar: 0.3 / 0.5 - 1 = -40 % against the mean pose; 0.3 / 0.5 - 1 against the random dance
     bar = metrics["aje_bar"]["transformer"]
     assert (bar["vs_mean_pose"], bar["vs_random_dance"], bar["bar"], bar["met"]) == pytest.approx((-0.4, -0.4, -0.2, True))
@@ -111,11 +121,15 @@ def test_metrics_json_holds_mean_and_std_across_folds(report: dict) -> None:
 def test_markdown_has_the_paper_layout_and_the_standing(report: dict) -> None:
     text = (report["out"] / "index.md").read_text()
     assert "**The data set is synthetic**" in text
-    assert "| All genres | 0.300 ± 0.100 | 0.600 ± 0.200 | 0.300 ± 0.000 | 0.600 ± 0.000 |" in text
-    assert "| mBR | 0.200 ± 0.100 |" in text
+    assert ("| All genres | 0.300 ± 0.141 | 0.600 ± 0.283 | 0.250 ± 0.141 | 0.300 ± 0.000 | 0.600 ± 0.000 "
+            "| 0.250 ± 0.000 |") in text
+    assert "| mBR | 0.200 ± 0.141 | 0.400 ± 0.283 | — |" in text
+    assert "AJE, paper's selection (optimistic)" in text
+    assert "| MDLT-T (sliding, same checkpoints) | 0.400 ± 0.141 |" in text
+    assert "fold all-0: selection mBR2, mHO2 (best.pt: select); test mBR1, mHO1" in text
     assert "paper AJE" not in text  # the synthetic set is not the paper's
     assert "AJE vs mean pose: −40 % (bar: −20 %)" in text and "**met**" in text
-    assert "| random dance | 0.500 ± 0.100 |" in text
+    assert "| random dance | 0.500 ± 0.141 |" in text
     assert "BAS to nearest neighbour (audio)" in text  # where a baseline wins, it says so
     assert "![learning curves from dvclive](media/learning_curves.png)" in text
 
@@ -146,7 +160,7 @@ def test_html_is_valid_and_offline(report: dict) -> None:
     checker.feed((report["out"] / "index.html").read_text())
     checker.close()
     assert checker.stack == []
-    assert "0.300 ± 0.100" in checker.cells
+    assert "0.300 ± 0.141" in checker.cells
     assert checker.sources and all(not s.startswith(("http:", "https:", "//")) for s in checker.sources)
     for source in checker.sources:
         assert (report["out"] / source).is_file(), source
@@ -184,3 +198,13 @@ def test_missing_fold_results_are_an_error(report: dict, tmp_path: Path) -> None
         load_evaluations(report["evals"], [0, 2])
     with pytest.raises(ValueError, match="not an evaluate result"):
         load_evaluations(report["evals"], [7], variants=("mamba",))
+
+
+def test_one_fold_reports_no_spread(report: dict, tmp_path: Path) -> None:
+    """A single fold has no measurable spread: its std is None in metrics.json and n/a on the page."""
+    results = {v: [json.loads((report["evals"] / f"{v}-0.json").read_text())] for v in ("transformer", "mamba")}
+    metrics = aggregate(results, ReportConfig(), {"transformer": [0.15], "mamba": [None]})
+    assert metrics["transformer"]["all"]["aje"] == {"mean": pytest.approx(0.2), "std": None, "folds": 1}
+    assert metrics["paper_selection"]["mamba"] == {"mean": None, "std": None, "folds": 0}
+    from mdlt.report import _pm
+    assert _pm(metrics["transformer"]["all"]["aje"]) == "0.200 ± n/a"

@@ -454,3 +454,39 @@ def test_cli_retarget_reads_phantomdance_json(tmp_path: Path) -> None:
     q = np.degrees(table[["q1", "q2", "q3", "q4"]].to_numpy())
     assert q[0] == pytest.approx([0, 0, 0, -90], abs=1e-4)
     assert q[1, 1:] == pytest.approx([90, 0, -90], abs=1e-4)
+
+
+def test_a_payload_in_an_smpl_model_file_never_runs(tmp_path: Path, sample_motions) -> None:
+    """SMPL model files go through the restricted unpickler like every other pickle."""
+    import os
+
+    from mdlt.data.safe_pickle import UnsafePickleError
+
+    marker = tmp_path / "ran"
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    with open(tmp_path / "SMPL_NEUTRAL.pkl", "wb") as f:
+        pickle.dump({"v_template": Payload()}, f)
+    motion = Motion("m", sample_motions[0].poses[:10], sample_motions[0].trans[:10], 60.0)
+    with pytest.raises(UnsafePickleError, match="SMPL_NEUTRAL.pkl.*posix.system|SMPL_NEUTRAL.pkl.*os.system"):
+        retarget_motion(motion, RetargetConfig(smpl_model_dir=str(tmp_path)))
+    assert not marker.exists()
+
+
+def test_an_smpl_file_with_a_sparse_regressor_loads_as_smplx_would(tmp_path: Path, sample_motions) -> None:
+    """Real SMPL files hold J_regressor as a scipy CSC matrix: read as a dense array, same joints."""
+    import scipy.sparse
+
+    rest = REST.astype(np.float32).astype(np.float64)
+    _fake_smpl_file(tmp_path, rest, rest[23])
+    dense = pickle.loads((tmp_path / "SMPL_NEUTRAL.pkl").read_bytes())
+    (tmp_path / "sparse").mkdir()
+    with open(tmp_path / "sparse" / "SMPL_NEUTRAL.pkl", "wb") as f:
+        pickle.dump({**dense, "J_regressor": scipy.sparse.csc_matrix(dense["J_regressor"])}, f, protocol=2)
+    motion = Motion("m", sample_motions[0].poses[:30], sample_motions[0].trans[:30], 60.0)
+    a = retarget_motion(motion, RetargetConfig(smpl_model_dir=str(tmp_path)))
+    b = retarget_motion(motion, RetargetConfig(smpl_model_dir=str(tmp_path / "sparse")))
+    np.testing.assert_array_equal(a, b)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -26,7 +24,7 @@ def test_incremental_generation_equals_batched_generation(variant, generation, s
     checkpoint = load_checkpoint(make_checkpoint(tmp_path / "m.pt", variant, song))
     model = checkpoint.build_model()
     if generation:
-        model.config = dataclasses.replace(model.config, generation=generation)
+        model.generation = generation
     features = checkpoint.build_normaliser().transform(extract_features(song, FeatureConfig()))[:60]
     offline = generate(model, [features], device="cpu", progress=False)[0]
     step = IncrementalGenerator(model, "cpu")

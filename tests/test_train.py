@@ -16,7 +16,7 @@ from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
-from mdlt.folds import write_folds
+from mdlt.folds import read_folds, write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
 from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, rollout_inputs,
                         sample_windows, start_at_pose, train_fold, window_loss)
@@ -56,7 +56,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, pd.DataF
     root = tmp_path_factory.mktemp("train_data")
     table = _pairs_table()
     write_table(table, root / "pairs.parquet", "pairs")
-    write_folds(TRACKS, "aistpp-all", root / "folds.json")  # fold k validates piece k of each genre
+    write_folds(TRACKS, "aistpp-all", root / "folds.json")  # fold k tests piece k of each genre, selects one more
     return root / "pairs.parquet", root / "folds.json", table
 
 
@@ -205,13 +205,21 @@ def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, 
     losses = pd.read_csv(tmp_path / "live" / "plots" / "metrics" / "train" / "loss.tsv", sep="\t")
     assert losses["step"].tolist() == list(range(5, 81, 5))
     assert losses["loss"].iloc[-1] < 0.3 * losses["loss"].iloc[0]
-    aje = pd.read_csv(tmp_path / "live" / "plots" / "metrics" / "val" / "aje.tsv", sep="\t")
-    assert aje["step"].tolist() == [40, 80]
-    assert (tmp_path / "live" / "plots" / "metrics" / "val" / "fid.tsv").is_file()
+    curves = tmp_path / "live" / "plots" / "metrics"
+    aje, test_aje = (pd.read_csv(curves / s / "aje.tsv", sep="\t") for s in ("select", "test"))
+    assert aje["step"].tolist() == test_aje["step"].tolist() == [40, 80]
+    assert (curves / "select" / "fid.tsv").is_file()
     best, last = load_checkpoint(tmp_path / "best.pt", variant), load_checkpoint(tmp_path / "last.pt", variant)
     assert last.step == 80 and best.step in (40, 80) and best.metrics["aje"] == pytest.approx(aje["aje"].min())
     assert last.optimizer is not None and set(last.rng) >= {"torch", "sampler"}
-    assert best.train_tracks == ["mBR1", "mBR2", "mHO1", "mHO2"]
+    fold = read_folds(data[1])[0]
+    assert best.train_tracks == fold["train"] and best.select_tracks == fold["select"] and best.selection == "select"
+    assert len(fold["train"]) == 2 and not set(fold["select"]) & {"mBR0", "mHO0"}  # test: piece 0 of each genre
+    summary_file = json.loads((tmp_path / "summary.json").read_text())
+    assert summary_file == summary and summary["best_step"] == best.step
+    # The paper's figure: the lowest test AJE over training, whichever step it came at.
+    assert summary["paper_aje"] == pytest.approx(test_aje["aje"].min())
+    assert summary["paper_step"] == int(test_aje["step"][test_aje["aje"].idxmin()])
     assert best.features["fps"] == 60.0 and best.model_config["d_model"] == 16
     assert best.build_model().context == SMALL[variant].context
 
@@ -225,7 +233,8 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(data, tmp_path: Path) -
     a, b = (load_checkpoint(tmp_path / name / "last.pt").state_dict for name in ("whole", "parts"))
     for key in a:
         torch.testing.assert_close(b[key], a[key], atol=1e-6, rtol=0)
-    assert resumed["aje"] == pytest.approx(whole["aje"], abs=1e-6)
+    assert resumed["best_select_aje"] == pytest.approx(whole["best_select_aje"], abs=1e-6)
+    assert resumed["paper_aje"] == pytest.approx(whole["paper_aje"], abs=1e-6)
     curve = pd.read_csv(tmp_path / "parts" / "live" / "plots" / "metrics" / "train" / "loss.tsv", sep="\t")
     assert curve["step"].tolist() == list(range(5, 31, 5))  # one curve, no repeated steps
     # A different training setting does not continue the old run: it starts afresh.
@@ -238,13 +247,14 @@ def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_p
     _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2}), fold=2)
     checkpoint = load_checkpoint(tmp_path / "best.pt", "mamba")
     table = data[2]
-    train_tracks = ["mBR0", "mBR1", "mHO0", "mHO1"]
-    assert checkpoint.train_tracks == train_tracks
+    fold = read_folds(data[1])[2]
+    train_tracks = fold["train"]
+    assert checkpoint.train_tracks == train_tracks and len(train_tracks) == 2  # neither select nor test tracks
     normaliser = checkpoint.build_normaliser()
     fitted = Normaliser.fit_tracks(table, train_tracks)
     np.testing.assert_array_equal(normaliser.low, fitted.low)
     np.testing.assert_array_equal(normaliser.high, fitted.high)
-    everything = Normaliser.fit_tracks(table, TRACKS)   # validation track mHO2 has the widest feature range
+    everything = Normaliser.fit_tracks(table, TRACKS)   # test track mHO2 has the widest feature range
     assert np.abs(normaliser.high - everything.high).max() > 1.0
 
 
@@ -293,7 +303,7 @@ def test_cli_train_runs_the_stage_call(data, tmp_path: Path, capsys: pytest.Capt
     assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "2", "--variant", "transformer",
                  "--out", str(tmp_path / "model"), "--params", str(params)]) == 0
     assert "transformer all-2: step 4" in capsys.readouterr().out
-    assert load_checkpoint(tmp_path / "model" / "best.pt", "transformer").train_tracks == ["mBR0", "mBR1", "mHO0", "mHO1"]
+    assert load_checkpoint(tmp_path / "model" / "best.pt", "transformer").train_tracks == read_folds(folds)[2]["train"]
     assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "9", "--variant", "mamba",
                  "--out", str(tmp_path / "model"), "--params", str(params)]) == 2
     assert "fold index 9 is out of range" in capsys.readouterr().err
@@ -322,3 +332,39 @@ def yaml_params(tmp_path: Path) -> Path:
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
     return path
+
+
+def test_test_pieces_cannot_change_which_checkpoint_is_best(data, tmp_path: Path) -> None:
+    """best.pt is chosen on the selection pieces: other music for a test piece changes the paper's
+    figure (lowest test AJE over training) but neither the chosen step nor its weights."""
+    pairs, folds, table = data
+    test_track = read_folds(folds)[0]["test"][0]
+    changed = table.copy()
+    rows = changed["track"] == test_track
+    noise = np.random.default_rng(5).uniform(-50, 50, (int(rows.sum()), len(FEATURE_COLUMNS))).astype(np.float32)
+    changed.loc[rows, list(FEATURE_COLUMNS)] = noise
+    write_table(changed, tmp_path / "changed.parquet", "pairs")
+    config = TrainConfig(**{**FAST.__dict__, "steps": 24, "eval_every": 6})
+    runs = {}
+    for name, table_path in (("same", pairs), ("changed", tmp_path / "changed.parquet")):
+        runs[name] = train_fold(table_path, folds, 0, "transformer", tmp_path / name, SMALL["transformer"],
+                                FeatureConfig(), config, progress=False)
+    assert abs(runs["same"]["paper_aje"] - runs["changed"]["paper_aje"]) > 1e-5  # the test piece was generated (3e-4)
+    assert runs["same"]["best_step"] == runs["changed"]["best_step"]
+    a, b = (load_checkpoint(tmp_path / name / "best.pt").state_dict for name in ("same", "changed"))
+    for key in a:
+        torch.testing.assert_close(b[key], a[key], atol=0, rtol=0)
+
+
+def test_without_a_selection_set_best_is_the_last_checkpoint(tmp_path: Path) -> None:
+    table = _pairs_table()
+    write_table(table, tmp_path / "pairs.parquet", "pairs")
+    from mdlt.folds import FoldsConfig
+
+    write_folds(TRACKS, "aistpp-all", tmp_path / "folds.json", FoldsConfig(select_per_genre=0))
+    summary = train_fold(tmp_path / "pairs.parquet", tmp_path / "folds.json", 0, "mamba", tmp_path / "m",
+                         SMALL["mamba"], FeatureConfig(), TrainConfig(**{**FAST.__dict__, "steps": 6, "eval_every": 3}),
+                         progress=False)
+    best = load_checkpoint(tmp_path / "m" / "best.pt")
+    assert summary["selection"] == best.selection == "last" and best.step == 6 and best.select_tracks == []
+    assert summary["best_select_aje"] is None and math.isfinite(summary["paper_aje"])

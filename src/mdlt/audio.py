@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from mdlt.data.schema import FEATURE_COLUMNS, SCHEMA_VERSION, feature_columns, write_table
-from mdlt.fileio import atomic_path
+from mdlt.fileio import atomic_path, check_outputs
 
 __all__ = [
     "FEATURE_COLUMNS", "BadAudioError", "FeatureConfig", "Normaliser", "SkippedAudioWarning", "extract_features",
@@ -418,6 +418,8 @@ def write_features(
     given, a JSON report to `report`: the skipped pieces with their errors and the frames of every
     kept piece. Both are written atomically; nothing is written if the table cannot be built.
     """
+    check_outputs({f"the audio of {name}": path for name, path in tracks}, {"the features table": out,
+                                                                           "the report": report})
     table = features_table(tracks, config, jobs, progress)
     write_table(table, out, "features")
     if report is not None:

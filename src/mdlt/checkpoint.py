@@ -9,6 +9,9 @@ dicts), so it loads with `torch.load(weights_only=True)`: a downloaded checkpoin
     normaliser    `mdlt.audio.Normaliser.to_dict()`, fitted on the fold's training tracks only
     features      the feature recipe (`FeatureConfig` as a dict, including fps) the model was trained on
     train_tracks  the tracks the normaliser and the model were fitted on
+    select_tracks the tracks `best.pt` was chosen on (the fold's selection set; empty: none)
+    selection     how this checkpoint was chosen: "select" (best AJE on select_tracks), "last" (no
+                  selection set: the end of training) or "unknown" (a file from before selection sets)
     step          optimisation steps done
     optimizer     optimiser state (None in exported checkpoints)
     rng           random generator states {"torch", "numpy", "python"} for an exact resume (or None)
@@ -28,6 +31,8 @@ from torch import nn
 from mdlt.fileio import atomic_path
 
 FORMAT_VERSION = 1
+# Fields newer files have and older files of the same format lack (they take the defaults).
+_ADDED_LATER = {"select_tracks", "selection"}
 
 
 @dataclass
@@ -40,6 +45,8 @@ class Checkpoint:
     normaliser: dict[str, Any]
     features: dict[str, Any]
     train_tracks: list[str] = field(default_factory=list)
+    select_tracks: list[str] = field(default_factory=list)
+    selection: str = "unknown"
     step: int = 0
     optimizer: dict[str, Any] | None = None
     rng: dict[str, Any] | None = None
@@ -84,10 +91,12 @@ def load_checkpoint(path: str | Path, variant: str | None = None) -> Checkpoint:
     if not isinstance(data, dict) or data.get("format_version") != FORMAT_VERSION:
         raise ValueError(f"{path}: not an mdlt checkpoint of format {FORMAT_VERSION}")
     names = {f.name for f in dataclasses.fields(Checkpoint)}
-    missing = sorted(n for n in names if n not in data)
+    missing = sorted(n for n in names - _ADDED_LATER if n not in data)
     if missing:
         raise ValueError(f"{path}: checkpoint lacks {missing}")
-    checkpoint = Checkpoint(**{n: data[n] for n in names})
+    checkpoint = Checkpoint(**{n: data[n] for n in names if n in data})
+    # Generation became an inference setting: older files name it in the model config; drop it.
+    checkpoint.model_config = {k: v for k, v in checkpoint.model_config.items() if k != "generation"}
     if variant is not None and checkpoint.variant != variant:
         raise ValueError(f"{path}: a {checkpoint.variant} checkpoint, expected {variant}")
     return checkpoint

@@ -7,10 +7,17 @@ stages in `stages/` call the same library functions with paths and params from `
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from mdlt import __version__
+from mdlt.fileio import check_outputs
+
+# The errors a user's input can cause: reported in one line (a traceback only with MDLT_DEBUG=1).
+USER_ERRORS = (ValueError, FileNotFoundError, NotImplementedError, IsADirectoryError, NotADirectoryError,
+               PermissionError)
 
 
 def _add_synth(sub: argparse._SubParsersAction) -> None:
@@ -131,6 +138,7 @@ def _add_retarget(sub: argparse._SubParsersAction) -> None:
         from mdlt.data.schema import write_table
         from mdlt.retarget import RetargetConfig, retarget_files
 
+        check_outputs({f"the motion {m}": m for m in args.motions}, {"--out": args.out})
         table = retarget_files(args.motions, RetargetConfig.from_params(_retarget_params(args.params)))
         write_table(table, args.out, "angles")
         print(f"wrote {len(table)} frames of {table['track'].nunique()} motions to {args.out}")
@@ -183,20 +191,29 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_folds(sub: argparse._SubParsersAction) -> None:
-    from mdlt.folds import PROTOCOLS
+    from mdlt.folds import PROTOCOLS, FoldsConfig
 
     p = sub.add_parser("folds", help="write the cross-validation folds of a protocol over some tracks")
     p.add_argument("--protocol", required=True, choices=PROTOCOLS)
     p.add_argument("--pairs", required=True, type=Path, help="a pairs parquet (its tracks are used)")
-    p.add_argument("--n-folds", type=int, default=10, help="phantomdance protocol: number of folds")
+    p.add_argument("--n-folds", type=int, default=FoldsConfig.phantomdance_folds,
+                   help="phantomdance protocol: number of folds")
+    p.add_argument("--select-per-genre", type=int, default=FoldsConfig.select_per_genre,
+                   help="AIST++ protocols: selection pieces per genre (0: no selection set)")
+    p.add_argument("--phantomdance-select", type=int, default=FoldsConfig.phantomdance_select,
+                   help="phantomdance protocol: selection ids per fold (0: no selection set)")
+    p.add_argument("--select-seed", type=int, default=FoldsConfig.select_seed,
+                   help="seed of the draw of the selection pieces")
     p.add_argument("--out", required=True, type=Path)
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.schema import read_table
         from mdlt.folds import write_folds
 
+        check_outputs({"--pairs": args.pairs}, {"--out": args.out})
         tracks = sorted(set(read_table(args.pairs, "pairs")["track"]))
-        folds = write_folds(tracks, args.protocol, args.out, args.n_folds)
+        config = FoldsConfig(args.n_folds, args.select_per_genre, args.phantomdance_select, args.select_seed)
+        folds = write_folds(tracks, args.protocol, args.out, config)
         print(f"wrote {len(folds)} folds to {args.out}")
 
     p.set_defaults(func=run)
@@ -236,6 +253,13 @@ def _add_model_info(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _train_line(summary: dict, out: Path) -> str:
+    """One line on a finished training run (`mdlt.train.train_fold`'s summary)."""
+    chosen = (f"best select AJE {summary['best_select_aje']:.4f} rad at step {summary['best_step']}"
+              if summary["selection"] == "select" else f"no selection set: the last checkpoint (step {summary['best_step']})")
+    return f"{summary['variant']} {summary['fold']}: step {summary['step']}, {chosen} -> {out}/best.pt"
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train one variant on one cross-validation fold (the train stage)")
     p.add_argument("--pairs", required=True, type=Path, help="the pairs parquet")
@@ -251,8 +275,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         from mdlt.train import train_from_params
 
         summary = train_from_params(load_params(args.params), args.pairs, args.folds, args.fold, args.variant, args.out)
-        print(f"{summary['variant']} {summary['fold']}: step {summary['step']}, best validation AJE "
-              f"{summary['best_aje']:.4f} rad at step {summary['best_step']} -> {args.out}/best.pt")
+        print(_train_line(summary, args.out))
 
     p.set_defaults(func=run)
 
@@ -263,21 +286,34 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pairs", required=True, type=Path, help="the pairs parquet holding the tracks and the "
                    "checkpoint's training tracks")
     p.add_argument("--tracks", nargs="+", metavar="TRACK",
-                   help="tracks to evaluate (default: every pairs track the checkpoint did not train on)")
+                   help="tracks to evaluate (default: a fold's test tracks with --folds/--fold, else every pairs "
+                        "track the checkpoint neither trained nor was selected on)")
+    p.add_argument("--folds", type=Path, help="a folds file: with --fold, score that fold's test tracks")
+    p.add_argument("--fold", type=int, help="index of the checkpoint's fold in --folds")
+    p.add_argument("--generation", nargs="+", choices=("crossfade", "sliding"),
+                   help="MDLT-T's generation mode(s), each scored from the same checkpoint; the first is the "
+                        "headline (default: params.yaml evaluate.generation)")
+    p.add_argument("--select-pieces", action="store_true",
+                   help="allow scoring the checkpoint's own selection tracks (for tuning decisions, not results)")
     p.add_argument("--out", type=Path, help="write the full result as JSON")
     p.add_argument("--angles", type=Path, help="write the generated angles (angles parquet)")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
                    help="evaluate and robot sections, if the file exists (default: params.yaml)")
 
     def run(args: argparse.Namespace) -> None:
+        import dataclasses
+
         from mdlt.config import load_params
         from mdlt.evaluate import EvalConfig, evaluate_files, format_table
         from mdlt.robot import RobotConfig
 
         params = load_params(args.params) if args.params.is_file() else {}
-        result = evaluate_files(args.model, args.pairs, tracks=args.tracks,
-                                config=EvalConfig.from_params(params.get("evaluate") or {}),
-                                robot_config=RobotConfig.from_params(params), out=args.out, angles_out=args.angles)
+        config = EvalConfig.from_params(params.get("evaluate") or {})
+        if args.generation:
+            config = dataclasses.replace(config, generation=tuple(args.generation))
+        result = evaluate_files(args.model, args.pairs, tracks=args.tracks, folds_path=args.folds, fold=args.fold,
+                                config=config, robot_config=RobotConfig.from_params(params), out=args.out,
+                                angles_out=args.angles, allow_select=args.select_pieces)
         print(f"{result['variant']} checkpoint at step {result['step']}, {len(result['tracks'])} track(s):")
         print(format_table(result))
 
@@ -294,6 +330,8 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--variant", choices=("transformer", "mamba"), help="refuse a checkpoint of the other variant")
     p.add_argument("--stream", action="store_true", help="generate live from audio read in chunks; report latency")
     p.add_argument("--device", help="auto, cpu or cuda (default: params.yaml dance.device)")
+    p.add_argument("--generation", choices=("crossfade", "sliding"),
+                   help="MDLT-T's generation (default: params.yaml dance.generation)")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
                    help="dance and robot sections, if the file exists (default: params.yaml)")
 
@@ -308,6 +346,8 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
         config = DanceConfig.from_params(params)
         if args.device:
             config = dataclasses.replace(config, device=args.device)
+        if args.generation:
+            config = dataclasses.replace(config, generation=args.generation)
         result = run_dance(args.song, args.model, args.out, config, RobotConfig.from_params(params),
                            video=args.video, urscript=args.urscript, variant=args.variant, stream=args.stream)
         print(result.summary())
@@ -328,14 +368,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def report_errors(where: str, run: Callable[[], object]) -> int:
+    """Run `run`; a user error becomes one line on stderr naming `where`, and exit status 2.
+
+    Set MDLT_DEBUG=1 for the traceback instead.
+    """
     try:
-        args.func(args)
-    except (ValueError, FileNotFoundError, NotImplementedError) as err:
-        print(f"mdlt {args.command}: error: {err}", file=sys.stderr)
+        run()
+    except USER_ERRORS as err:
+        if os.environ.get("MDLT_DEBUG") == "1":
+            raise
+        print(f"{where}: error: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+def stage_main(name: str, run: Callable[[], object]) -> None:
+    """Entry point of a `stages/` script: `run` with one-line errors, exiting non-zero on one."""
+    code = report_errors(f"stage {name}", run)
+    if code:
+        sys.exit(code)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return report_errors(f"mdlt {args.command}", lambda: args.func(args))
 
 
 if __name__ == "__main__":

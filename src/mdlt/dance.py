@@ -31,8 +31,9 @@ import pandas as pd
 from mdlt.audio import BadAudioError, FeatureConfig, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS
-from mdlt.fileio import atomic_path
-from mdlt.generate import generate, torch_threads
+from mdlt.fileio import atomic_path, check_outputs
+from mdlt.generate import generate, set_generation, torch_threads
+from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
 from mdlt.robot.urscript import URScriptConfig, write_urscript
@@ -55,6 +56,7 @@ class DanceConfig:
     """`params.yaml: dance`; defaults match it."""
 
     device: str = "auto"  # where the model runs: auto (cuda if available), cpu, cuda
+    generation: str = "crossfade"  # MDLT-T: crossfade or sliding (the paper's); an inference setting
     threads: int = 1  # torch CPU threads while generating (frame-by-frame steps are small); 0 = torch's default
     limit_fraction: float = 1.0  # the safety filter keeps within this fraction of the robot limits
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
@@ -64,6 +66,7 @@ class DanceConfig:
     def __post_init__(self) -> None:
         if not 0 < self.limit_fraction <= 1 or self.threads < 0:
             raise ValueError(f"params.yaml: dance.limit_fraction must be in (0, 1] and dance.threads >= 0, got {self}")
+        check_generation(self.generation, 2, "params.yaml: dance.generation")
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "DanceConfig":
@@ -207,7 +210,9 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
         raise FileNotFoundError(f"{song}: no such audio file")
     held_wrists(robot)
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
-    made = generate_poses(song, checkpoint.build_model("cpu"), checkpoint.build_normaliser(), recipe, config,
+    model = checkpoint.build_model("cpu")
+    set_generation(model, config.generation)
+    made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config,
                           stream, progress)
     limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
@@ -270,6 +275,8 @@ def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, co
               urscript: str | Path | None = None, variant: str | None = None, stream: bool = False,
               progress: bool = True) -> Dance:
     """`mdlt dance`: generate, then write the trajectory and the optional video and URScript."""
+    check_outputs({"the song": song, "the checkpoint": checkpoint_path},
+                  {"--out": out, "--video": video, "--urscript": urscript})
     check_output_path(out, TRAJECTORY_SUFFIXES, "--out")
     if video is not None:
         check_output_path(video, (".mp4",), "--video")

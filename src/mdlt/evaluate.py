@@ -1,8 +1,15 @@
 """Evaluation of a trained model and three baselines on held-out tracks (SPEC §6, the `evaluate` stage).
 
+The tracks scored are a fold's `test` pieces: never the checkpoint's training pieces, and never the
+selection pieces its best.pt was chosen on (both refused). Scoring the selection pieces themselves is
+allowed only when asked for (`allow_select`, `mdlt evaluate --select-pieces`): that is for tuning
+decisions, and the result says so (`scored`).
+
 Every method is scored the same way on the same tracks, with the checkpoint's own normaliser:
 
-    model              the checkpoint, generating autoregressively from the music (`mdlt.generate`)
+    model              the checkpoint, generating autoregressively from the music (`mdlt.generate`);
+                       MDLT-T with each mode of `generation` from the same checkpoint: the first is
+                       `model`, the others `model_<mode>` (an inference setting, no retraining)
     mean_pose          the circular mean of every training frame, per joint, held still
     random_dance       a stretch of a randomly chosen training dance, as long as the track (seeded)
     nearest_neighbour  retrieval on audio: each window of `nn_window` frames of the music takes the poses
@@ -28,9 +35,11 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt import metrics
+from mdlt.metrics import mean_pose
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
-from mdlt.fileio import atomic_path
+from mdlt.fileio import atomic_path, check_outputs
+from mdlt.models.transformer import check_generation
 
 RESULT_VERSION = 1
 BASELINES = ("mean_pose", "random_dance", "nearest_neighbour")
@@ -43,6 +52,7 @@ SUMMARY_METRICS = ("aje", "fid", "fid_k", "div_k", "bas", "over_velocity", "over
 class EvalConfig:
     """Evaluation settings; defaults match params.yaml `evaluate:`."""
 
+    generation: tuple[str, ...] = ("crossfade", "sliding")  # MDLT-T's modes, each scored; the first is `model`
     seed: int = 0               # draws of the random-dance baseline
     nn_window: int = 60         # frames per retrieval window of the nearest-neighbour baseline
     clip_seconds: float = 2.0   # clip length for the kinetic features of FID_k and Div_k
@@ -52,6 +62,12 @@ class EvalConfig:
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
     def __post_init__(self) -> None:
+        generation = (self.generation,) if isinstance(self.generation, str) else tuple(self.generation)
+        object.__setattr__(self, "generation", generation)
+        if not generation or len(set(generation)) < len(generation):
+            raise ValueError(f"params.yaml: evaluate.generation must list distinct modes, got {list(generation)}")
+        for mode in generation:
+            check_generation(mode, 2, "params.yaml: evaluate.generation")
         if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
                 or self.threads < 0):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
@@ -68,12 +84,6 @@ class EvalConfig:
 
 
 # --- Baselines -----------------------------------------------------------------------------------
-
-
-def mean_pose(train_angles: list[np.ndarray]) -> np.ndarray:
-    """Circular mean per joint (J,) over every training frame (a wrapped angle has no plain mean)."""
-    frames = np.concatenate(train_angles)
-    return np.arctan2(np.sin(frames).mean(0), np.cos(frames).mean(0))
 
 
 def random_dance(train_angles: list[np.ndarray], lengths: list[int], rng: np.random.Generator) -> list[np.ndarray]:
@@ -158,12 +168,13 @@ def summarise(per_track: dict[str, dict[str, float]], angles: dict[str, np.ndarr
 
 
 def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], config: EvalConfig = EvalConfig(),
-             robot_config=None, progress: bool = True) -> tuple[dict[str, Any], pd.DataFrame]:
+             robot_config=None, progress: bool = True, allow_select: bool = False) -> tuple[dict[str, Any], pd.DataFrame]:
     """Generate `tracks` with the checkpoint's model, score it and the baselines on them.
 
     Returns the result (JSON-ready: per-track and summary metrics per method) and the generated angles
-    as an angles table. The checkpoint's normaliser is applied to every method's audio; its training
-    tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines.
+    (of `model`) as an angles table. The checkpoint's normaliser is applied to every method's audio; its
+    training tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines. `tracks`
+    must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
     """
     from mdlt.audio import FeatureConfig
     from mdlt.generate import generate, torch_threads
@@ -180,6 +191,10 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     leaked = sorted(set(tracks) & set(train_tracks))
     if leaked:
         raise ValueError(f"evaluate: tracks {leaked} are among the checkpoint's training tracks")
+    selected = sorted(set(tracks) & set(checkpoint.select_tracks))
+    if selected and not allow_select:
+        raise ValueError(f"evaluate: tracks {selected} are the selection tracks the checkpoint was chosen on; "
+                         "a result needs other tracks (--select-pieces scores them for tuning only)")
     feature_config = FeatureConfig.from_params(dict(checkpoint.features)) if checkpoint.features else FeatureConfig()
     fps = float(feature_config.fps)
     columns = list(feature_config.columns)
@@ -191,12 +206,16 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
 
     model = checkpoint.build_model("cpu")
+    modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
     with torch_threads(config.threads):
-        generated = generate(model, [norm[t] for t in tracks], device=config.device, progress=progress)
+        runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
+                               generation=mode) for mode in modes}
+    generated = runs[modes[0]]
     train_angles = [true[t] for t in train_tracks]
     lengths = [len(true[t]) for t in tracks]
     methods = {
         "model": generated,
+        **{f"model_{mode}": runs[mode] for mode in modes[1:]},
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
         "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
         "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
@@ -207,7 +226,9 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     result: dict[str, Any] = {
         "version": RESULT_VERSION, "variant": checkpoint.variant, "step": checkpoint.step, "fps": fps,
-        "config": dataclasses.asdict(config), "train_tracks": train_tracks,
+        "config": dataclasses.asdict(config), "generation": modes[0], "train_tracks": train_tracks,
+        "select_tracks": list(checkpoint.select_tracks), "selection": checkpoint.selection,
+        "scored": "select" if selected else "test",
         "tracks": [{"track": t, "genre": genre_of[t], "frames": n} for t, n in zip(tracks, lengths)],
         "methods": {},
     }
@@ -231,38 +252,35 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     return result, table
 
 
-def fold_tracks(folds_path: str | Path, index: int) -> tuple[str, list[str], list[str]]:
-    """(name, train tracks, validation tracks) of fold `index` of a folds file."""
-    from mdlt.folds import read_folds
-
-    folds = read_folds(folds_path)
-    if not 0 <= index < len(folds):
-        raise ValueError(f"{folds_path}: no fold {index} (it has {len(folds)})")
-    fold = folds[index]
-    return fold["name"], list(fold["train"]), list(fold["val"])
-
-
 def evaluate_files(model_path: str | Path, pairs_path: str | Path, tracks: list[str] | None = None,
                    folds_path: str | Path | None = None, fold: int | None = None,
                    config: EvalConfig = EvalConfig(), robot_config=None, out: str | Path | None = None,
-                   angles_out: str | Path | None = None, progress: bool = True) -> dict[str, Any]:
-    """`evaluate` on files: the tracks given, those of a fold (whose training tracks must be the
-    checkpoint's), or else every pairs track the checkpoint did not train on. Writes the result JSON
-    and the generated angles (angles schema) atomically when paths are given."""
+                   angles_out: str | Path | None = None, progress: bool = True,
+                   allow_select: bool = False) -> dict[str, Any]:
+    """`evaluate` on files: the tracks given, a fold's test tracks (the checkpoint's training and
+    selection tracks must be the fold's), or else every pairs track the checkpoint neither trained
+    nor was selected on. Writes the result JSON and the generated angles (angles schema) atomically
+    when paths are given."""
+    from mdlt.folds import fold_sets
+
+    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the folds file": folds_path},
+                  {"the result": out, "the angles table": angles_out})
     checkpoint = load_checkpoint(model_path)
     pairs = read_table(pairs_path, "pairs")
     fold_name = None
     if fold is not None:
         if folds_path is None:
             raise ValueError("evaluate: a fold index needs the folds file")
-        fold_name, train, val = fold_tracks(folds_path, fold)
-        if sorted(train) != sorted(checkpoint.train_tracks):
-            raise ValueError(f"{model_path}: trained on other tracks than fold {fold_name} of {folds_path} "
-                             f"(was it trained on this fold?)")
-        tracks = tracks or val
+        sets = fold_sets(folds_path, fold)
+        fold_name = sets["name"]
+        for name, mine in (("train", checkpoint.train_tracks), ("select", checkpoint.select_tracks)):
+            if sorted(sets[name]) != sorted(mine):
+                raise ValueError(f"{model_path}: its {name} tracks are not those of fold {fold_name} of {folds_path} "
+                                 f"(was it trained on this fold, with these folds?)")
+        tracks = tracks or sets["test"]
     if not tracks:
-        tracks = sorted(set(pairs["track"]) - set(checkpoint.train_tracks))
-    result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress)
+        tracks = sorted(set(pairs["track"]) - set(checkpoint.train_tracks) - set(checkpoint.select_tracks))
+    result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress, allow_select)
     result.update(checkpoint=str(model_path), fold=fold_name, fold_index=fold)
     if out is not None:
         with atomic_path(out) as tmp:

@@ -52,3 +52,22 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def check_outputs(inputs: dict[str, str | Path | None], outputs: dict[str, str | Path | None]) -> None:
+    """ValueError, before any work, when an output path is one of the inputs or another output.
+
+    Keys name the paths for the message (e.g. "--out", "the checkpoint"); None values are skipped.
+    Paths are compared after resolving links and `..`, so `./a/../x.wav` is `x.wav`.
+    """
+    resolved_in = {Path(p).expanduser().resolve(): name for name, p in inputs.items() if p is not None}
+    seen: dict[Path, str] = {}
+    for name, path in outputs.items():
+        if path is None:
+            continue
+        target = Path(path).expanduser().resolve()
+        if target in resolved_in:
+            raise ValueError(f"{path}: {name} is {resolved_in[target]}; refusing to overwrite an input")
+        if target in seen:
+            raise ValueError(f"{path}: {name} and {seen[target]} are the same file; give each its own path")
+        seen[target] = name

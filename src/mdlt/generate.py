@@ -26,6 +26,7 @@ from torch import nn
 from tqdm import tqdm
 
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
+from mdlt.models.transformer import check_generation
 
 
 @contextmanager
@@ -73,19 +74,34 @@ def _padded(arrays: list[np.ndarray], order: np.ndarray, device: torch.device) -
     return torch.from_numpy(out).to(device)
 
 
+def set_generation(model: nn.Module, generation: str | None) -> None:
+    """Set MDLT-T's generation mode (`crossfade` or `sliding`; None leaves it); MDLT-M has one mode."""
+    if generation is not None and isinstance(model, MDLTTransformer):
+        model.generation = check_generation(generation, model.config.context)
+
+
 @torch.no_grad()
 def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | torch.device = "auto",
-             teacher_poses: Sequence[np.ndarray] | None = None, progress: bool = True) -> list[np.ndarray]:
+             teacher_poses: Sequence[np.ndarray] | None = None, progress: bool = True,
+             generation: str | None = None) -> list[np.ndarray]:
     """Joint angles (T_i, 4) in radians for each piece's normalised audio features (T_i, 438).
 
     teacher_poses: if given, the true poses (T_i, 4) are fed back instead of the model's own outputs
     (teacher forcing: the outputs then equal a training-time forward of the same frames).
+    generation: MDLT-T's mode for this call (None: the model's own `generation`).
     The model runs in eval mode on `device` (`auto` = cuda if available) and is put back as it was.
     """
     if len(features) == 0:
         return []
     if not isinstance(model, (MDLTTransformer, MDLTMamba)):
         raise ValueError(f"generate: expected an MDLT model, got {type(model).__name__}")
+    if generation is not None and isinstance(model, MDLTTransformer):
+        before = model.generation
+        set_generation(model, generation)
+        try:
+            return generate(model, features, device, teacher_poses, progress)
+        finally:
+            model.generation = before
     device = resolve_device(device)
     config = model.config
     features = _checked(features, config.audio_dim, "features")

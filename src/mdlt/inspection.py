@@ -76,15 +76,16 @@ def summarise_table(path: str | Path, track: str | None = None) -> str:
 
 
 def summarise_folds(path: str | Path) -> str:
-    """A text summary of a folds file: protocol, folds, their sizes and validation tracks."""
+    """A text summary of a folds file: protocol, folds, the sizes of their sets and their pieces."""
     path = Path(path)
     folds = read_folds(path)
     protocol = json.loads(path.read_text()).get("protocol", "?")
-    tracks = sorted({t for f in folds for t in f["train"] + f["val"]})
+    tracks = sorted({t for f in folds for t in f["train"] + f["select"] + f["test"]})
     lines = [f"{path}: {len(folds)} folds of protocol {protocol} over {len(tracks)} tracks"]
     for fold in folds:
-        val = ", ".join(fold["val"][:8]) + (" …" if len(fold["val"]) > 8 else "")
-        lines.append(f"  {fold['name']:>8}: train {len(fold['train']):3d}, val {len(fold['val']):3d}: {val}")
+        test = ", ".join(fold["test"][:8]) + (" …" if len(fold["test"]) > 8 else "")
+        lines.append(f"  {fold['name']:>8}: train {len(fold['train']):3d}, select {len(fold['select']):3d} "
+                     f"({', '.join(fold['select'][:8])}), test {len(fold['test']):3d}: {test}")
     return "\n".join(lines)
 
 

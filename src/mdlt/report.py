@@ -2,8 +2,10 @@
 
 Writes into one folder:
 
-    metrics.json  mean ± std across folds per variant, baseline and metric (all tracks and per genre),
-                  how each variant stands against the best baseline, the AJE bar; `dvc metrics` reads it
+    metrics.json  mean ± sample std across folds (on each fold's test pieces) per variant, baseline and
+                  metric (all tracks and per genre), MDLT-T's other generation modes, the paper's
+                  selection figure (lowest test AJE over training, optimistic, labelled), how each
+                  variant stands against the best baseline, the AJE bar; `dvc metrics` reads it
     index.md      the report in Markdown; index.html the same page, self-contained but for its media
                   (relative links, no scripts or styles from the internet)
     media/        learning curves (from the dvclive files), predicted vs true angles, the UR3 video (MP4
@@ -107,11 +109,28 @@ def load_evaluations(evals_dir: str | Path, folds: list[int], variants: tuple[st
 
 
 def _mean_std(values: list[float | None]) -> dict[str, float | None]:
-    """Mean and (population) std across folds of the defined values; None where none is."""
+    """Mean and sample std (ddof 1) across folds of the defined values; std None for one fold (no
+    spread can be measured), both None where no value is."""
     finite = [v for v in values if v is not None and math.isfinite(v)]
     if not finite:
         return {"mean": None, "std": None, "folds": 0}
-    return {"mean": float(np.mean(finite)), "std": float(np.std(finite)), "folds": len(finite)}
+    std = float(np.std(finite, ddof=1)) if len(finite) > 1 else None
+    return {"mean": float(np.mean(finite)), "std": std, "folds": len(finite)}
+
+
+def load_paper_selection(models_dir: str | Path, folds: list[int], variants: tuple[str, ...] = VARIANTS) -> dict[str, list]:
+    """Per variant, the paper's selection figure of each fold (`<variant>-<fold>/summary.json`:
+    the lowest test AJE over training); None for a run without one."""
+    figures: dict[str, list] = {}
+    for variant in variants:
+        figures[variant] = []
+        for fold in folds:
+            path = Path(models_dir) / f"{variant}-{fold}" / "summary.json"
+            try:
+                figures[variant].append(json.loads(path.read_text()).get("paper_aje"))
+            except (OSError, json.JSONDecodeError, AttributeError):
+                figures[variant].append(None)
+    return figures
 
 
 def _aggregate_method(results: list[dict], method: str) -> dict[str, Any]:
@@ -145,15 +164,23 @@ def _relative(metric: str, value: float, reference: float, truth: float | None) 
     return gain if direction == "higher" else -gain
 
 
-def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfig()) -> dict[str, Any]:
+def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfig(),
+              paper_selection: dict[str, list] | None = None) -> dict[str, Any]:
     """The metrics file: per variant, baseline and ground truth mean ± std across folds (all tracks and
-    per genre), each variant against the best baseline per metric, and the AJE bar."""
+    per genre), MDLT-T's other generation modes (`<variant>_<mode>`), the paper's selection figure,
+    each variant against the best baseline per metric, and the AJE bar."""
     by_fold: dict[str, dict] = {}  # baselines are the same for both variants: score each fold once
     for variant_results in results.values():
         for r in variant_results:
             by_fold.setdefault(str(r.get("fold")), r)
     folds = list(by_fold.values())
     out: dict[str, Any] = {v: _aggregate_method(rs, "model") for v, rs in results.items()}
+    out["generation"] = {v: rs[0].get("generation") for v, rs in results.items()}
+    for v, rs in results.items():  # the same checkpoints generated another way (an inference setting)
+        for method in sorted(m for m in rs[0]["methods"] if m.startswith("model_")):
+            if all(method in r["methods"] for r in rs):
+                out[f"{v}_{method.removeprefix('model_')}"] = _aggregate_method(rs, method)
+    out["paper_selection"] = {v: _mean_std(f) for v, f in (paper_selection or {}).items()}
     out["baselines"] = {b: _aggregate_method(folds, b) for b in BASELINES}
     out["ground_truth"] = _aggregate_method(folds, "ground_truth")
     truth = {m: out["ground_truth"]["all"][m]["mean"] for m in SUMMARY_METRICS}
@@ -201,7 +228,7 @@ def _fmt(value: float | None, digits: int = 3) -> str:
 def _pm(stats: dict[str, Any] | None) -> str:
     if not stats or stats.get("mean") is None:
         return "n/a"
-    return f"{_fmt(stats['mean'])} ± {_fmt(stats['std'])}"
+    return f"{_fmt(stats['mean'])} ± {_fmt(stats['std'])}"  # std n/a for a single fold
 
 
 def _percent(fraction: float | None) -> str:
@@ -282,6 +309,8 @@ def _main_table(metrics: dict[str, Any], variants: list[str], dataset: str) -> t
     header = ["genre"]
     for v in variants:
         header += [f"{VARIANT_NAMES[v]} AJE (rad)", f"{VARIANT_NAMES[v]} FID (rad²)"]
+        if metrics.get("paper_selection", {}).get(v):
+            header.append(f"{VARIANT_NAMES[v]} AJE, paper's selection (optimistic)")
         if paper:
             header += [f"{VARIANT_NAMES[v]} paper AJE", f"{VARIANT_NAMES[v]} paper FID (%)"]
     genres = [] if dataset == "phantomdance" else sorted({g for v in variants for g in metrics[v]["genres"]})
@@ -292,6 +321,8 @@ def _main_table(metrics: dict[str, Any], variants: list[str], dataset: str) -> t
         for v in variants:
             scores = metrics[v]["all"] if row == "All genres" else metrics[v]["genres"][row]
             cells += [_pm(scores["aje"]), _pm(scores["fid"])]
+            if metrics.get("paper_selection", {}).get(v):
+                cells.append(_pm(metrics["paper_selection"][v]) if row == "All genres" else "—")
             if paper:
                 published = paper[v].get(row)
                 cells += [f"{a[0]:.2f} ± {a[1]:.2f}" for a in published] if published else ["—", "—"]
@@ -301,7 +332,12 @@ def _main_table(metrics: dict[str, Any], variants: list[str], dataset: str) -> t
 
 def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[str], list[list[str]]]:
     header = ["method", *(METRIC_NAMES[m] for m in SUMMARY_METRICS)]
-    sources = [(VARIANT_NAMES[v], metrics[v]) for v in variants]
+    sources = []
+    for v in variants:
+        sources.append((f"{VARIANT_NAMES[v]}" + (f" ({metrics['generation'][v]})" if v == "transformer" else ""),
+                        metrics[v]))
+        sources += [(f"{VARIANT_NAMES[v]} ({key.removeprefix(v + '_')}, same checkpoints)", metrics[key])
+                    for key in metrics if key.startswith(v + "_")]
     sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]
     sources.append((METHOD_NAMES["ground_truth"] + " (reference)", metrics["ground_truth"]))
     return header, [[name, *(_pm(m["all"][k]) for k in SUMMARY_METRICS)] for name, m in sources]
@@ -473,7 +509,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     evals_dir, models_dir, out_dir = Path(evals_dir), Path(models_dir), Path(out_dir)
     results = load_evaluations(evals_dir, folds)
     variants = list(results)
-    metrics = aggregate(results, config)
+    metrics = aggregate(results, config, load_paper_selection(models_dir, folds, tuple(results)))
     metrics["dataset"], metrics["protocol"], metrics["folds"] = dataset, protocol, len(folds)
     media = out_dir / "media"
     media.mkdir(parents=True, exist_ok=True)
@@ -495,7 +531,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
                          config.video_seconds, config.video_fps, robot_config, progress)
 
     blocks = _blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir,
-                     angles_png, curves_png, video, models_dir)
+                     angles_png, curves_png, video, models_dir, results[variants[0]])
     title = f"mdlt report: {dataset}"
     with atomic_path(out_dir / "metrics.json") as tmp:
         tmp.write_text(json.dumps(metrics, indent=1) + "\n")
@@ -507,7 +543,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
 
 
 def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir, angles_png,
-            curves_png, video, models_dir) -> list[tuple]:
+            curves_png, video, models_dir, fold_results) -> list[tuple]:
     def rel(path: Path) -> str:  # media links relative to the page, so the folder moves as a whole
         return Path(path).relative_to(out_dir).as_posix()
 
@@ -519,9 +555,16 @@ def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, o
     n_tracks = len(first["tracks"])
     settings = first.get("config", {})
     blocks.append(("p", f"Data set `{dataset}`, protocol `{protocol}`, {len(folds)} fold(s) (indices "
-                        f"{', '.join(map(str, folds))}), {n_tracks} validation track(s) in the first. Every figure is "
-                        "the mean ± std across folds of the per-fold value; a fold's value is the mean over its "
-                        f"validation tracks (FID_k, Div_k: over their {_fmt(settings.get('clip_seconds'), 2)}-s clips)."))
+                        f"{', '.join(map(str, folds))}), {n_tracks} test track(s) in the first. Every figure is "
+                        "the mean ± sample std across folds of the per-fold value (std n/a for one fold); a fold's "
+                        "value is the mean over its test tracks (FID_k, Div_k: over their "
+                        f"{_fmt(settings.get('clip_seconds'), 2)}-s clips). Each fold's best.pt was chosen on its "
+                        "selection pieces, taken from the training side; the test pieces chose nothing and were "
+                        "scored once. The column \"paper's selection\" is the paper's own rule, the lowest test "
+                        "AJE over training: optimistic by construction, never the headline."))
+    blocks.append(("ul", [f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
+                          f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
+                          for r in fold_results]))
     blocks.append(("h", 2, "The AJE bar"))
     blocks.append(("ul", bar_lines(metrics)))
     blocks.append(("h", 2, "Results in the paper's layout"))
@@ -544,6 +587,8 @@ def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, o
                         "best baseline there by construction; compare those with the ground truth's row, the "
                         "dance the robot is meant to perform."))
     blocks.append(("h", 2, "Learning curves"))
+    blocks.append(("p", "`select/*`: the selection pieces, which choose best.pt; `test/aje`: the test pieces, "
+                        "logged for the paper's selection figure only."))
     if curves_png is not None:
         blocks.append(("img", rel(curves_png), "learning curves from dvclive"))
     else:

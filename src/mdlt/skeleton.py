@@ -117,8 +117,15 @@ SMPL_NUM_BETAS = 10
 
 
 def load_smpl_model(model_dir: str | Path, gender: str = "neutral"):
-    """The `smplx.SMPL` model in float64 from `model_dir/SMPL_<GENDER>.pkl` (files as smplx reads them)."""
+    """The `smplx.SMPL` model in float64 from `model_dir/SMPL_<GENDER>.pkl` (files as smplx reads them).
+
+    The file is read by the restricted unpickler (numpy arrays, plain containers, the sparse joint
+    regressor as a dense array), never by smplx's plain `pickle.load`: a model file cannot run code.
+    """
     import smplx
+    from smplx.utils import Struct
+
+    from mdlt.data import safe_pickle
 
     path = Path(model_dir).expanduser() / f"SMPL_{gender.upper()}.pkl"
     if not path.is_file():
@@ -127,7 +134,16 @@ def load_smpl_model(model_dir: str | Path, gender: str = "neutral"):
             "register at https://smpl.is.tue.mpg.de, download SMPL for Python and put the chumpy-free "
             f"SMPL_{gender.upper()}.pkl there, or set smpl_model_dir to null for the bundled skeleton"
         )
-    return smplx.SMPL(str(path.parent), gender=gender, num_betas=SMPL_NUM_BETAS, dtype=torch.float64)
+    data = safe_pickle.load(path, sparse=True)
+    needed = ("v_template", "J_regressor", "weights", "kintree_table", "posedirs", "shapedirs", "f")
+    missing = [key for key in needed if not isinstance(data, dict) or key not in data]
+    if missing:
+        raise ValueError(f"{path}: not an SMPL model file (lacks {', '.join(missing)})")
+    try:
+        return smplx.SMPL(str(path.parent), data_struct=Struct(**data), gender=gender, num_betas=SMPL_NUM_BETAS,
+                          dtype=torch.float64)
+    except (ValueError, TypeError, IndexError, RuntimeError) as err:
+        raise ValueError(f"{path}: not a usable SMPL model file ({type(err).__name__}: {err})") from err
 
 
 def smpl_model_rest_joints(model) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from mdlt.data.schema import ANGLE_COLUMNS, SCHEMA_VERSION, read_table, write_table
-from mdlt.fileio import atomic_path
+from mdlt.fileio import atomic_path, check_outputs
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,8 @@ def sync_tables(features: pd.DataFrame, angles: pd.DataFrame, dataset: str) -> t
 def write_pairs(features_path: str | Path, angles_path: str | Path, dataset: str, fps: float,
                 out: str | Path, sidecar: str | Path) -> pd.DataFrame:
     """Read the features and angles tables, pair them, write the pairs parquet and its JSON sidecar."""
+    check_outputs({"the features table": features_path, "the angles table": angles_path},
+                  {"the pairs table": out, "the sidecar": sidecar})
     features = read_table(features_path, "features")
     angles = read_table(angles_path, "angles")
     pairs, report = sync_tables(features, angles, dataset)

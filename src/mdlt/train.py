@@ -33,16 +33,22 @@
   frame-to-frame changes against the true ones (wrapped), over pairs of real frames. A model that
   follows the frame features frame by frame jitters (docs/pipeline.md); this pulls it towards the
   dance's own smoothness within each training window.
-* A fresh model starts at the training mean pose (`start_at_pose`): small output weights and the
-  output bias at atanh(mean / π), so its first validation is the mean-pose baseline, not a random pose.
+* A fresh model starts at the training mean pose (`start_at_pose`, off in the paper's setting): small
+  output weights and the output bias at atanh(mean / π), so its first validation is the mean-pose
+  baseline, not a random pose.
 * The feature normaliser is fitted on the fold's training tracks only and saved in every checkpoint.
-* Validation every `eval_every` steps (and at the end): batched autoregressive generation of all the
-  fold's validation tracks, mean AJE and paper FID over them; `best.pt` keeps the best AJE.
+* Validation every `eval_every` steps (and at the end): batched autoregressive generation (MDLT-T with
+  `val_generation`) of the fold's `select` tracks, mean AJE and paper FID over them; `best.pt` keeps
+  the best select AJE. Without a selection set (folds.select_per_genre: 0), best.pt is the latest
+  checkpoint. The fold's `test` tracks are generated too, for one figure only: the paper's selection
+  rule, the lowest test AJE over training (`paper_aje`, optimistic by construction, reported as such);
+  they choose nothing.
 * Resume: `last.pt` (weights, optimiser, normaliser, step, RNG states) is written at every validation;
   `run.json` records what the run is. A new run in the same folder continues from `last.pt` when
   run.json matches (same variant, model, training settings, fold tracks and training/model code;
-  `steps`, `eval_every`, `device`, `threads` may differ, so a finished run can be extended); otherwise
-  it starts afresh and replaces the folder's checkpoints and curves.
+  `steps`, `eval_every`, `device`, threads and logging may differ, so a finished run can be extended);
+  otherwise it starts afresh and replaces the folder's checkpoints and curves.
+* `summary.json`: the best step, its select AJE, and the paper's figure with its step.
 """
 
 from __future__ import annotations
@@ -65,15 +71,15 @@ from tqdm import tqdm
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.evaluate import mean_pose
 from mdlt.fileio import atomic_path
-from mdlt.folds import read_folds
+from mdlt.folds import fold_sets
 from mdlt.generate import generate, torch_threads
-from mdlt.metrics import aje, fid_paper, wrap_angle
+from mdlt.metrics import aje, fid_paper, mean_pose, wrap_angle
 from mdlt.models import build_model, config_from_params, resolve_device
+from mdlt.models.transformer import check_generation
 
-# Settings that may change between a run and its continuation (they do not change the result).
-_RESUMABLE_CHANGES = ("steps", "eval_every", "device", "threads", "val_threads")
+# Settings that may change between a run and its continuation (they do not change what it learns).
+_RESUMABLE_CHANGES = ("steps", "eval_every", "device", "threads", "val_threads", "log_every", "loss_smoothing")
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,8 @@ class TrainConfig:
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
                                   # (see module docstring; 0 = the paper)
     velocity_weight: float = 100.0  # weight of the loss on frame-to-frame changes (module docstring; 0 = the paper)
+    start_at_pose: bool = True    # a fresh model outputs the training mean pose (module docstring; False = the paper)
+    val_generation: str = "crossfade"  # MDLT-T's generation in validation, which picks best.pt (the paper: sliding)
     log_every: int = 10           # steps between logged (smoothed) training losses
     loss_smoothing: float = 0.9   # exponential smoothing of the logged training loss
 
@@ -118,6 +126,9 @@ class TrainConfig:
         for key in ("threads", "val_threads"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 raise ValueError(f"params.yaml: train.{key} must be an integer >= 0, got {getattr(self, key)!r}")
+        if not isinstance(self.start_at_pose, bool):
+            raise ValueError(f"params.yaml: train.start_at_pose must be true or false, got {self.start_at_pose!r}")
+        check_generation(self.val_generation, 2, "params.yaml: train.val_generation")
 
     @classmethod
     def from_params(cls, values: dict[str, Any]) -> "TrainConfig":
@@ -240,23 +251,22 @@ def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tens
     return loss
 
 
-def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1) -> dict[str, float]:
+def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1,
+             generation: str | None = None) -> dict[str, float]:
     """Free-running generation of every piece of `tracks`: mean AJE and mean paper FID (rad, rad²)."""
     pieces = [tracks.piece(i) for i in range(len(tracks.names))]
     with torch_threads(threads or os.cpu_count() or 1):
-        generated = generate(model, [audio for audio, _ in pieces], device=device, progress=False)
+        generated = generate(model, [audio for audio, _ in pieces], device=device, progress=False,
+                             generation=generation)
     return {"aje": float(np.mean([aje(g, true) for g, (_, true) in zip(generated, pieces)])),
             "fid": float(np.mean([fid_paper(g, true) for g, (_, true) in zip(generated, pieces)]))}
 
 
 def load_fold(pairs_path: str | Path, folds_path: str | Path, fold: int) -> tuple[pd.DataFrame, dict]:
     """The pairs table and fold number `fold` of the folds file, with its tracks checked against the table."""
-    folds = read_folds(folds_path)
-    if not 0 <= fold < len(folds):
-        raise ValueError(f"{folds_path}: fold index {fold} is out of range (the file has {len(folds)} folds, 0..{len(folds) - 1})")
+    chosen = fold_sets(folds_path, fold)
     table = read_table(pairs_path, "pairs")
-    chosen = folds[fold]
-    missing = sorted((set(chosen["train"]) | set(chosen["val"])) - set(table["track"].unique()))
+    missing = sorted(set(chosen["train"] + chosen["select"] + chosen["test"]) - set(table["track"].unique()))
     if missing:
         raise ValueError(f"{folds_path}: fold {chosen['name']} names track(s) {missing} that {pairs_path} does not hold")
     return table, chosen
@@ -298,7 +308,7 @@ def _fresh_folder(out: Path) -> None:
     """Remove this stage's own files from `out` (a previous, different run)."""
     import shutil
 
-    for name in ("best.pt", "last.pt", "run.json"):
+    for name in ("best.pt", "last.pt", "run.json", "summary.json"):
         (out / name).unlink(missing_ok=True)
     shutil.rmtree(out / "live", ignore_errors=True)
 
@@ -326,22 +336,26 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
                          f"the last {int(tempogram.sum())} the tempogram)")
     normaliser = Normaliser.fit_tracks(table, chosen["train"], columns)
     train_set = TrackSet.from_table(table, chosen["train"], normaliser, columns)
-    val_set = TrackSet.from_table(table, chosen["val"], normaliser, columns)
+    select_set = TrackSet.from_table(table, chosen["select"], normaliser, columns) if chosen["select"] else None
+    test_set = TrackSet.from_table(table, chosen["test"], normaliser, columns)
     del table
 
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     model = build_model(variant, model_config)
-    start_at_pose(model, mean_pose([train_set.poses.numpy()]))  # all training frames, back to back
+    if config.start_at_pose:
+        start_at_pose(model, mean_pose([train_set.poses.numpy()]))  # all training frames, back to back
     model = model.to(device).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     run = {"variant": variant, "model_config": dataclasses.asdict(model_config),
            "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in _RESUMABLE_CHANGES},
-           "fold": chosen["name"], "train_tracks": chosen["train"], "val_tracks": chosen["val"],
-           "normaliser": normaliser.to_dict(), "features": dataclasses.asdict(feature_config),
-           "code": _code_fingerprint()}
+           "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],
+           "test_tracks": chosen["test"], "normaliser": normaliser.to_dict(),
+           "features": dataclasses.asdict(feature_config), "code": _code_fingerprint()}
+    selection = "select" if select_set is not None else "last"
 
     step, smoothed, best, metrics, resumed = 0, None, math.inf, {}, None
+    paper = {"aje": math.inf, "step": None}  # the paper's rule: lowest test AJE over training
     last_path = out / "last.pt"
     previous = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else None
     last = load_checkpoint(last_path, variant) if previous == run and last_path.is_file() else None
@@ -352,6 +366,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
         step, resumed = last.step, last.step
         smoothed, best = last.metrics.get("train_loss_ema"), last.metrics.get("best_aje", math.inf)
         metrics = {k: last.metrics[k] for k in ("aje", "fid") if k in last.metrics}
+        paper = {"aje": last.metrics.get("paper_aje", math.inf), "step": last.metrics.get("paper_step")}
         _truncate_live(out / "live", step)
     else:
         _fresh_folder(out)
@@ -364,7 +379,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
             variant=variant, model_config=run["model_config"],
             state_dict={k: v.detach().cpu() for k, v in model.state_dict().items()},
             normaliser=run["normaliser"], features=run["features"], train_tracks=list(chosen["train"]),
-            step=step, optimizer=optimiser.state_dict(), rng=_rng_state(generator), metrics={**metrics, **extra},
+            select_tracks=list(chosen["select"]), selection=selection, step=step, optimizer=optimiser.state_dict(), rng=_rng_state(generator), metrics={**metrics, **extra},
         ), path)
 
     # save_dvc_exp=False: outside `dvc exp run`, dvclive would otherwise commit an experiment to git.
@@ -394,23 +409,33 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
             if step % config.log_every == 0:
                 live.step = step
                 live.log_metric("train/loss", smoothed)
-                bar.set_postfix(loss=f"{smoothed:.4f}", **({"val_aje": f"{metrics['aje']:.3f}"} if metrics else {}))
+                bar.set_postfix(loss=f"{smoothed:.4f}", **({"select_aje": f"{metrics['aje']:.3f}"} if metrics else {}))
             if step % config.eval_every == 0 or step == config.steps:
-                metrics = validate(model, val_set, device, config.val_threads)
+                test = validate(model, test_set, device, config.val_threads, config.val_generation)
+                if test["aje"] < paper["aje"]:
+                    paper = {"aje": test["aje"], "step": step}
                 live.step = step
-                live.log_metric("val/aje", metrics["aje"])
-                live.log_metric("val/fid", metrics["fid"])
+                live.log_metric("test/aje", test["aje"])  # the paper's selection figure only (module docstring)
+                if select_set is not None:
+                    metrics = validate(model, select_set, device, config.val_threads, config.val_generation)
+                    live.log_metric("select/aje", metrics["aje"])
+                    live.log_metric("select/fid", metrics["fid"])
                 live.make_summary()
-                if metrics["aje"] < best:
-                    best = metrics["aje"]
+                if select_set is None or metrics["aje"] < best:
+                    best = metrics.get("aje", math.nan)
                     checkpoint(out / "best.pt", {"train_loss_ema": smoothed})
-                checkpoint(last_path, {"train_loss_ema": smoothed, "best_aje": best})
+                checkpoint(last_path, {"train_loss_ema": smoothed, "best_aje": best,
+                                       "paper_aje": paper["aje"], "paper_step": paper["step"]})
     finally:
         bar.close()
         live.end()
     best_ckpt = load_checkpoint(out / "best.pt", variant)
-    return {"variant": variant, "fold": chosen["name"], "step": step, "resumed_from": resumed,
-            "best_step": best_ckpt.step, "best_aje": best_ckpt.metrics["aje"], **metrics}
+    summary = {"variant": variant, "fold": chosen["name"], "step": step, "resumed_from": resumed,
+               "selection": selection, "best_step": best_ckpt.step, "best_select_aje": best_ckpt.metrics.get("aje"),
+               "paper_aje": paper["aje"], "paper_step": paper["step"]}
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
 
 
 def train_from_params(params: dict[str, Any], pairs_path: str | Path, folds_path: str | Path, fold: int,

@@ -6,11 +6,11 @@ that frame. Both streams get a learned embedding of the ABSOLUTE frame index, co
 `window_positions` the same way in training and in generation (the published code used 0-based
 indices in training and 1-based ones in inference; SPEC §10).
 
-Every output is causal in the audio as well as in the poses (a causal encoder and a causal
-cross-attention mask, beyond the paper's key-padding masks): generation predicts frame t from the
+By default every output is causal in the audio as well as in the poses (`causal_encoder` and
+`causal_cross_attention`, beyond the paper's key-padding masks): generation predicts frame t from the
 music up to frame t, and a training window's output j must see no more, or it learns to lean on the
-music of frames after j that generation never has. Without it, 19 of every 20 training outputs could
-hear the next beat coming; the free-running model then missed it (see README "Training").
+music of frames after j that generation never has. With the paper's bidirectional encoder and full
+cross-attention (both switches off), 19 of every 20 training outputs can hear the next beat coming.
 
 Pieces longer than the positional vocabulary: a window whose last real frame would fall at or beyond
 `max_positions` is shifted down as a whole so that its last real frame gets the last position
@@ -26,11 +26,13 @@ windows that hold frame t, the newer one fading in over its first h frames: weig
 the rest, r = t mod h. Both windows are at most 2h <= K frames long, positions every training window
 trains (the model is causal), and the blend changes by 1/h per frame, so there is no jump.
 
-Generation steps one frame at a time (`step`). A crossfade window only grows at its end, and the model
-is causal, so its earlier frames' keys and values in every attention layer never change: each window
-keeps them and runs only the new frame through the layers, instead of its whole length again, and the
-two open windows do so together, as a batch of two (`bench/generate.py`). A sliding window loses its
-first frame every frame, so it is re-run.
+Generation is an inference setting (`generation`, an attribute, not part of the config or the
+checkpoint): one trained model generates either way. It steps one frame at a time (`step`). A
+crossfade window only grows at its end, and when the model is causal its earlier frames' keys and
+values in every attention layer never change: each window keeps them and runs only the new frame
+through the layers, instead of its whole length again, and the two open windows do so together, as a
+batch of two (`bench/generate.py`). A sliding window loses its first frame every frame, and a
+non-causal model's earlier outputs change as its window grows, so those windows are re-run.
 """
 
 from __future__ import annotations
@@ -54,8 +56,10 @@ class TransformerConfig:
     feedforward: int = 2048      # hidden units of each block's feed-forward layer
     dropout: float = 0.1         # on the embeddings and inside every block
     context: int = 20            # K: frames per window, in training and in generation
-    generation: str = "sliding"  # sliding (the paper: the last K frames per frame) or crossfade (module docstring)
     max_positions: int = 8001    # positional vocabulary: longest piece in frames + 1 (the paper: up to 8000)
+    position_init_std: float = 0.02  # std of the initial positional embedding (the paper: nn.Embedding's 1.0)
+    causal_encoder: bool = True  # encoder self-attention causal (the paper: bidirectional, False)
+    causal_cross_attention: bool = True  # decoder frame j attends to audio frames <= j (the paper: all, False)
     frame_gain: float = 1.0      # audio embedding input gains about 0.5, the middle of the normalised range:
     tempogram_gain: float = 1.0  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
     audio_dim: int = 438         # audio features per frame (SPEC §3)
@@ -69,10 +73,28 @@ class TransformerConfig:
         if not 1 <= self.context <= self.max_positions:
             raise ValueError(f"model.transformer: context must be in 1..max_positions ({self.max_positions}), "
                              f"got {self.context}")
-        if self.generation not in ("sliding", "crossfade"):
-            raise ValueError(f"model.transformer: generation must be sliding or crossfade, got {self.generation!r}")
-        if self.generation == "crossfade" and self.context < 2:
-            raise ValueError("model.transformer: crossfade generation needs a context of at least 2 frames")
+        if not isinstance(self.position_init_std, (int, float)) or not self.position_init_std > 0:
+            raise ValueError(f"model.transformer: position_init_std must be positive, got {self.position_init_std!r}")
+        for key in ("causal_encoder", "causal_cross_attention"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"model.transformer: {key} must be true or false, got {getattr(self, key)!r}")
+
+    @property
+    def causal(self) -> bool:
+        """Every output sees the audio up to its own frame only (both switches on)."""
+        return self.causal_encoder and self.causal_cross_attention
+
+
+GENERATIONS = ("crossfade", "sliding")
+
+
+def check_generation(generation: str, context: int, where: str = "generation") -> str:
+    """`generation` if MDLT-T can run it with this context; ValueError naming `where` otherwise."""
+    if generation not in GENERATIONS:
+        raise ValueError(f"{where} must be one of {', '.join(GENERATIONS)}, got {generation!r}")
+    if generation == "crossfade" and context < 2:
+        raise ValueError(f"{where}: crossfade generation needs a context of at least 2 frames")
+    return generation
 
 
 def window_positions(start: torch.Tensor, valid: torch.Tensor, max_positions: int) -> torch.Tensor:
@@ -96,17 +118,18 @@ TransformerState = dict[str, Any]
 class MDLTTransformer(nn.Module):
     """MDLT-T: (audio, previous poses, valid mask, window start) -> poses in radians."""
 
-    def __init__(self, config: TransformerConfig = TransformerConfig()) -> None:
+    def __init__(self, config: TransformerConfig = TransformerConfig(), generation: str = "sliding") -> None:
         super().__init__()
         self.config = config
+        self.generation = check_generation(generation, config.context)  # an inference setting (module docstring)
         d = config.d_model
         self.audio_embed = AudioEmbedding(config.audio_dim, d, config.tempogram_dim, config.frame_gain,
                                           config.tempogram_gain)
         self.pose_embed = nn.Linear(config.pose_dim, d)
         self.position_embed = nn.Embedding(config.max_positions, d)
-        # Small positions (GPT-2's 0.02), not nn.Embedding's N(0, 1): unit-size random vectors would drown
-        # the audio and pose embeddings until training has learned to ignore most of 8 001 of them.
-        nn.init.normal_(self.position_embed.weight, std=0.02)
+        # By default small positions (GPT-2's 0.02), not nn.Embedding's N(0, 1): unit-size random vectors
+        # would drown the audio and pose embeddings until training has learned to ignore most of 8 001 of them.
+        nn.init.normal_(self.position_embed.weight, std=config.position_init_std)
         self.dropout = nn.Dropout(config.dropout)
         # Pre-norm blocks (as the published code) with a final LayerNorm on each side: stable to train.
         self.encoder = nn.TransformerEncoder(
@@ -126,7 +149,7 @@ class MDLTTransformer(nn.Module):
     def generation_windows(self, t: int) -> list[tuple[int, float]]:
         """(first frame, weight) of the windows whose outputs at frame t, weighted, give frame t's pose."""
         k = self.config.context
-        if self.config.generation == "sliding" or t < k // 2:
+        if self.generation == "sliding" or t < k // 2:
             return [(max(0, t - k + 1), 1.0)]
         hop = k // 2
         newest = t - t % hop
@@ -137,12 +160,17 @@ class MDLTTransformer(nn.Module):
         """The generation state before a piece's first frame (no frames, no open windows)."""
         c = self.config
         cache = []
-        if c.generation == "crossfade":  # one (keys, values) pair per attention layer
+        if self._cached:  # one (keys, values) pair per attention layer
             shape = (batch, 2, 2 * (c.context // 2), c.heads, c.d_model // c.heads)
             cache = [(torch.zeros(shape, device=device), torch.zeros(shape, device=device))
                      for _ in range(len(self.encoder.layers) + 2 * len(self.decoder.layers))]
         return {"t": 0, "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
                 "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "cache": cache}
+
+    @property
+    def _cached(self) -> bool:
+        """Whether generation extends windows from cached keys and values (crossfade, causal model)."""
+        return self.generation == "crossfade" and self.config.causal
 
     @torch.no_grad()
     def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
@@ -150,15 +178,16 @@ class MDLTTransformer(nn.Module):
         """One frame in generation (eval mode): audio (B, 438), prev_pose (B, 4) -> pose (B, 4), next state.
 
         The pose is the weighted output at frame t of the windows of `generation_windows(t)`. Crossfade
-        windows are extended by one frame from their cached keys and values (`_extend_windows`, which
-        updates the state's cache in place); a sliding window, or a window that would run past the
-        positional vocabulary (its positions then shift), is re-run from the last K frames.
+        windows of a causal model are extended by one frame from their cached keys and values
+        (`_extend_windows`, which updates the state's cache in place); a sliding window, a non-causal
+        model's window, or a window that would run past the positional vocabulary (its positions then
+        shift), is re-run from the last K frames.
         """
         t, k = state["t"], self.config.context
         recent_audio = torch.cat([state["audio"], audio[:, None]], dim=1)[:, -k:]     # (B, <=K, 438)
         recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]   # (B, <=K, 4)
         windows = self.generation_windows(t)
-        if self.config.generation == "crossfade" and windows[0][0] + k <= self.config.max_positions:
+        if self._cached and windows[0][0] + k <= self.config.max_positions:
             pose = self._extend_windows(audio, prev_pose, t, windows, state["cache"])
         else:
             pose = 0
@@ -234,9 +263,12 @@ class MDLTTransformer(nn.Module):
         tgt = self.dropout(self.pose_embed(prev_poses) + positions)   # (B, T, d)
         padding = ~valid                                              # True = ignore
         causal = torch.ones(t, t, dtype=torch.bool, device=audio.device).triu(1)  # True above the diagonal
-        # Causal in the audio too (module docstring): frame j sees the music up to frame j only.
-        memory = self.encoder(src, mask=causal, is_causal=True, src_key_padding_mask=padding)  # (B, T, d)
-        out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True, memory_mask=causal,
-                           memory_is_causal=True, tgt_key_padding_mask=padding,
+        # Causal in the audio too, by default (module docstring): frame j sees the music up to frame j only.
+        c = self.config
+        memory = self.encoder(src, mask=causal if c.causal_encoder else None, is_causal=c.causal_encoder,
+                              src_key_padding_mask=padding)                                   # (B, T, d)
+        out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True,
+                           memory_mask=causal if c.causal_cross_attention else None,
+                           memory_is_causal=c.causal_cross_attention, tgt_key_padding_mask=padding,
                            memory_key_padding_mask=padding)                                   # (B, T, d)
         return torch.tanh(self.head(out)) * math.pi                   # (B, T, 4)

@@ -1,0 +1,73 @@
+"""No data lost: an output path that is an input (or another output) is refused before any work,
+and the input is byte-identical afterwards; stage scripts report user errors in one line."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mdlt.cli import main
+from mdlt.fileio import check_outputs
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_check_outputs_resolves_paths(tmp_path: Path) -> None:
+    song = tmp_path / "song.wav"
+    song.write_bytes(b"RIFF")
+    with pytest.raises(ValueError, match="--out is the song; refusing to overwrite an input"):
+        check_outputs({"the song": song}, {"--out": tmp_path / "sub" / ".." / "song.wav"})
+    with pytest.raises(ValueError, match="--video and --out are the same file"):
+        check_outputs({"the song": song}, {"--out": tmp_path / "a.mp4", "--video": tmp_path / "a.mp4"})
+    check_outputs({"the song": song, "unused": None}, {"--out": tmp_path / "a.csv", "--video": None})
+
+
+@pytest.fixture(scope="module")
+def tables(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("tables")
+    song = sorted((synthetic_root / "audio").glob("*.wav"))[0]
+    motion = sorted((synthetic_root / "annotations" / "motions").glob("*.pkl"))[0]
+    assert main(["features", str(song), "--out", str(root / "features.parquet")]) == 0
+    return {"root": root, "song": song, "motion": motion, "features": root / "features.parquet"}
+
+
+@pytest.mark.parametrize("command", [
+    lambda t: ["features", str(t["song"]), "--out", str(t["song"])],
+    lambda t: ["retarget", str(t["motion"]), "--out", str(t["motion"])],
+    lambda t: ["sync", "--features", str(t["features"]), "--angles", str(t["features"]), "--out", str(t["features"])],
+    lambda t: ["folds", "--protocol", "aistpp-all", "--pairs", str(t["features"]), "--out", str(t["features"])],
+    lambda t: ["dance", str(t["song"]), "--model", str(t["features"]), "--out", str(t["song"])],
+    lambda t: ["dance", str(t["song"]), "--model", str(t["features"]), "--out", str(t["root"] / "d.csv"),
+               "--urscript", str(t["features"])],
+    lambda t: ["evaluate", "--model", str(t["features"]), "--pairs", str(t["features"]), "--out", str(t["features"])],
+    lambda t: ["evaluate", "--model", str(t["features"]), "--pairs", str(t["song"]), "--angles", str(t["song"])],
+], ids=["features", "retarget", "sync", "folds", "dance-out", "dance-urscript", "evaluate-out", "evaluate-angles"])
+def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tables: dict, command, capsys) -> None:
+    args = command(tables)
+    before = {p: _digest(p) for p in (tables["song"], tables["motion"], tables["features"])}
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "refusing to overwrite an input" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert {p: _digest(p) for p in before} == before
+
+
+def test_a_stage_script_reports_a_user_error_in_one_line(tmp_path: Path) -> None:
+    params = tmp_path / "params.yaml"
+    params.write_text("dataset: synthetic\nprotocol: aistpp-all\nfolds: {select_per_genre: -1}\n")
+    pairs_info = tmp_path / "pairs.json"
+    pairs_info.write_text('{"per_track": {"mBR0": 10, "mBR1": 10, "mBR2": 10}}')
+    run = subprocess.run([sys.executable, str(ROOT / "stages" / "folds.py"), "--params", str(params),
+                          "--pairs-info", str(pairs_info), "--out", str(tmp_path / "folds.json")],
+                         capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 2
+    assert run.stderr.strip() == ("stage folds: error: params.yaml: folds.select_per_genre must be an integer >= 0, "
+                                  "got -1")
+    assert not (tmp_path / "folds.json").exists()
