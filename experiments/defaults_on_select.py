@@ -1,0 +1,100 @@
+"""Re-decide the tuned training defaults on selection pieces only (docs/pipeline.md, "Defaults").
+
+For each arm (the defaults, and one switch set back to the paper's value), train each variant on a
+fold's `train` pieces and score its best.pt on the fold's `select` pieces: AJE, the share of frames
+over the UR3 acceleration limit, mean jerk, BAS and FID_k, with the baselines on the same pieces.
+The fold's `test` pieces are never scored here (training logs their AJE for the paper's figure only;
+this script does not read it).
+
+    python experiments/defaults_on_select.py --fold 0 [--arms gains velocity ...] [--reuse-default data/models]
+
+`--reuse-default DIR` takes the default arm's runs from the pipeline (`DIR/<variant>-<fold>/best.pt`)
+instead of training them again: the same settings, the same seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from mdlt.config import load_params, section
+from mdlt.evaluate import EvalConfig, evaluate_files
+from mdlt.folds import fold_sets
+from mdlt.robot import RobotConfig
+from mdlt.train import train_from_params
+
+# One switch back to the paper's value per arm (params.yaml keys and values).
+ARMS = {
+    "default": {},
+    "gains": {"model.transformer.frame_gain": 1.0, "model.transformer.tempogram_gain": 1.0,
+              "model.mamba.frame_gain": 1.0, "model.mamba.tempogram_gain": 1.0},
+    "velocity": {"train.velocity_weight": 0.0},
+    "offset": {"train.pose_offset": 0.0},
+    "rollout2": {"train.rollout_passes": 2},
+    "rollout1": {"train.rollout_passes": 1},
+}
+COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
+
+
+def with_overrides(params: dict, overrides: dict) -> dict:
+    params = json.loads(json.dumps(params))  # a deep copy
+    for key, value in overrides.items():
+        *parents, leaf = key.split(".")
+        node = params
+        for name in parents:
+            node = node[name]
+        if leaf not in node:
+            raise ValueError(f"{key}: no such params.yaml key")
+        node[leaf] = value
+    return params
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--fold", type=int, default=0)
+    parser.add_argument("--arms", nargs="+", default=list(ARMS), choices=list(ARMS))
+    parser.add_argument("--variants", nargs="+", default=["transformer", "mamba"])
+    parser.add_argument("--pairs", type=Path, default=Path("data/pairs/synthetic.parquet"))
+    parser.add_argument("--folds", type=Path, default=Path("data/folds/aistpp-all.json"))
+    parser.add_argument("--out", type=Path, default=Path("data/experiments"))
+    parser.add_argument("--reuse-default", type=Path, help="the pipeline's data/models, for the default arm")
+    parser.add_argument("--threads", type=int, help="train.threads for the runs (1: two sweeps side by side)")
+    args = parser.parse_args()
+    params = load_params()
+    if args.threads is not None:
+        params["train"]["threads"] = args.threads
+    select = fold_sets(args.folds, args.fold)["select"]
+    if not select:
+        raise SystemExit(f"{args.folds}: fold {args.fold} has no selection pieces")
+    eval_config = EvalConfig.from_params({**section(params, "evaluate"), "generation": ["crossfade"]})
+    rows = []
+    for arm in args.arms:
+        arm_params = with_overrides(params, ARMS[arm])
+        for variant in args.variants:
+            run = args.out / f"{arm}-{variant}-{args.fold}"
+            if arm == "default" and args.reuse_default:
+                run = args.reuse_default / f"{variant}-{args.fold}"
+            else:
+                train_from_params(arm_params, args.pairs, args.folds, args.fold, variant, run)
+            result = evaluate_files(run / "best.pt", args.pairs, tracks=select, config=eval_config,
+                                    robot_config=RobotConfig.from_params(params), allow_select=True,
+                                    progress=False)
+            scores = result["methods"]["model"]["all"]
+            rows.append({"arm": arm, "variant": variant, "fold": args.fold, "best_step": result["step"],
+                         **{c: scores[c] for c in COLUMNS},
+                         "mean_pose_aje": result["methods"]["mean_pose"]["all"]["aje"],
+                         "truth_over_acceleration": result["methods"]["ground_truth"]["all"]["over_acceleration"]})
+            print(json.dumps(rows[-1]), flush=True)
+            args.out.mkdir(parents=True, exist_ok=True)  # after every run: a stopped sweep keeps its rows
+            (args.out / f"select-fold{args.fold}-{'-'.join(args.variants)}.json").write_text(
+                json.dumps(rows, indent=1) + "\n")
+    print(f"| arm | variant | best step | {' | '.join(COLUMNS)} |")
+    print("|---|---|---|" + "---|" * len(COLUMNS))
+    for r in rows:
+        print(f"| {r['arm']} | {r['variant']} | {r['best_step']} | "
+              + " | ".join(f"{r[c]:.3g}" if r[c] is not None else "n/a" for c in COLUMNS) + " |")
+
+
+if __name__ == "__main__":
+    main()
