@@ -65,3 +65,25 @@ def test_stream_has_offline_length_and_reports_latency(song, tmp_path, capsys) -
     # A frame waits for the rest of its chunk: the latency is positive and, for a chunk's first
     # frame, most of a chunk long.
     assert (result.latency_s > 0).all() and result.latency_s.max() >= 0.4
+
+
+@pytest.mark.parametrize("kind", ["silent", "truncated", "empty"])
+def test_stream_checks_the_audio_as_the_offline_path_does(kind, song, tmp_path, capsys) -> None:
+    """A silent, truncated or empty file is refused by --stream with the offline path's message, and
+    no trajectory is written."""
+    import soundfile as sf
+
+    bad = tmp_path / f"{kind}.wav"
+    if kind == "silent":
+        sf.write(bad, np.zeros(22050 * 3, np.float32), 22050)
+    elif kind == "truncated":
+        sf.write(bad, np.random.default_rng(0).uniform(-0.5, 0.5, 22050 * 3).astype(np.float32), 22050)
+        bad.write_bytes(bad.read_bytes()[: 22050 * 2])  # the header still claims 3 s
+    else:
+        bad.write_bytes(b"")
+    ckpt = make_checkpoint(tmp_path / "m.pt", "mamba", song)
+    out = tmp_path / "live.csv"
+    assert main(["dance", str(bad), "--model", str(ckpt), "--out", str(out), "--stream"]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and {"silent": "silent", "truncated": "truncated", "empty": "empty file"}[kind] in err
+    assert not out.exists()

@@ -147,7 +147,7 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
 # Reading audio
 
 
-def _check_wav_complete(path: Path) -> None:
+def check_wav_complete(path: Path) -> None:
     """BadAudioError if a RIFF/WAVE file's data chunk claims more bytes than the file holds.
 
     libsndfile reads a truncated WAV without complaint (it returns what is there), so a download cut
@@ -191,7 +191,7 @@ def load_audio(path: str | Path, config: FeatureConfig = FeatureConfig()) -> np.
         raise FileNotFoundError(f"{path}: no such audio file")
     if path.stat().st_size == 0:
         raise BadAudioError(f"{path}: empty file (0 bytes)")
-    _check_wav_complete(path)
+    check_wav_complete(path)
     try:
         data, file_rate = sf.read(path, dtype="float32", always_2d=True)
     except (sf.SoundFileError, RuntimeError) as err:

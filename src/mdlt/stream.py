@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mdlt.audio import BadAudioError, FeatureConfig, Normaliser, features_from_signal
+from mdlt.audio import BadAudioError, FeatureConfig, Normaliser, check_wav_complete, features_from_signal
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -109,7 +109,10 @@ class StreamingFeatures:
 def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iterator[tuple[np.ndarray, float, bool]]:
     """Mono chunks of the file resampled to fps × hop Hz, as they would arrive live.
 
-    Yields (samples, arrival time in s of the chunk's last sample, is_last). Errors name the file.
+    Yields (samples, arrival time in s of the chunk's last sample, is_last). Errors name the file, and
+    the checks are the offline path's (`mdlt.audio.load_audio`): an empty or truncated file and one too
+    short are refused before the first chunk, NaN samples when their chunk arrives, and a silent file
+    after its last chunk (silence is only known at the end of a stream).
     """
     import soundfile as sf
     import soxr
@@ -117,6 +120,9 @@ def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iter
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such audio file")
+    if path.stat().st_size == 0:
+        raise BadAudioError(f"{path}: empty file (0 bytes)")
+    check_wav_complete(path)
     quality = {"soxr_vhq": "VHQ", "soxr_hq": "HQ", "soxr_mq": "MQ", "soxr_lq": "LQ"}.get(config.resample)
     if quality is None:
         raise ValueError(f"--stream resamples with soxr: features.resample must be soxr_vhq/hq/mq/lq, got {config.resample}")
@@ -132,7 +138,7 @@ def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iter
         resampler = soxr.ResampleStream(rate, config.sample_rate, 1, dtype="float32", quality=quality) \
             if rate != config.sample_rate else None
         block = max(1, int(round(chunk_s * rate)))
-        read = 0
+        read, peak = 0, 0.0
         while True:
             data = source.read(block, dtype="float32", always_2d=True)
             read += len(data)
@@ -140,6 +146,10 @@ def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iter
             if not np.isfinite(data).all():
                 raise BadAudioError(f"{path}: NaN or infinite samples near {read / rate:.3f} s")
             mono = data.mean(axis=1)  # as librosa.to_mono
+            peak = max(peak, float(np.abs(mono).max(initial=0.0)))
+            if last and (20 * np.log10(peak) if peak > 0 else -np.inf) < config.silence_dbfs:
+                raise BadAudioError(f"{path}: silent: its peak is below features.silence_dbfs = "
+                                    f"{config.silence_dbfs} dBFS")
             if resampler is not None:
                 mono = resampler.resample_chunk(mono, last=last)
             yield mono, read / rate, last
