@@ -80,8 +80,8 @@ def test_every_switch_of_the_paper_command_has_the_papers_value() -> None:
     assert DanceConfig.from_params(params).generation == "sliding"
 
 
-def test_the_default_differs_from_the_paper_only_by_switches() -> None:
-    """Every key the paper command sets exists in params.yaml, and the default is not the paper."""
+def test_the_default_is_not_the_paper() -> None:
+    """The default keeps the project's switches on (every key the command sets exists: `paper_params`)."""
     default = yaml.safe_load((ROOT / "params.yaml").read_text())
     train = TrainConfig.from_params(section(default, "train"))
     assert [getattr(train, k) for k in ("rollout_passes", "start_at_pose", "velocity_weight")] != [1, False, 0.0]
