@@ -487,6 +487,7 @@ def test_local_root_truncated_pickle_is_named_and_nothing_written(release: Path,
     out = tmp_path / "raw" / "aistpp"
     out.mkdir(parents=True)
     (out / "earlier.txt").write_text("an earlier, complete output")
+    (out / ".mdlt-output").write_text("")  # written by mdlt earlier, so it may be replaced
     with pytest.raises(ValueError, match=r"gJS_sBM_cAll_d03_mJS2_ch07\.pkl: not a readable pickle"):
         acquire("aistpp", {"root": str(root)}, out, progress=False)
     assert [p.name for p in (tmp_path / "raw").iterdir()] == ["aistpp"]  # the temporary folder is gone
@@ -521,7 +522,7 @@ def test_phantomdance_from_archive_and_from_root(tmp_path: Path) -> None:
     archive = _zip(tmp_path / "phantomdance.zip", files)
     out = import_phantomdance(PhantomDanceSource(archive=archive), tmp_path / "raw" / "pd", progress=False)
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == [
-        "motion/a01.json", "motion/a02.json", "music/a01.wav", "music/a02.wav", "phantomdance.json"
+        ".mdlt-output", "motion/a01.json", "motion/a02.json", "music/a01.wav", "music/a02.wav", "phantomdance.json"
     ]
     summary = json.loads((out / "phantomdance.json").read_text())
     assert summary["source"]["sha256"] == sha256_of(archive)

@@ -71,3 +71,21 @@ def test_a_stage_script_reports_a_user_error_in_one_line(tmp_path: Path) -> None
     assert run.stderr.strip() == ("stage folds: error: params.yaml: folds.select_per_genre must be an integer >= 0, "
                                   "got -1")
     assert not (tmp_path / "folds.json").exists()
+
+
+@pytest.mark.parametrize("target", ["cwd", "user folder", "file"])
+def test_synth_never_replaces_a_folder_mdlt_did_not_write(target: str, tmp_path: Path, monkeypatch, capsys) -> None:
+    """`mdlt synth --out .` (or any folder of the user's) is refused before any work; a folder mdlt
+    wrote (it holds the marker) is replaced whole."""
+    from mdlt.fileio import OUTPUT_MARKER
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.txt").write_text("mine")
+    out = {"cwd": ".", "user folder": str(tmp_path), "file": "notes.txt"}[target]
+    args = ["synth", "--out", out, "--genres", "BR", "--pieces", "1", "--seconds", "2"]
+    assert main(args) == 2
+    assert "was not written by mdlt" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"] and (tmp_path / "notes.txt").read_text() == "mine"
+    if target == "cwd":
+        assert main(["synth", "--out", "raw", *args[3:]]) == 0 and (tmp_path / "raw" / OUTPUT_MARKER).is_file()
+        assert main(["synth", "--out", "raw", *args[3:]]) == 0  # its own output: replaced whole

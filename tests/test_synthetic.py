@@ -28,9 +28,9 @@ def test_same_seed_gives_identical_files(synthetic_root: Path, tmp_path: Path) -
     again = generate(tmp_path / "again", SynthConfig(seed=3, genres=("BR", "HO"), pieces=2, seconds=(6.0, 8.0)), progress=False)
     first, second = _files(synthetic_root), _files(again)
     assert sorted(first) == sorted(second)
-    # synthetic.json, SYNTHETIC.md, 4 songs, 3 split lists, the ignore list, 2 choreographies x
-    # (motion + keypoints2d) per song
-    assert len(first) == 2 + 4 + 3 + 1 + 4 * 2 * 2
+    # synthetic.json, SYNTHETIC.md, the mdlt-output marker, 4 songs, 3 split lists, the ignore list,
+    # 2 choreographies x (motion + keypoints2d) per song
+    assert len(first) == 3 + 4 + 3 + 1 + 4 * 2 * 2
     for name in first:
         assert first[name] == second[name], name
 

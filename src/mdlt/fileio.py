@@ -33,19 +33,29 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+# Marks a folder as written (whole) by mdlt, so that it may be replaced whole again.
+OUTPUT_MARKER = ".mdlt-output"
+
+
 @contextmanager
 def atomic_dir(path: str | Path) -> Iterator[Path]:
     """Yield an empty temporary folder beside `path`; on success it replaces `path` whole.
 
     On any error (or interruption) the temporary folder is removed and `path` is left as it was,
-    so a folder that exists is always complete.
+    so a folder that exists is always complete. `path` is only replaced when it is absent, empty or
+    written by mdlt (it holds `OUTPUT_MARKER`, which every folder written here gets): anything else,
+    such as the working directory or a folder of the user's files, is refused before any work.
     """
-    path = Path(path)
+    path = Path(path).expanduser().resolve()
+    if path.exists() and (not path.is_dir() or (any(path.iterdir()) and not (path / OUTPUT_MARKER).is_file())):
+        raise ValueError(f"{path}: exists and was not written by mdlt (no {OUTPUT_MARKER} in it); refusing to "
+                         "replace it: give a new or empty folder")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     tmp.chmod(0o777 & ~_UMASK)  # mkdtemp makes it private; give it the permissions mkdir would
     try:
         yield tmp
+        (tmp / OUTPUT_MARKER).write_text("written by mdlt, which replaces this folder whole when it writes it again\n")
         if path.exists():
             shutil.rmtree(path)
         os.replace(tmp, path)
