@@ -147,7 +147,7 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
 # Reading audio
 
 
-def check_wav_complete(path: Path) -> None:
+def _check_wav_complete(path: Path) -> None:
     """BadAudioError if a RIFF/WAVE file's data chunk claims more bytes than the file holds.
 
     libsndfile reads a truncated WAV without complaint (it returns what is there), so a download cut
@@ -175,6 +175,25 @@ def check_wav_complete(path: Path) -> None:
             offset += 8 + chunk_size + (chunk_size & 1)
 
 
+def check_audio_file(path: Path) -> None:
+    """FileNotFoundError or BadAudioError naming `path` for a missing, empty or truncated audio file."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such audio file")
+    if path.stat().st_size == 0:
+        raise BadAudioError(f"{path}: empty file (0 bytes)")
+    _check_wav_complete(path)
+
+
+def check_not_silent(path: Path, peak: float, config: FeatureConfig) -> None:
+    """BadAudioError naming `path` when the audio's absolute peak `peak` is below `config.silence_dbfs`."""
+    peak_dbfs = 20 * np.log10(peak) if peak > 0 else -np.inf
+    if peak_dbfs < config.silence_dbfs:
+        raise BadAudioError(
+            f"{path}: silent: its peak is {peak_dbfs:.1f} dBFS, "
+            f"below features.silence_dbfs = {config.silence_dbfs} dBFS"
+        )
+
+
 def load_audio(path: str | Path, config: FeatureConfig = FeatureConfig()) -> np.ndarray:
     """The audio file as mono float32 samples at `config.sample_rate`, checked for trouble.
 
@@ -187,11 +206,7 @@ def load_audio(path: str | Path, config: FeatureConfig = FeatureConfig()) -> np.
     import soundfile as sf
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such audio file")
-    if path.stat().st_size == 0:
-        raise BadAudioError(f"{path}: empty file (0 bytes)")
-    check_wav_complete(path)
+    check_audio_file(path)
     try:
         data, file_rate = sf.read(path, dtype="float32", always_2d=True)
     except (sf.SoundFileError, RuntimeError) as err:
@@ -209,13 +224,7 @@ def load_audio(path: str | Path, config: FeatureConfig = FeatureConfig()) -> np.
     seconds = len(y) / file_rate
     if seconds < config.min_seconds:
         raise BadAudioError(f"{path}: {seconds:.3f} s long, shorter than features.min_seconds = {config.min_seconds} s")
-    peak = float(np.abs(y).max())
-    peak_dbfs = 20 * np.log10(peak) if peak > 0 else -np.inf
-    if peak_dbfs < config.silence_dbfs:
-        raise BadAudioError(
-            f"{path}: silent: its peak is {peak_dbfs:.1f} dBFS, "
-            f"below features.silence_dbfs = {config.silence_dbfs} dBFS"
-        )
+    check_not_silent(path, float(np.abs(y).max()), config)
     if file_rate != config.sample_rate:
         y = librosa.resample(y, orig_sr=file_rate, target_sr=config.sample_rate, res_type=config.resample)
     return y

@@ -95,13 +95,6 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
         return []
     if not isinstance(model, (MDLTTransformer, MDLTMamba)):
         raise ValueError(f"generate: expected an MDLT model, got {type(model).__name__}")
-    if generation is not None and isinstance(model, MDLTTransformer):
-        before = model.generation
-        set_generation(model, generation)
-        try:
-            return generate(model, features, device, teacher_poses, progress)
-        finally:
-            model.generation = before
     device = resolve_device(device)
     config = model.config
     features = _checked(features, config.audio_dim, "features")
@@ -121,7 +114,8 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
         prev[:, 1:] = teacher[:, :-1]
     poses = torch.zeros_like(prev)
 
-    was_training = model.training
+    was_training, was_generation = model.training, getattr(model, "generation", None)
+    set_generation(model, generation)
     model.to(device).eval()
     try:
         state = model.initial_state(batch, device)
@@ -134,6 +128,7 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
                 prev[:n, t + 1] = pose
     finally:
         model.train(was_training)
+        set_generation(model, was_generation)
 
     out = poses.cpu().numpy()
     result: list[np.ndarray] = [np.empty(0)] * batch

@@ -37,7 +37,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from mdlt.audio import BadAudioError, FeatureConfig, Normaliser, check_wav_complete, features_from_signal
+from mdlt.audio import (BadAudioError, FeatureConfig, Normaliser, check_audio_file, check_not_silent,
+                        features_from_signal)
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -118,11 +119,7 @@ def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iter
     import soxr
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such audio file")
-    if path.stat().st_size == 0:
-        raise BadAudioError(f"{path}: empty file (0 bytes)")
-    check_wav_complete(path)
+    check_audio_file(path)
     quality = {"soxr_vhq": "VHQ", "soxr_hq": "HQ", "soxr_mq": "MQ", "soxr_lq": "LQ"}.get(config.resample)
     if quality is None:
         raise ValueError(f"--stream resamples with soxr: features.resample must be soxr_vhq/hq/mq/lq, got {config.resample}")
@@ -147,9 +144,8 @@ def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iter
                 raise BadAudioError(f"{path}: NaN or infinite samples near {read / rate:.3f} s")
             mono = data.mean(axis=1)  # as librosa.to_mono
             peak = max(peak, float(np.abs(mono).max(initial=0.0)))
-            if last and (20 * np.log10(peak) if peak > 0 else -np.inf) < config.silence_dbfs:
-                raise BadAudioError(f"{path}: silent: its peak is below features.silence_dbfs = "
-                                    f"{config.silence_dbfs} dBFS")
+            if last:
+                check_not_silent(path, peak, config)
             if resampler is not None:
                 mono = resampler.resample_chunk(mono, last=last)
             yield mono, read / rate, last
