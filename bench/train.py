@@ -1,33 +1,44 @@
-"""Training steps/s of MDLT-T and MDLT-M at the paper configuration, against straightforward versions.
+"""Training steps of MDLT-T and MDLT-M against what a user would otherwise run, sides interleaved.
 
-Both sides do the same work per step (batch 16 windows of K frames, forward, L2 loss, backward, Adam)
-on the same synthetic pieces:
-* project: `mdlt.train.sample_windows` (one gather) + the models as shipped (PyTorch's fused
-  Transformer layers; MDLT-M's chunked selective scan with its own backward);
-* baseline: a per-sample Python-loop window sampler + a hand-written attention Transformer of the same
-  sizes (MDLT-T) / MDLT-M with a plain per-time-step Python scan under autograd.
-Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N]`; prints steps/s and the ratios, on
-CPU and, when present, on CUDA.
+A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, backward, Adam.
+* MDLT-T at the paper configuration (bidirectional encoder, full cross-attention, K 20) against the
+  published architecture typed with torch's layers: the same embeddings around nn.TransformerEncoder /
+  nn.TransformerDecoder (pre-norm, nn.Dropout), plain Adam.
+* MDLT-M at the paper configuration (K 120) against `mambapy` 1.2.0's Mamba (a maintained pure-PyTorch
+  Mamba with a parallel scan; `pip install -e ".[bench]"`) with the same embedding and head, plain Adam.
+* The default's step (params.yaml's `model` and `train`: rollout passes, pose offset, velocity loss)
+  against the paper-configuration step of the same variant.
+* `--load`: the project's step alone and with one busy single-core process beside it.
+* On CUDA, when present: the same, and MDLT-M with mamba_ssm's kernel against the PyTorch scan.
+Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load]`.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
+import multiprocessing
 import os
+import statistics
 import time
 from collections.abc import Callable
 from unittest import mock
 
+import mdlt  # noqa: F401  (before torch: its OpenMP settings)
 import numpy as np
 import torch
 from torch import nn
 
-import mdlt.models.mamba as mamba_module
-from mdlt.models import MambaConfig, TransformerConfig, build_model
-from mdlt.train import TrackSet, Windows, sample_windows, window_loss
+import mdlt.models.scan as scan
+from mdlt.config import load_params
+from mdlt.models import MambaConfig, TransformerConfig, build_model, config_from_params
+from mdlt.train import TrackSet, TrainConfig, rollout_inputs, sample_windows, window_loss
 
 BATCH = 16
+PAPER_T = TransformerConfig(max_positions=1800, causal_encoder=False, causal_cross_attention=False,
+                            position_init_std=1.0)
+PAPER_M = MambaConfig()
 
 
 def synthetic_tracks(pieces: int = 15, frames: int = 1500, seed: int = 0) -> TrackSet:
@@ -41,161 +52,193 @@ def synthetic_tracks(pieces: int = 15, frames: int = 1500, seed: int = 0) -> Tra
     return TrackSet([f"p{i}" for i in range(pieces)], audio, poses, prev, offsets, lengths)
 
 
-def loop_sampler(tracks: TrackSet, batch: int, context: int, generator: torch.Generator) -> Windows:
-    """The straightforward sampler: one window at a time, sliced and padded in Python."""
-    out = {name: [] for name in ("audio", "prev", "target", "valid", "start")}
-    for _ in range(batch):
-        piece = int(torch.randint(len(tracks.lengths), (1,), generator=generator))
-        length = int(tracks.lengths[piece])
-        end = min(int(torch.rand(1, generator=generator, dtype=torch.float64) * length), length - 1)
-        start = max(0, end - context + 1)
-        rows = slice(int(tracks.offsets[piece]) + start, int(tracks.offsets[piece]) + end + 1)
-        n = end - start + 1
-        for name, values in (("audio", tracks.audio), ("prev", tracks.prev), ("target", tracks.poses)):
-            window = torch.zeros(context, values.shape[1])
-            window[:n] = values[rows]
-            out[name].append(window)
-        out["valid"].append(torch.arange(context) < n)
-        out["start"].append(torch.tensor(start))
-    return Windows(*(torch.stack(out[name]) for name in ("audio", "prev", "target", "valid", "start")))
-
-
-class NaiveAttention(nn.Module):
-    """Multi-head attention written out: softmax(Q Kᵀ / √d) V with a boolean keep-mask."""
-
-    def __init__(self, d: int, heads: int) -> None:
-        super().__init__()
-        self.heads = heads
-        self.q, self.k, self.v, self.o = (nn.Linear(d, d) for _ in range(4))
-
-    def forward(self, x: torch.Tensor, memory: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
-        b, t, d = x.shape
-        split = lambda y: y.view(b, -1, self.heads, d // self.heads).transpose(1, 2)  # noqa: E731
-        q, k, v = split(self.q(x)), split(self.k(memory)), split(self.v(memory))
-        scores = q @ k.transpose(-1, -2) / math.sqrt(d // self.heads)
-        weights = scores.masked_fill(~keep[:, None], float("-inf")).softmax(-1)
-        return self.o((weights @ v).transpose(1, 2).reshape(b, t, d))
-
-
-class NaiveBlock(nn.Module):
-    def __init__(self, c: TransformerConfig, cross: bool) -> None:
-        super().__init__()
-        self.attn = NaiveAttention(c.d_model, c.heads)
-        self.cross = NaiveAttention(c.d_model, c.heads) if cross else None
-        self.ff = nn.Sequential(nn.Linear(c.d_model, c.feedforward), nn.ReLU(), nn.Dropout(c.dropout),
-                                nn.Linear(c.feedforward, c.d_model))
-        self.norms = nn.ModuleList(nn.LayerNorm(c.d_model) for _ in range(3))
-        self.drop = nn.Dropout(c.dropout)
-
-    def forward(self, x: torch.Tensor, keep: torch.Tensor, memory: torch.Tensor | None = None,
-                memory_keep: torch.Tensor | None = None) -> torch.Tensor:
-        h = self.norms[0](x)
-        x = x + self.drop(self.attn(h, h, keep))
-        if self.cross is not None:
-            x = x + self.drop(self.cross(self.norms[1](x), memory, memory_keep))
-        return x + self.drop(self.ff(self.norms[2](x)))
-
-
-class NaiveTransformer(nn.Module):
-    """MDLT-T's sizes and data flow with hand-written attention (pre-norm, as the project's model)."""
+class TorchLayersTransformer(nn.Module):
+    """The published MDLT-T architecture typed with torch's layers: what a user would write."""
 
     def __init__(self, c: TransformerConfig) -> None:
         super().__init__()
         self.audio, self.pose = nn.Linear(c.audio_dim, c.d_model), nn.Linear(c.pose_dim, c.d_model)
         self.positions = nn.Embedding(c.max_positions, c.d_model)
-        self.encoder = nn.ModuleList(NaiveBlock(c, False) for _ in range(c.encoder_layers))
-        self.decoder = nn.ModuleList(NaiveBlock(c, True) for _ in range(c.decoder_layers))
-        self.norm_enc, self.norm_dec = nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model)
+        self.dropout = nn.Dropout(c.dropout)
+        layer = dict(d_model=c.d_model, nhead=c.heads, dim_feedforward=c.feedforward, dropout=c.dropout,
+                     batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(nn.TransformerEncoderLayer(**layer), c.encoder_layers,
+                                             norm=nn.LayerNorm(c.d_model), enable_nested_tensor=False)
+        self.decoder = nn.TransformerDecoder(nn.TransformerDecoderLayer(**layer), c.decoder_layers,
+                                             norm=nn.LayerNorm(c.d_model))
         self.head = nn.Linear(c.d_model, c.pose_dim)
 
     def forward(self, audio, prev, valid, start) -> torch.Tensor:
         t = audio.shape[1]
         pos = self.positions(start[:, None] + torch.arange(t, device=audio.device))
-        keys = valid[:, None, :].expand(-1, t, -1)                       # (B, Tq, Tk)
-        causal = keys & torch.ones(t, t, dtype=torch.bool, device=audio.device).tril()
-        memory = self.audio(audio) + pos
-        for block in self.encoder:
-            memory = block(memory, keys)
-        memory = self.norm_enc(memory)
-        x = self.pose(prev) + pos
-        for block in self.decoder:
-            x = block(x, causal, memory, keys)
-        return torch.tanh(self.head(self.norm_dec(x))) * math.pi
+        causal = nn.Transformer.generate_square_subsequent_mask(t, device=audio.device)
+        memory = self.encoder(self.dropout(self.audio(audio) + pos), src_key_padding_mask=~valid)
+        x = self.decoder(self.dropout(self.pose(prev) + pos), memory, tgt_mask=causal,
+                         tgt_key_padding_mask=~valid, memory_key_padding_mask=~valid)
+        return torch.tanh(self.head(x)) * math.pi
 
 
-def loop_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
-    """h_t = a_t h_{t-1} + x_t, one time step at a time, differentiated by autograd."""
-    h, states = h0, []
-    for t in range(a.shape[1]):
-        h = a[:, t] * h + x[:, t]
-        states.append(h)
-    return torch.stack(states, 1)
+class MambapyModel(nn.Module):
+    """MDLT-M's embedding and head around mambapy's Mamba (same sizes)."""
+
+    def __init__(self, c: MambaConfig) -> None:
+        super().__init__()
+        from mambapy.mamba import Mamba, MambaConfig as MambapyConfig
+
+        shell = build_model("mamba", c)
+        self.audio_embed, self.pose_embed, self.norm, self.head = (shell.audio_embed, shell.pose_embed,
+                                                                   shell.norm, shell.head)
+        self.core = Mamba(MambapyConfig(d_model=c.d_model, n_layers=c.layers, d_state=c.d_state,
+                                        expand_factor=c.expand, d_conv=c.d_conv))
+
+    def forward(self, audio, prev, valid=None, start=None) -> torch.Tensor:
+        h = self.core(self.audio_embed(audio) + self.pose_embed(prev))
+        return torch.tanh(self.head(self.norm(h))) * math.pi
 
 
-def steps_per_second(model: nn.Module, sampler: Callable, tracks: TrackSet, context: int, device: torch.device,
-                     seconds: float, min_steps: int = 3) -> float:
-    """Full training steps per second (after a warm-up step), for at least `seconds` or `min_steps` steps."""
-    generator = torch.Generator().manual_seed(0)
-    model.to(device).train()
-    optimiser = torch.optim.Adam(model.parameters(), lr=1e-4)
+@dataclasses.dataclass
+class Side:
+    """One side of a comparison: a model, its optimiser and the training options its step uses."""
 
-    def step() -> None:
-        w = sampler(tracks, BATCH, context, generator).to(device)
-        loss = window_loss(model(w.audio, w.prev, w.valid, w.start), w.target, w.valid)
-        optimiser.zero_grad()
+    label: str
+    model: nn.Module
+    optimiser: torch.optim.Optimizer
+    context: int
+    train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(
+        rollout_passes=1, pose_offset=0.0, velocity_weight=0.0))  # the paper's step
+
+    def step(self, tracks: TrackSet, generator: torch.Generator, device: torch.device) -> None:
+        batch = sample_windows(tracks, BATCH, self.context, generator).to(device)
+        if self.train.pose_offset:
+            offset = self.train.pose_offset * torch.randn(BATCH, 1, 4, device=device)
+            batch.prev = batch.prev + offset * batch.valid[..., None]
+        prev = rollout_inputs(self.model, batch, self.train.rollout_passes)
+        loss = window_loss(self.model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
+                           self.train.velocity_weight)
+        self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
-        optimiser.step()
+        self.optimiser.step()
 
-    step()
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    n, began = 0, time.perf_counter()
-    while n < min_steps or time.perf_counter() - began < seconds:
-        step()
-        n += 1
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    return n / (time.perf_counter() - began)
+
+def project_side(label: str, variant: str, config, device: torch.device, train: TrainConfig | None = None) -> Side:
+    torch.manual_seed(0)
+    model = build_model(variant, config).to(device).train()
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)   # as mdlt.train
+    side = Side(label, model, optimiser, config.context)
+    if train is not None:
+        side.train = train
+    return side
+
+
+def baseline_side(label: str, model: nn.Module, context: int, device: torch.device) -> Side:
+    model = model.to(device).train()
+    return Side(label, model, torch.optim.Adam(model.parameters(), lr=1e-4), context)
+
+
+def seconds_per_step(sides: list[Side], tracks: TrackSet, device: torch.device, seconds: float,
+                     rounds: int = 5) -> list[float]:
+    """Median seconds per step of each side over `rounds` interleaved rounds (after one warm-up step)."""
+    generator = torch.Generator().manual_seed(0)
+    for side in sides:
+        side.step(tracks, generator, device)
+    times: list[list[float]] = [[] for _ in sides]
+    for _ in range(rounds):
+        for side, record in zip(sides, times):
+            n, began = 0, time.perf_counter()
+            while n < 2 or time.perf_counter() - began < seconds / rounds:
+                side.step(tracks, generator, device)
+                n += 1
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            record.append((time.perf_counter() - began) / n)
+    return [statistics.median(record) for record in times]
+
+
+def compare(title: str, sides: list[Side], tracks: TrackSet, device: torch.device, seconds: float) -> None:
+    """Print each side's step time and the first side's speed-up over each other side."""
+    times = seconds_per_step(sides, tracks, device, seconds)
+    cells = "  vs  ".join(f"{side.label} {t * 1000:.0f} ms" for side, t in zip(sides, times))
+    ratios = ", ".join(f"{t / times[0]:.2f}x" for t in times[1:])
+    print(f"[{device}] {title}: {cells}  ->  {ratios}")
+
+
+def busy(stop) -> None:
+    """A competing single-core process."""
+    x = 0
+    while not stop.is_set():
+        for _ in range(100_000):
+            x += 1
+
+
+def under_load(side: Side, tracks: TrackSet, device: torch.device, seconds: float, rounds: int = 4) -> None:
+    generator = torch.Generator().manual_seed(0)
+    side.step(tracks, generator, device)
+    times: dict[str, list[float]] = {"alone": [], "loaded": []}
+    for _ in range(rounds):
+        for mode in times:
+            stop, process = multiprocessing.Event(), None
+            if mode == "loaded":
+                process = multiprocessing.Process(target=busy, args=(stop,), daemon=True)
+                process.start()
+                time.sleep(0.3)
+            n, began = 0, time.perf_counter()
+            while n < 2 or time.perf_counter() - began < seconds / rounds:
+                side.step(tracks, generator, device)
+                n += 1
+            times[mode].append((time.perf_counter() - began) / n)
+            if process is not None:
+                stop.set()
+                process.join()
+    alone, loaded = (statistics.median(v) for v in times.values())
+    print(f"[{device}] {side.label} under load: alone {alone * 1000:.0f} ms, beside one busy process "
+          f"{loaded * 1000:.0f} ms  ->  {loaded / alone:.2f}x slower (OMP_WAIT_POLICY="
+          f"{os.environ.get('OMP_WAIT_POLICY')}, {torch.get_num_threads()} threads)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seconds", type=float, default=10.0, help="timing per measurement")
+    parser.add_argument("--seconds", type=float, default=20.0, help="timing per side and comparison")
     parser.add_argument("--threads", type=int, default=os.cpu_count(), help="torch CPU threads")
+    parser.add_argument("--load", action="store_true", help="also measure beside a busy process")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     tracks = synthetic_tracks()
+    params = load_params()
+    default_train = TrainConfig.from_params(params["train"])
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
-    t_config, m_config = TransformerConfig(max_positions=1800), MambaConfig()
-    print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}, paper configurations")
+    print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}; median of interleaved rounds")
     for device in devices:
-        torch.manual_seed(0)
-        fast_t = steps_per_second(build_model("transformer", t_config), sample_windows, tracks,
-                                  t_config.context, device, args.seconds)
-        naive_t = steps_per_second(NaiveTransformer(t_config), loop_sampler, tracks, t_config.context, device,
-                                   args.seconds)
-        print(f"[{device}] MDLT-T (K={t_config.context}): {fast_t:7.2f} steps/s  vs  hand-written attention + "
-              f"loop sampler {naive_t:7.2f} steps/s  -> {fast_t / naive_t:.2f}x")
-        fast_m = steps_per_second(build_model("mamba", m_config), sample_windows, tracks, m_config.context,
-                                  device, args.seconds)
-        if device.type == "cpu" or mamba_module.selective_scan_fn is None:
-            with mock.patch.object(mamba_module._LinearRecurrence, "apply", loop_scan):
-                naive_m = steps_per_second(build_model("mamba", m_config), loop_sampler, tracks,
-                                           m_config.context, device, 0.0, min_steps=2)  # slow: 2 steps
-            print(f"[{device}] MDLT-M (K={m_config.context}): {fast_m:7.2f} steps/s  vs  per-time-step scan + "
-                  f"loop sampler {naive_m:7.2f} steps/s  -> {fast_m / naive_m:.2f}x")
-        else:
-            print(f"[{device}] MDLT-M (K={m_config.context}): {fast_m:7.2f} steps/s (mamba_ssm kernels)")
-    began = time.perf_counter()
-    for _ in range(200):
-        sample_windows(tracks, BATCH, m_config.context, torch.Generator().manual_seed(0))
-    fast_s = 200 / (time.perf_counter() - began)
-    began = time.perf_counter()
-    for _ in range(200):
-        loop_sampler(tracks, BATCH, m_config.context, torch.Generator().manual_seed(0))
-    naive_s = 200 / (time.perf_counter() - began)
-    print(f"sampler alone (K={m_config.context}): {fast_s:.0f} batches/s vs loop {naive_s:.0f} batches/s "
-          f"-> {fast_s / naive_s:.1f}x")
+        compare(f"MDLT-T paper step (K {PAPER_T.context})",
+                [project_side("mdlt", "transformer", PAPER_T, device),
+                 baseline_side("torch layers", TorchLayersTransformer(PAPER_T), PAPER_T.context, device)],
+                tracks, device, args.seconds)
+        try:
+            mambapy_side = [baseline_side("mambapy", MambapyModel(PAPER_M), PAPER_M.context, device)]
+        except ImportError:
+            mambapy_side = []
+            print("mambapy is not installed (pip install -e '.[bench]'): MDLT-M is timed alone")
+        compare(f"MDLT-M paper step (K {PAPER_M.context})",
+                [project_side("mdlt", "mamba", PAPER_M, device)] + mambapy_side, tracks, device, args.seconds)
+        if device.type == "cuda" and scan.selective_scan_fn is not None:
+            with mock.patch.object(scan, "selective_scan_fn", None):
+                reference = project_side("PyTorch scan", "mamba", PAPER_M, device)
+                kernel = project_side("mamba_ssm", "mamba", PAPER_M, device)
+                times = seconds_per_step([reference], tracks, device, args.seconds / 2)
+            kernel_time = seconds_per_step([kernel], tracks, device, args.seconds / 2)
+            print(f"[{device}] MDLT-M: mamba_ssm kernel {kernel_time[0] * 1000:.0f} ms vs PyTorch scan "
+                  f"{times[0] * 1000:.0f} ms  ->  {times[0] / kernel_time[0]:.2f}x")
+        for variant in ("transformer", "mamba"):
+            config = config_from_params(variant, params["model"][variant])
+            paper = PAPER_T if variant == "transformer" else PAPER_M
+            compare(f"{variant} default step (params.yaml: rollout {default_train.rollout_passes}, "
+                    f"K {config.context}) / paper step",
+                    [project_side("paper", variant, paper, device),
+                     project_side("default", variant, config, device, default_train)],
+                    tracks, device, args.seconds)
+        if args.load and device.type == "cpu":
+            for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):
+                under_load(project_side(f"{variant} paper step", variant, paper, device), tracks, device,
+                           args.seconds)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ import torch
 from mdlt.cli import main
 from mdlt.models import (MambaConfig, MDLTMamba, MDLTTransformer, TransformerConfig, build_model,
                          config_from_params, count_parameters)
-from mdlt.models.mamba import _LinearRecurrence, chunked_scan
+from mdlt.models.dropout import Dropout
+from mdlt.models.scan import _LinearRecurrence, chunked_scan, reference_scan, selective_scan
 from mdlt.models.transformer import window_positions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -184,6 +185,37 @@ def test_linear_recurrence_gradients() -> None:
     assert torch.autograd.gradcheck(_LinearRecurrence.apply, (a, x, h0))
 
 
+def _scan_inputs(batch: int, frames: int, width: int, states: int, seed: int) -> list[torch.Tensor]:
+    """Float64 inputs of a selective scan in the ranges Mamba produces (dt > 0, A < 0), some extreme."""
+    gen = torch.Generator().manual_seed(seed)
+    dt = torch.nn.functional.softplus(torch.randn(batch, frames, width, generator=gen, dtype=torch.float64) * 2 - 3)
+    A = -torch.exp(torch.randn(width, states, generator=gen, dtype=torch.float64) * 2)
+    A[0, 0] = -1e4                                      # exp(dt A) underflows to 0
+    dt[:, :, 1] = 1e-9                                  # decay 1: the state keeps everything
+    x, b, c = (torch.randn(*shape, generator=gen, dtype=torch.float64)
+               for shape in ((batch, frames, width), (batch, frames, states), (batch, frames, states)))
+    return [x, dt, A, b, c]
+
+
+@pytest.mark.parametrize(("batch", "frames", "width", "states"), [(3, 37, 20, 5), (1, 1, 8, 16), (2, 300, 64, 16)])
+def test_cpu_scan_kernel_matches_the_float64_reference(batch: int, frames: int, width: int, states: int) -> None:
+    exact = [v.requires_grad_() for v in _scan_inputs(batch, frames, width, states, seed=frames)]
+    fast = [v.detach().float().requires_grad_() for v in exact]
+    expected = reference_scan(*exact)
+    y = selective_scan(*fast)
+    weights = torch.randn_like(expected)
+    grads = torch.autograd.grad((expected * weights).sum(), exact)
+    fast_grads = torch.autograd.grad((y * weights.float()).sum(), fast)
+    for name, want, got in zip(["y", "x", "dt", "A", "b", "c"], [expected, *grads], [y, *fast_grads]):
+        scale = want.abs().max().item()
+        assert (got.double() - want).abs().max().item() <= 2e-5 * scale, name
+
+
+def test_float64_scan_runs_the_reference() -> None:
+    inputs = _scan_inputs(2, 9, 6, 4, seed=1)
+    assert torch.equal(selective_scan(*inputs), reference_scan(*inputs))
+
+
 def test_window_positions_are_absolute_and_stay_inside_the_vocabulary() -> None:
     valid = torch.ones(3, 5, dtype=torch.bool)
     valid[2, 3:] = False                                # a window with 3 real frames
@@ -233,3 +265,25 @@ def test_the_papers_transformer_hears_later_music_and_generates_both_ways() -> N
         assert poses.shape == (30, 4) and np.isfinite(poses).all()
     assert model.generation == "sliding"  # the call's mode is not kept
     assert abs(model.position_embed.weight.std().item() - 1.0) < 0.05
+
+
+def test_dropout_drops_the_asked_share_and_keeps_the_mean() -> None:
+    drop = Dropout(0.1)
+    x = torch.ones(1000, 1000)
+    torch.manual_seed(0)
+    out = drop(x)
+    assert abs((out == 0).double().mean().item() - 0.1) < 0.002      # 1e6 draws: std 0.0003
+    assert abs(out.mean().item() - 1.0) < 0.003
+    torch.manual_seed(0)
+    assert torch.equal(drop(x), out)                                  # torch's seed decides the mask
+    assert torch.equal(drop.eval()(x), x)
+    x = torch.randn(50, 40, requires_grad=True)
+    out = Dropout(0.5).train()(x)
+    out.sum().backward()
+    assert torch.equal(x.grad, (out != 0).float() * 2.0)              # gradient through kept elements only
+
+
+def test_models_use_the_fast_dropout_everywhere() -> None:
+    for model in (MDLTTransformer(SMALL_T), MDLTMamba(MambaConfig(d_model=32, layers=2))):
+        kinds = {type(m) for m in model.modules()}
+        assert Dropout in kinds and torch.nn.Dropout not in kinds

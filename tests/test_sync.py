@@ -106,3 +106,29 @@ def test_write_pairs_and_sidecar(tmp_path: Path, real_times: np.ndarray) -> None
     # Feature values are carried through unchanged.
     assert np.array_equal(pairs[pairs.track == "mJS2"][list(FEATURE_COLUMNS)].to_numpy(),
                           features[features.track == "mJS2"][list(FEATURE_COLUMNS)].to_numpy())
+
+
+def test_mdlt_sync_pairs_aistpp_tables_made_outside_dvc(aistpp_sample: Path, tmp_path: Path) -> None:
+    """`mdlt retarget` names a track by its sequence; the features table by its music id."""
+    from mdlt.cli import main
+
+    sequence = "gBR_sBM_cAll_d04_mBR2_ch08"
+    angles = tmp_path / "angles.parquet"
+    assert main(["retarget", str(aistpp_sample / "annotations" / "motions" / f"{sequence}.pkl"),
+                 "--out", str(angles), "--params", str(tmp_path / "none.yaml")]) == 0
+    assert set(read_table(angles, "angles")["track"]) == {sequence}
+    features = tmp_path / "features.parquet"
+    write_table(features_of("mBR2", 570), features, "features")
+    pairs = tmp_path / "pairs.parquet"
+    assert main(["sync", "--features", str(features), "--angles", str(angles), "--dataset", "aistpp",
+                 "--fps", "60", "--out", str(pairs)]) == 0
+    table = read_table(pairs, "pairs")
+    assert set(table["track"]) == {"mBR2"} and set(table["genre"]) == {"BR"} and len(table) == 570
+    assert json.loads(pairs.with_suffix(".json").read_text())["dataset"] == "aistpp"
+    # Two dances to one music piece cannot both be paired with it.
+    both = pd.concat([read_table(angles, "angles"),
+                      read_table(angles, "angles").assign(track="gBR_sFM_cAll_d06_mBR2_ch21")])
+    write_table(both, tmp_path / "two.parquet", "angles")
+    assert main(["sync", "--features", str(features), "--angles", str(tmp_path / "two.parquet"),
+                 "--dataset", "aistpp", "--fps", "60", "--out", str(tmp_path / "p2.parquet")]) == 2
+    assert not (tmp_path / "p2.parquet").exists()

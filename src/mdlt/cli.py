@@ -175,15 +175,29 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sync", help="pair a features table with an angles table (nearest timestamp)")
     p.add_argument("--features", required=True, type=Path, help="features parquet")
     p.add_argument("--angles", required=True, type=Path, help="angles parquet")
-    p.add_argument("--dataset", default="synthetic", help="decides the genre column (synthetic, aistpp, phantomdance)")
-    p.add_argument("--fps", type=float, default=60.0, help="feature frame rate, recorded in the sidecar")
+    p.add_argument("--dataset", choices=("synthetic", "aistpp", "phantomdance"), default=None,
+                   help="decides the genre column and, for aistpp, maps sequence names to music ids "
+                        "(default: params.yaml's dataset)")
+    p.add_argument("--fps", type=float, help="feature frame rate, recorded in the sidecar "
+                                             "(default: params.yaml's features.fps of the data set)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="where the defaults come from")
     p.add_argument("--out", required=True, type=Path, help="pairs parquet")
     p.add_argument("--sidecar", type=Path, help="JSON summary (default: OUT with .json)")
 
     def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
         from mdlt.sync import write_pairs
 
-        pairs = write_pairs(args.features, args.angles, args.dataset, args.fps, args.out,
+        if args.dataset is None or args.fps is None:
+            if not args.params.is_file():
+                raise FileNotFoundError(f"{args.params}: no params file to take --dataset and --fps from; "
+                                        "give both, e.g. --dataset aistpp --fps 60")
+            params = load_params(args.params)
+            dataset = args.dataset or params["dataset"]
+            fps = args.fps if args.fps is not None else float(params["features"]["fps"][dataset])
+        else:
+            dataset, fps = args.dataset, args.fps
+        pairs = write_pairs(args.features, args.angles, dataset, fps, args.out,
                             args.sidecar or args.out.with_suffix(".json"))
         print(f"wrote {len(pairs)} frames of {pairs['track'].nunique()} tracks to {args.out}")
 

@@ -70,11 +70,30 @@ def pair_track(features: pd.DataFrame, angles: pd.DataFrame, track: str, genre: 
     return rows, TrackSync(track, int(keep.sum()), int((~keep).sum()))
 
 
+def music_id_tracks(angles: pd.DataFrame) -> pd.DataFrame:
+    """AIST++ angles with sequence-name tracks (`mdlt retarget` names tracks by file) renamed to their
+    music ids, as the features table names them; tracks that are already music ids stay."""
+    from mdlt.data.aistpp import SequenceName
+
+    names = {str(track) for track in angles["track"].unique()}
+    renamed = {name: SequenceName.parse(name).music_id for name in names if name.startswith("g")}
+    if not renamed:
+        return angles
+    targets = [renamed.get(name, name) for name in names]
+    clashes = sorted({music for music in targets if targets.count(music) > 1})
+    if clashes:
+        raise ValueError(f"the angles table holds several dances to the same music {', '.join(clashes)}; "
+                         "keep one sequence per music id (the paper's rule: data/aistpp.select_pairs)")
+    return angles.assign(track=angles["track"].map(lambda track: renamed.get(str(track), str(track))))
+
+
 def sync_tables(features: pd.DataFrame, angles: pd.DataFrame, dataset: str) -> tuple[pd.DataFrame, list[TrackSync]]:
     """The pairs table of every track present in both tables, and what pairing did per track.
 
     A track in only one of the two tables is an error: it would silently vanish from training.
     """
+    if dataset == "aistpp":
+        angles = music_id_tracks(angles)
     audio_tracks, motion_tracks = set(features["track"]), set(angles["track"])
     if audio_tracks != motion_tracks:
         raise ValueError(

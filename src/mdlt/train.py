@@ -23,7 +23,8 @@
   window positions 1..n - 1 see exactly what a free run from the window's first pose would feed them
   (a causal model reaches the sequential rollout in K passes); the window's first element keeps the
   true (or zero start) pose. The passes run in training mode, dropout included, as the step itself
-  does. Costs about (n + 2) / 3 times a teacher-forced step.
+  does; MDLT-T runs its encoder once for all passes. At n = 4 a step costs about 2.2 times a
+  teacher-forced one for either variant (bench/train.py).
 * Tempogram dropout (`tempogram_dropout`, off in the paper's setting): the tempogram is 384 of the
   438 features, and with few training pieces of constant tempo it is a fingerprint of the piece; a
   held-out piece at a tempo no training piece has gets a tempogram outside the fitted range. Replacing
@@ -230,9 +231,12 @@ def start_at_pose(model: nn.Module, pose: np.ndarray) -> None:
 def rollout_inputs(model: nn.Module, batch: Windows, passes: int) -> torch.Tensor:
     """The pose input (B, K, 4) after `passes - 1` parallel rollout passes (module docstring); 1 = batch.prev."""
     prev = batch.prev
+    if passes == 1:
+        return prev
     with torch.no_grad():
+        run = model.conditioned(batch.audio, batch.valid, batch.start)  # MDLT-T: the encoder once for all passes
         for _ in range(passes - 1):
-            own = model(batch.audio, prev, batch.valid, batch.start)                  # (B, K, 4)
+            own = run(prev)                                                            # (B, K, 4)
             prev = torch.cat([prev[:, :1], own[:, :-1]], dim=1) * batch.valid[..., None]
     return prev
 
@@ -346,7 +350,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     if config.start_at_pose:
         start_at_pose(model, mean_pose([train_set.poses.numpy()]))  # all training frames, back to back
     model = model.to(device).train()
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)  # one kernel for all tensors
     run = {"variant": variant, "model_config": dataclasses.asdict(model_config),
            "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in _RESUMABLE_CHANGES},
            "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],

@@ -5,9 +5,8 @@ pose shifted right by one in training, the model's own output in generation; zer
 so the model is conditioned on past poses as the paper's figure shows (the published code ignored them).
 
 `MambaMixer` has exactly the parameters of `mamba_ssm.Mamba` (in_proj, conv1d, x_proj, dt_proj, A_log,
-D, out_proj, same shapes and initialisation), so one checkpoint loads with and without mamba_ssm. On
-CUDA with `mamba_ssm` importable its selective-scan kernel runs; elsewhere a pure-PyTorch chunked scan
-(`chunked_scan`, about 2·sqrt(T) sequential steps instead of T, with its own memory-light backward).
+D, out_proj, same shapes and initialisation), so one checkpoint loads with and without mamba_ssm. The
+selective scan runs as models/scan.py chooses: mamba_ssm's kernel on CUDA, numba kernels on CPU.
 `step` is the recurrent single-frame mode used by generation: a convolution state and an SSM state per
 block, so the cost per frame does not grow with the length of the piece.
 """
@@ -15,18 +14,17 @@ block, so the cost per frame does not grow with the length of the piece.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mdlt.models.dropout import Dropout
 from mdlt.models.embedding import AudioEmbedding, check_gains
+from mdlt.models.scan import selective_scan
 
-try:  # the CUDA kernels; optional
-    from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
-except ImportError:  # pragma: no cover - depends on the installation
-    selective_scan_fn = None
 
 
 @dataclass(frozen=True)
@@ -60,55 +58,6 @@ class MambaConfig:
 BlockState = tuple[torch.Tensor, torch.Tensor]
 
 
-@torch.no_grad()
-def chunked_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
-    """All states of h_t = a_t * h_{t-1} + x_t (elementwise) over dim 1, from h_{-1} = h0.
-
-    a, x: (B, T, *S); h0: (B, *S); returns (B, T, *S). Time is cut into chunks of L ≈ sqrt(T): a scan
-    from zero inside all chunks at once (L steps), then the chunk-entry states carried across chunks
-    (T/L steps), each added with the cumulative decay inside its chunk. Products of a in (0, 1] only,
-    so no overflow (unlike a log-space cumulative sum).
-    """
-    b, t, *shape = a.shape
-    length = max(1, math.isqrt(t))
-    chunks = -(-t // length)
-    pad = chunks * length - t
-    if pad:  # a = 1, x = 0 leave the state unchanged
-        a = torch.cat([a, a.new_ones(b, pad, *shape)], dim=1)
-        x = torch.cat([x, x.new_zeros(b, pad, *shape)], dim=1)
-    a = a.reshape(b, chunks, length, *shape)
-    x = x.reshape(b, chunks, length, *shape)
-    h = torch.empty_like(x)                      # (B, C, L, *S)
-    acc = h[:, :, 0] = x[:, :, 0]
-    for i in range(1, length):                   # inside every chunk at once, from a zero state
-        acc = h[:, :, i] = torch.addcmul(x[:, :, i], a[:, :, i], acc)
-    decay = a.cumprod(dim=2)                     # (B, C, L, *S): decay from the chunk's entry
-    carry = h0
-    for c in range(chunks):                      # across chunks
-        h[:, c].addcmul_(decay[:, c], carry.unsqueeze(1))
-        carry = h[:, c, -1]
-    return h.reshape(b, chunks * length, *shape)[:, :t]
-
-
-class _LinearRecurrence(torch.autograd.Function):
-    """h = chunked_scan(a, x, h0) with the adjoint recurrence as backward (saves only a and h)."""
-
-    @staticmethod
-    def forward(ctx, a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
-        h = chunked_scan(a, x, h0)
-        ctx.save_for_backward(a, h, h0)
-        return h
-
-    @staticmethod
-    def backward(ctx, grad_h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        a, h, h0 = ctx.saved_tensors
-        # dL/dh_t (total) = g_t + a_{t+1} * dL/dh_{t+1}: the same recurrence, backwards in time.
-        a_next = torch.cat([a[:, 1:], a.new_ones(a[:, :1].shape)], dim=1)
-        grad = chunked_scan(a_next.flip(1), grad_h.flip(1), torch.zeros_like(h0)).flip(1)
-        h_prev = torch.cat([h0.unsqueeze(1), h[:, :-1]], dim=1)
-        return grad * h_prev, grad, a[:, 0] * grad[:, 0]
-
-
 class MambaMixer(nn.Module):
     """The selective SSM of Mamba (Gu & Dao 2023), parameter for parameter as `mamba_ssm.Mamba`."""
 
@@ -140,18 +89,8 @@ class MambaMixer(nn.Module):
         x, z = self.in_proj(u).chunk(2, dim=-1)                                        # (B, T, di) each
         x = F.silu(self.conv1d(x.transpose(1, 2))[..., :t].transpose(1, 2))           # (B, T, di)
         dt, b, c = self._ssm_inputs(x)
-        A = -torch.exp(self.A_log)                                                     # (di, N)
-        if u.is_cuda and selective_scan_fn is not None:
-            y = selective_scan_fn(x.transpose(1, 2).contiguous(), dt.transpose(1, 2).contiguous(), A,
-                                  b.transpose(1, 2).contiguous(), c.transpose(1, 2).contiguous(),
-                                  self.D.float(), z=z.transpose(1, 2).contiguous(),
-                                  delta_bias=self.dt_proj.bias.float(), delta_softplus=True)
-            return self.out_proj(y.transpose(1, 2))
         dt = F.softplus(dt + self.dt_proj.bias)                                        # (B, T, di)
-        decay = torch.exp(dt.unsqueeze(-1) * A)                                        # (B, T, di, N)
-        drive = (dt * x).unsqueeze(-1) * b.unsqueeze(2)                                # (B, T, di, N)
-        h = _LinearRecurrence.apply(decay, drive, drive.new_zeros(drive.shape[0], *drive.shape[2:]))
-        y = torch.einsum("btdn,btn->btd", h, c) + self.D * x                           # (B, T, di)
+        y = selective_scan(x, dt, -torch.exp(self.A_log), b, c) + self.D * x           # (B, T, di)
         return self.out_proj(y * F.silu(z))
 
     def step(self, u: torch.Tensor, state: BlockState) -> tuple[torch.Tensor, BlockState]:
@@ -175,7 +114,7 @@ class MambaBlock(nn.Module):
         super().__init__()
         self.norm = nn.RMSNorm(config.d_model, eps=1e-5)
         self.mixer = MambaMixer(config)
-        self.dropout = nn.Dropout(config.dropout)
+        self.dropout = Dropout(config.dropout)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
         return h + self.dropout(self.mixer(self.norm(h)))
@@ -212,10 +151,20 @@ class MDLTMamba(nn.Module):
         `valid` and `start` are accepted for a common interface and not needed: the model is causal,
         so right padding cannot reach real frames, and it has no positional embedding.
         """
-        h = self.audio_embed(audio) + self.pose_embed(prev_poses)    # (B, T, d)
-        for block in self.blocks:
-            h = block(h)
-        return self._out(h)
+        return self.conditioned(audio)(prev_poses)
+
+    def conditioned(self, audio: torch.Tensor, valid: torch.Tensor | None = None,
+                    start: torch.Tensor | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+        """`forward` as a function of prev_poses alone, the audio embedded once (as MDLT-T's)."""
+        music = self.audio_embed(audio)                               # (B, T, d)
+
+        def run(prev_poses: torch.Tensor) -> torch.Tensor:
+            h = music + self.pose_embed(prev_poses)                   # (B, T, d)
+            for block in self.blocks:
+                h = block(h)
+            return self._out(h)
+
+        return run
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> list[BlockState]:
         """The zero state before a piece's first frame, one (conv, ssm) pair per block."""

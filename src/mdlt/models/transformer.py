@@ -39,11 +39,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 import torch
 from torch import nn
 
+from mdlt.models.dropout import use_fast_dropout
 from mdlt.models.embedding import AudioEmbedding, check_gains
 
 
@@ -141,6 +143,7 @@ class MDLTTransformer(nn.Module):
                                        batch_first=True, norm_first=True),
             config.decoder_layers, norm=nn.LayerNorm(d))
         self.head = nn.Linear(d, config.pose_dim)
+        use_fast_dropout(self)  # also inside torch's layers (models/dropout.py)
 
     @property
     def context(self) -> int:
@@ -257,18 +260,27 @@ class MDLTTransformer(nn.Module):
         poses shifted right by one, zero at a piece's frame 0; valid (B, T) bool, True at real frames,
         padding on the right only; start (B,) long, the piece frame of element 0 of each window.
         """
+        return self.conditioned(audio, valid, start)(prev_poses)
+
+    def conditioned(self, audio: torch.Tensor, valid: torch.Tensor,
+                    start: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+        """`forward` as a function of prev_poses alone, the encoder run once (training's rollout passes)."""
         t = audio.shape[1]
         positions = self.position_embed(window_positions(start, valid, self.config.max_positions))  # (B, T, d)
         src = self.dropout(self.audio_embed(audio) + positions)       # (B, T, d)
-        tgt = self.dropout(self.pose_embed(prev_poses) + positions)   # (B, T, d)
         padding = ~valid                                              # True = ignore
         causal = torch.ones(t, t, dtype=torch.bool, device=audio.device).triu(1)  # True above the diagonal
         # Causal in the audio too, by default (module docstring): frame j sees the music up to frame j only.
         c = self.config
         memory = self.encoder(src, mask=causal if c.causal_encoder else None, is_causal=c.causal_encoder,
                               src_key_padding_mask=padding)                                   # (B, T, d)
-        out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True,
-                           memory_mask=causal if c.causal_cross_attention else None,
-                           memory_is_causal=c.causal_cross_attention, tgt_key_padding_mask=padding,
-                           memory_key_padding_mask=padding)                                   # (B, T, d)
-        return torch.tanh(self.head(out)) * math.pi                   # (B, T, 4)
+
+        def decode(prev_poses: torch.Tensor) -> torch.Tensor:
+            tgt = self.dropout(self.pose_embed(prev_poses) + positions)   # (B, T, d)
+            out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True,
+                               memory_mask=causal if c.causal_cross_attention else None,
+                               memory_is_causal=c.causal_cross_attention, tgt_key_padding_mask=padding,
+                               memory_key_padding_mask=padding)                               # (B, T, d)
+            return torch.tanh(self.head(out)) * math.pi                   # (B, T, 4)
+
+        return decode

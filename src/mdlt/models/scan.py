@@ -1,0 +1,231 @@
+"""Mamba's selective scan, y_t = C_t · h_t with h_t = exp(Δ_t A) ⊙ h_{t-1} + (Δ_t x_t) B_t, per device.
+
+`selective_scan(x, dt, A, b, c)` runs
+* on CUDA with `mamba_ssm` installed: its fused kernel;
+* on CPU in float32: the numba kernels below. Each sequence's state (N, d_inner) stays in cache; the
+  (B, T, d_inner, N) tensors a plain PyTorch scan materialises several times per block never exist. The
+  backward recomputes the states of one sequence at a time (a (T + 1, N, d_inner) buffer per thread)
+  and runs the adjoint recurrence. exp is a vectorisable polynomial (`_exp_nonpositive`, relative
+  error below 2e-7), since numba's exp is a scalar libm call that cost 5x the rest of the scan;
+* elsewhere (CUDA without mamba_ssm, other dtypes): `reference_scan`, a chunked scan in PyTorch.
+The three agree to float32 rounding (tests/test_models.py).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numba
+import numpy as np
+import torch
+
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    # Workqueue threads sleep between calls; OpenMP's spin and fight torch's under load (docs/pipeline.md).
+    numba.config.THREADING_LAYER = "workqueue"
+
+try:  # the CUDA kernels; optional
+    from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
+except ImportError:  # pragma: no cover - depends on the installation
+    selective_scan_fn = None
+
+_LOG2E = np.float32(1.4426950408889634)
+_LN2_HI = np.float32(0.693359375)     # ln 2 in two parts (Cody-Waite), so k·ln 2 is exact in float32
+_LN2_LO = np.float32(-2.12194440e-4)
+
+
+@numba.njit(fastmath=True, cache=True, inline="always")
+def _exp_nonpositive(z: np.ndarray, out: np.ndarray, bits: np.ndarray) -> None:
+    """out = exp(z) for float32 z <= 0: 2^k · p(r), r = z - k ln 2, with 2^k built from its bits."""
+    scale = bits.view(np.float32)
+    for i in range(z.shape[0]):
+        v = max(z[i], np.float32(-87.0))                          # below: exp underflows float32 anyway
+        k = np.int32(v * _LOG2E - np.float32(0.5))                # round(v / ln 2) for v <= 0
+        kf = np.float32(k)
+        r = v - kf * _LN2_HI - kf * _LN2_LO                       # |r| <= ln 2 / 2
+        p = np.float32(1.9875691500e-4)                           # Cephes' expf polynomial
+        p = p * r + np.float32(1.3981999507e-3)
+        p = p * r + np.float32(8.3334519073e-3)
+        p = p * r + np.float32(4.1665795894e-2)
+        p = p * r + np.float32(1.6666665459e-1)
+        p = p * r + np.float32(5.0000001201e-1)
+        out[i] = p * r * r + r + np.float32(1.0)
+        bits[i] = (k + np.int32(127)) << np.int32(23)             # the float 2^k
+    for i in range(z.shape[0]):
+        out[i] *= scale[i]
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _forward_cpu(dt, x, a_t, b, c, y):  # pragma: no cover - compiled
+    """y (B, T, D) from dt, x (B, T, D), a_t = A transposed (N, D), b, c (B, T, N); one sequence per task."""
+    batch, frames, width = x.shape
+    states = a_t.shape[0]
+    for s in numba.prange(batch):
+        h = np.zeros((states, width), np.float32)
+        z = np.empty(width, np.float32)
+        decay = np.empty(width, np.float32)
+        bits = np.empty(width, np.int32)
+        for t in range(frames):
+            delta = dt[s, t]
+            drive = delta * x[s, t]
+            row = y[s, t]
+            row[:] = 0.0
+            for n in range(states):
+                hn = h[n]
+                for d in range(width):
+                    z[d] = delta[d] * a_t[n, d]
+                _exp_nonpositive(z, decay, bits)
+                bn, cn = b[s, t, n], c[s, t, n]
+                for d in range(width):
+                    hn[d] = decay[d] * hn[d] + drive[d] * bn
+                    row[d] += hn[d] * cn
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _backward_cpu(dt, x, a_t, b, c, grad_y, grad_dt, grad_x, grad_a_t, grad_b, grad_c):  # pragma: no cover
+    """Gradients of sum(grad_y · y) (shapes as the inputs; grad_a_t per sequence: (B, N, D))."""
+    batch, frames, width = x.shape
+    states = a_t.shape[0]
+    for s in numba.prange(batch):
+        h = np.zeros((frames + 1, states, width), np.float32)   # h[t + 1] = state after frame t
+        z = np.empty(width, np.float32)
+        decay = np.empty(width, np.float32)
+        bits = np.empty(width, np.int32)
+        for t in range(frames):
+            delta = dt[s, t]
+            drive = delta * x[s, t]
+            for n in range(states):
+                for d in range(width):
+                    z[d] = delta[d] * a_t[n, d]
+                _exp_nonpositive(z, decay, bits)
+                bn = b[s, t, n]
+                for d in range(width):
+                    h[t + 1, n, d] = decay[d] * h[t, n, d] + drive[d] * bn
+        adjoint = np.zeros((states, width), np.float32)          # a_{t+1} ⊙ dL/dh_{t+1}
+        to_drive = np.empty(width, np.float32)                  # dL/d(Δ_t x_t)
+        to_log_decay = np.empty(width, np.float32)              # dL/dΔ_t through exp(Δ_t A)
+        for t in range(frames - 1, -1, -1):
+            delta = dt[s, t]
+            xs, gy = x[s, t], grad_y[s, t]
+            to_drive[:] = 0.0
+            to_log_decay[:] = 0.0
+            for n in range(states):
+                for d in range(width):
+                    z[d] = delta[d] * a_t[n, d]
+                _exp_nonpositive(z, decay, bits)
+                bn, cn = b[s, t, n], c[s, t, n]
+                gc = np.float32(0.0)
+                gb = np.float32(0.0)
+                for d in range(width):
+                    gc += gy[d] * h[t + 1, n, d]
+                    g = adjoint[n, d] + gy[d] * cn                  # dL/dh_t
+                    to_drive[d] += g * bn
+                    gb += g * delta[d] * xs[d]
+                    q = g * decay[d] * h[t, n, d]                   # dL/d(Δ_t A) elementwise
+                    to_log_decay[d] += q * a_t[n, d]
+                    grad_a_t[s, n, d] += q * delta[d]
+                    adjoint[n, d] = decay[d] * g
+                grad_c[s, t, n] = gc
+                grad_b[s, t, n] = gb
+            for d in range(width):
+                grad_dt[s, t, d] = to_log_decay[d] + to_drive[d] * xs[d]
+                grad_x[s, t, d] = to_drive[d] * delta[d]
+
+
+def _cpu_threads() -> int:
+    return max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
+
+
+class _CPUScan(torch.autograd.Function):
+    """The numba kernels as an autograd function; saves only its (B, T, D) and (B, T, N) inputs."""
+
+    @staticmethod
+    def forward(ctx, x, dt, A, b, c):
+        x, dt, b, c = (v.detach().contiguous() for v in (x, dt, b, c))
+        a_t = A.detach().t().contiguous()                               # (N, D)
+        y = torch.empty_like(x)
+        numba.set_num_threads(_cpu_threads())
+        _forward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), y.numpy())
+        ctx.save_for_backward(x, dt, a_t, b, c)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad_y):
+        x, dt, a_t, b, c = ctx.saved_tensors
+        grad_x, grad_dt = torch.empty_like(x), torch.empty_like(x)
+        grad_b, grad_c = torch.empty_like(b), torch.empty_like(c)
+        grad_a_t = torch.zeros(x.shape[0], *a_t.shape, dtype=x.dtype)  # one (N, D) per sequence
+        numba.set_num_threads(_cpu_threads())
+        _backward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), grad_y.contiguous().numpy(),
+                      grad_dt.numpy(), grad_x.numpy(), grad_a_t.numpy(), grad_b.numpy(), grad_c.numpy())
+        return grad_x, grad_dt, grad_a_t.sum(0).t(), grad_b, grad_c
+
+
+@torch.no_grad()
+def chunked_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
+    """All states of h_t = a_t * h_{t-1} + x_t (elementwise) over dim 1, from h_{-1} = h0.
+
+    a, x: (B, T, *S); h0: (B, *S); returns (B, T, *S). Time is cut into chunks of L ≈ sqrt(T): a scan
+    from zero inside all chunks at once (L steps), then the chunk-entry states carried across chunks
+    (T/L steps), each added with the cumulative decay inside its chunk. Products of a in (0, 1] only,
+    so no overflow (unlike a log-space cumulative sum).
+    """
+    b, t, *shape = a.shape
+    length = max(1, math.isqrt(t))
+    chunks = -(-t // length)
+    pad = chunks * length - t
+    if pad:  # a = 1, x = 0 leave the state unchanged
+        a = torch.cat([a, a.new_ones(b, pad, *shape)], dim=1)
+        x = torch.cat([x, x.new_zeros(b, pad, *shape)], dim=1)
+    a = a.reshape(b, chunks, length, *shape)
+    x = x.reshape(b, chunks, length, *shape)
+    h = torch.empty_like(x)                      # (B, C, L, *S)
+    acc = h[:, :, 0] = x[:, :, 0]
+    for i in range(1, length):                   # inside every chunk at once, from a zero state
+        acc = h[:, :, i] = torch.addcmul(x[:, :, i], a[:, :, i], acc)
+    decay = a.cumprod(dim=2)                     # (B, C, L, *S): decay from the chunk's entry
+    carry = h0
+    for c in range(chunks):                      # across chunks
+        h[:, c].addcmul_(decay[:, c], carry.unsqueeze(1))
+        carry = h[:, c, -1]
+    return h.reshape(b, chunks * length, *shape)[:, :t]
+
+
+class _LinearRecurrence(torch.autograd.Function):
+    """h = chunked_scan(a, x, h0) with the adjoint recurrence as backward (saves only a and h)."""
+
+    @staticmethod
+    def forward(ctx, a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor) -> torch.Tensor:
+        h = chunked_scan(a, x, h0)
+        ctx.save_for_backward(a, h, h0)
+        return h
+
+    @staticmethod
+    def backward(ctx, grad_h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        a, h, h0 = ctx.saved_tensors
+        # dL/dh_t (total) = g_t + a_{t+1} * dL/dh_{t+1}: the same recurrence, backwards in time.
+        a_next = torch.cat([a[:, 1:], a.new_ones(a[:, :1].shape)], dim=1)
+        grad = chunked_scan(a_next.flip(1), grad_h.flip(1), torch.zeros_like(h0)).flip(1)
+        h_prev = torch.cat([h0.unsqueeze(1), h[:, :-1]], dim=1)
+        return grad * h_prev, grad, a[:, 0] * grad[:, 0]
+
+
+def reference_scan(x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
+                   c: torch.Tensor) -> torch.Tensor:
+    """The selective scan in PyTorch, on any device and dtype (materialises (B, T, D, N) tensors)."""
+    decay = torch.exp(dt.unsqueeze(-1) * A)                                        # (B, T, D, N)
+    drive = (dt * x).unsqueeze(-1) * b.unsqueeze(2)                                # (B, T, D, N)
+    h = _LinearRecurrence.apply(decay, drive, drive.new_zeros(drive.shape[0], *drive.shape[2:]))
+    return torch.einsum("btdn,btn->btd", h, c)                                     # (B, T, D)
+
+
+def selective_scan(x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
+                   c: torch.Tensor) -> torch.Tensor:
+    """y (B, T, D) from x, dt (B, T, D; dt > 0, after softplus), A (D, N; A < 0), b, c (B, T, N)."""
+    if x.is_cuda and selective_scan_fn is not None:
+        y = selective_scan_fn(x.transpose(1, 2).contiguous(), dt.transpose(1, 2).contiguous(), A.float(),
+                              b.transpose(1, 2).contiguous(), c.transpose(1, 2).contiguous())
+        return y.transpose(1, 2)
+    if x.device.type == "cpu" and all(v.dtype == torch.float32 for v in (x, dt, A, b, c)):
+        return _CPUScan.apply(x, dt, A, b, c)
+    return reference_scan(x, dt, A, b, c)
