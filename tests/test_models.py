@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+import mdlt.models.scan as scan
 from mdlt.cli import main
 from mdlt.models import (MambaConfig, MDLTMamba, MDLTTransformer, TransformerConfig, build_model,
                          config_from_params, count_parameters)
@@ -209,6 +210,20 @@ def test_cpu_scan_kernel_matches_the_float64_reference(batch: int, frames: int, 
     for name, want, got in zip(["y", "x", "dt", "A", "b", "c"], [expected, *grads], [y, *fast_grads]):
         scale = want.abs().max().item()
         assert (got.double() - want).abs().max().item() <= 2e-5 * scale, name
+
+
+@pytest.mark.skipif(not torch.cuda.is_available() or scan.selective_scan_fn is None,
+                    reason="needs a CUDA GPU and mamba_ssm")
+def test_mamba_ssm_kernel_matches_the_reference_scan() -> None:
+    exact = [v.cuda().requires_grad_() for v in _scan_inputs(4, 200, 64, 16, seed=2)]
+    fast = [v.detach().float().requires_grad_() for v in exact]
+    expected = reference_scan(*exact)
+    y = selective_scan(*fast)
+    weights = torch.randn_like(expected)
+    grads = torch.autograd.grad((expected * weights).sum(), exact)
+    fast_grads = torch.autograd.grad((y * weights.float()).sum(), fast)
+    for name, want, got in zip(["y", "x", "dt", "A", "b", "c"], [expected, *grads], [y, *fast_grads]):
+        assert (got.double() - want).abs().max().item() <= 1e-4 * want.abs().max().item(), name
 
 
 def test_float64_scan_runs_the_reference() -> None:
