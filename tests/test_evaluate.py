@@ -210,3 +210,14 @@ def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], cap
     assert [t["track"] for t in result["tracks"]] == ["mHO1"] and result["generation"] == "sliding"
     assert "model_crossfade" not in result["methods"]
     assert cli_main(["evaluate", "--model", str(files["root"] / "none.pt"), "--pairs", str(files["pairs"])]) == 2
+
+
+def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, Path], evaluated: dict) -> None:
+    config = EvalConfig(smoothing_s=0.05)
+    result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
+                            progress=False)
+    methods = result["methods"]
+    # The same generation as the default run, before smoothing; smoothed, it is far less jerky.
+    assert methods["model_unsmoothed"]["all"]["aje"] == pytest.approx(evaluated["result"]["methods"]["model"]["all"]["aje"])
+    assert methods["model"]["all"]["jerk"] < 0.5 * methods["model_unsmoothed"]["all"]["jerk"]
+    assert result["config"]["smoothing_s"] == 0.05

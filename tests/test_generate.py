@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from mdlt.generate import generate
+from mdlt.generate import generate, smooth
 from mdlt.models import MambaConfig, MDLTMamba, MDLTTransformer, TransformerConfig
 
 K = 8
@@ -161,3 +161,18 @@ def test_bad_input_is_refused_with_a_clear_error() -> None:
     with pytest.raises(ValueError, match="teacher_poses"):
         generate(model, [_features(5, 0)], device="cpu", teacher_poses=[_poses(4, 0)], progress=False)
     assert generate(model, [], device="cpu") == []
+
+
+def test_smoothing_is_zero_phase_and_keeps_angles_on_the_circle() -> None:
+    t = np.arange(600)
+    bump = np.exp(-0.5 * ((t - 300) / 20.0) ** 2)
+    noisy = np.stack([bump, bump, bump, bump], axis=1) + np.random.default_rng(0).normal(0, 0.05, (600, 4))
+    out = smooth(noisy, 5.0)
+    assert abs(int(np.argmax(out[:, 0])) - 300) <= 3                     # no delay
+    assert np.abs(np.diff(out, 3, axis=0)).mean() < 0.05 * np.abs(np.diff(noisy, 3, axis=0)).mean()
+    # A joint turning through ±π stays near ±π rather than being averaged towards 0.
+    through_pi = np.angle(np.exp(1j * np.linspace(3.0, 3.3, 100)))[:, None].repeat(4, axis=1)
+    assert np.abs(np.abs(smooth(through_pi, 5.0)) - np.pi).max() < 0.2
+    assert smooth(noisy, 0.0) is noisy
+    with pytest.raises(ValueError, match="smoothing"):
+        smooth(noisy, -1.0)

@@ -76,8 +76,9 @@ def test_every_switch_of_the_paper_command_has_the_papers_value() -> None:
         assert getattr(mamba, key) == value, f"model.mamba.{key}"
     # All of the training side trains (no selection set): the paper's figure is its own selection rule.
     assert FoldsConfig.from_params(section(params, "folds")).select_per_genre == 0
-    assert EvalConfig.from_params(section(params, "evaluate")).generation == ("sliding",)
-    assert DanceConfig.from_params(params).generation == "sliding"
+    evaluation, dance = EvalConfig.from_params(section(params, "evaluate")), DanceConfig.from_params(params)
+    assert (evaluation.generation, evaluation.smoothing_s) == (("sliding",), 0.0)
+    assert (dance.generation, dance.smoothing_s) == ("sliding", 0.0)
 
 
 def test_the_default_is_not_the_paper() -> None:

@@ -32,7 +32,7 @@ from mdlt.audio import BadAudioError, FeatureConfig, features_from_signal, load_
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs
-from mdlt.generate import generate, set_generation, torch_threads
+from mdlt.generate import generate, set_generation, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -59,13 +59,15 @@ class DanceConfig:
     generation: str = "crossfade"  # MDLT-T: crossfade or sliding (the paper's); an inference setting
     threads: int = 1  # torch CPU threads while generating (frame-by-frame steps are small); 0 = torch's default
     limit_fraction: float = 1.0  # the safety filter keeps within this fraction of the robot limits
+    smoothing_s: float = 0.0  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
 
     def __post_init__(self) -> None:
-        if not 0 < self.limit_fraction <= 1 or self.threads < 0:
-            raise ValueError(f"params.yaml: dance.limit_fraction must be in (0, 1] and dance.threads >= 0, got {self}")
+        if not 0 < self.limit_fraction <= 1 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf"):
+            raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0 and "
+                             f"0 <= dance.smoothing_s < inf, got {self}")
         check_generation(self.generation, 2, "params.yaml: dance.generation")
 
     @classmethod
@@ -198,6 +200,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         features_s = time.perf_counter() - begin
         begin = time.perf_counter()
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
+        poses = smooth(poses, config.smoothing_s * recipe.fps)  # offline only: it needs the frames ahead
         return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
 
 

@@ -58,6 +58,7 @@ class EvalConfig:
     clip_seconds: float = 2.0   # clip length for the kinetic features of FID_k and Div_k
     bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment score
     beat_smoothing: float = 5.0  # frames; Gaussian σ applied to the angular speed before finding motion beats
+    smoothing_s: float = 0.0    # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
@@ -69,9 +70,9 @@ class EvalConfig:
         for mode in generation:
             check_generation(mode, 2, "params.yaml: evaluate.generation")
         if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
-                or self.threads < 0):
+                or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
-                             f"threads >= 0; got {self}")
+                             f"threads >= 0, 0 <= smoothing_s < inf; got {self}")
 
     @classmethod
     def from_params(cls, section: dict[str, Any]) -> "EvalConfig":
@@ -177,7 +178,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
     """
     from mdlt.audio import FeatureConfig
-    from mdlt.generate import generate, torch_threads
+    from mdlt.generate import generate, smooth, torch_threads
     from mdlt.robot import RobotConfig, Ur3
 
     robot_config = robot_config or RobotConfig()
@@ -210,12 +211,15 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     with torch_threads(config.threads):
         runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
                                generation=mode) for mode in modes}
-    generated = runs[modes[0]]
+    sigma = config.smoothing_s * fps
+    smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
+    generated = smoothed[modes[0]]
     train_angles = [true[t] for t in train_tracks]
     lengths = [len(true[t]) for t in tracks]
     methods = {
         "model": generated,
-        **{f"model_{mode}": runs[mode] for mode in modes[1:]},
+        **{f"model_{mode}": smoothed[mode] for mode in modes[1:]},
+        **({"model_unsmoothed": runs[modes[0]]} if sigma else {}),  # the same generation before smoothing
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
         "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
         "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,

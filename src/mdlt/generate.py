@@ -80,6 +80,23 @@ def set_generation(model: nn.Module, generation: str | None) -> None:
         model.generation = check_generation(generation, model.config.context)
 
 
+def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """Joint angles (T, 4) after a zero-phase Gaussian of σ = `sigma_frames` along time (0: unchanged).
+
+    An offline inference setting (`evaluate.smoothing_s`, `dance.smoothing_s`): it needs the frames on
+    both sides, is applied after generation and is not fed back to the model. Angles are unwrapped first
+    and wrapped back to (-π, π], so a joint crossing ±π is not smeared across the circle.
+    """
+    if sigma_frames < 0:
+        raise ValueError(f"smoothing must be >= 0 frames, got {sigma_frames}")
+    if sigma_frames == 0 or len(poses) < 2:
+        return poses
+    from scipy.ndimage import gaussian_filter1d
+
+    smoothed = gaussian_filter1d(np.unwrap(np.asarray(poses, np.float64), axis=0), sigma_frames, axis=0, mode="nearest")
+    return np.angle(np.exp(1j * smoothed)).astype(poses.dtype)
+
+
 @torch.no_grad()
 def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | torch.device = "auto",
              teacher_poses: Sequence[np.ndarray] | None = None, progress: bool = True,

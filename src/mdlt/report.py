@@ -176,6 +176,7 @@ def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfi
     folds = list(by_fold.values())
     out: dict[str, Any] = {v: _aggregate_method(rs, "model") for v, rs in results.items()}
     out["generation"] = {v: rs[0].get("generation") for v, rs in results.items()}
+    out["smoothing_s"] = {v: rs[0].get("config", {}).get("smoothing_s", 0.0) for v, rs in results.items()}
     for v, rs in results.items():  # the same checkpoints generated another way (an inference setting)
         for method in sorted(m for m in rs[0]["methods"] if m.startswith("model_")):
             if all(method in r["methods"] for r in rs):
@@ -334,8 +335,10 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
     header = ["method", *(METRIC_NAMES[m] for m in SUMMARY_METRICS)]
     sources = []
     for v in variants:
-        sources.append((f"{VARIANT_NAMES[v]}" + (f" ({metrics['generation'][v]})" if v == "transformer" else ""),
-                        metrics[v]))
+        setting = [metrics["generation"][v]] if v == "transformer" else []
+        if (metrics.get("smoothing_s") or {}).get(v):
+            setting.append(f"smoothed σ {metrics['smoothing_s'][v]:g} s")
+        sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         sources += [(f"{VARIANT_NAMES[v]} ({key.removeprefix(v + '_')}, same checkpoints)", metrics[key])
                     for key in metrics if key.startswith(v + "_")]
     sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]

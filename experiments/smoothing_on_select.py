@@ -1,0 +1,75 @@
+"""Choose `evaluate.smoothing_s` / `dance.smoothing_s` on selection pieces only (docs/pipeline.md).
+
+Generates each fold's `select` pieces once with the pipeline's best.pt of each variant (MDLT-T
+crossfade), smooths the angles with `mdlt.generate.smooth` at several σ and scores every version as
+`evaluate` does. The `test` pieces are not touched.
+
+    python experiments/smoothing_on_select.py [--models data/models] [--folds 0 1 2] [--sigmas 0 1 2 3 5 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pandas as pd
+
+from mdlt.checkpoint import load_checkpoint
+from mdlt.config import load_params, section
+from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.evaluate import EvalConfig, evaluate, score_track, summarise
+from mdlt.generate import smooth
+from mdlt.robot import RobotConfig, Ur3
+
+SHOWN = ("aje", "over_acceleration", "jerk", "bas", "fid_k", "div_k")
+
+
+def by_track(table: pd.DataFrame, columns: list[str]) -> dict[str, np.ndarray]:
+    return {str(t): rows.sort_values("frame")[columns].to_numpy(np.float64) for t, rows in table.groupby("track")}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--models", default="data/models")
+    parser.add_argument("--pairs", default="data/pairs/synthetic.parquet")
+    parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--sigmas", type=float, nargs="+", default=[0, 1, 2, 3, 5, 8], help="frames")
+    args = parser.parse_args()
+    params = load_params()
+    config = EvalConfig.from_params({**section(params, "evaluate"), "generation": ["crossfade"], "smoothing_s": 0.0})
+    robot_config = RobotConfig.from_params(section(params, "robot"))
+    wrists = (robot_config.wrist_2, robot_config.wrist_3)
+    pairs = read_table(args.pairs, "pairs")
+    rows = []
+    with Ur3(robot_config) as robot:
+        for variant in ("transformer", "mamba"):
+            for fold in args.folds:
+                checkpoint = load_checkpoint(f"{args.models}/{variant}-{fold}/best.pt")
+                tracks = sorted(checkpoint.select_tracks)
+                result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress=False,
+                                         allow_select=True)
+                fps = result["fps"]
+                mine = pairs[pairs["track"].isin(tracks)]
+                true = by_track(mine, list(ANGLE_COLUMNS))
+                beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
+                generated = by_track(table, list(ANGLE_COLUMNS))
+                for method in ("ground_truth", "random_dance"):  # references on the same pieces
+                    summary = result["methods"][method]["all"]
+                    rows.append({"variant": variant, "fold": fold, "sigma_frames": method,
+                                 **{name: summary[name] for name in SHOWN}})
+                for sigma in args.sigmas:
+                    angles = {t: smooth(q, sigma) for t, q in generated.items()}
+                    per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
+                    summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                    rows.append({"variant": variant, "fold": fold, "sigma_frames": sigma,
+                                 **{name: summary[name] for name in SHOWN}})
+                print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
+    table = pd.DataFrame(rows)
+    print(table.to_string(index=False))
+    print("\nmean over folds:")
+    table["sigma_frames"] = table["sigma_frames"].astype(str)
+    print(table.groupby(["variant", "sigma_frames"])[list(SHOWN)].mean().to_string())
+
+
+if __name__ == "__main__":
+    main()
