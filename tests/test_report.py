@@ -175,9 +175,14 @@ def test_video_has_the_expected_length_and_sound(report: dict) -> None:
     meta = next(reader)
     frames = sum(1 for _ in reader)
     assert frames == 18  # 1.5 s at 12 fps
-    assert meta["size"] == (64, 64) and meta["audio_codec"] == "aac"
+    assert meta["size"] == (128, 64) and meta["audio_codec"] == "aac"  # generated | true, 64 x 64 each
     assert meta["duration"] == pytest.approx(1.5, abs=0.1)
-    assert {p.name for p in (report["out"] / "media").glob("*.png")} == {"angles_mBR1.png", "learning_curves.png"}
+    reader = imageio_ffmpeg.read_frames(str(video))
+    next(reader)
+    images = [np.frombuffer(f, np.uint8).reshape(64, 128, 3).astype(int) for f in reader]
+    assert max(np.abs(image[:, :64] - image[:, 64:]).mean() for image in images) > 1.0  # two different arms
+    assert {p.name for p in (report["out"] / "media").glob("*.png")} == {"angles_mBR1.png", "beats_mBR1.png",
+                                                                        "learning_curves.png"}
 
 
 def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None:

@@ -131,17 +131,22 @@ def div_k(features: np.ndarray, true: np.ndarray) -> float:
     return float(distances[np.triu_indices(len(z), 1)].mean())
 
 
-def motion_beats(q: np.ndarray, sigma: float = 5.0) -> np.ndarray:
-    """Frame indices of motion beats: local minima of the Gaussian-smoothed (σ frames) mean angular
-    speed (the wrapped frame-to-frame change averaged over joints; sampled between frames t and t+1,
-    attributed to frame t+1; a flat minimum counts once, at its middle)."""
+def arm_speed(q: np.ndarray, sigma: float = 5.0) -> np.ndarray:
+    """(T - 1,) mean angular speed in rad per frame: the wrapped frame-to-frame change averaged over
+    joints (sampled between frames t and t+1), Gaussian-smoothed over σ frames (0: raw)."""
     from scipy.ndimage import gaussian_filter1d
+
+    q = _checked_trajectory(q, "arm_speed", min_frames=2)
+    speed = np.abs(wrap_angle(np.diff(q, axis=0))).mean(axis=1)
+    return gaussian_filter1d(speed, sigma, mode="nearest") if sigma > 0 else speed
+
+
+def motion_beats(q: np.ndarray, sigma: float = 5.0) -> np.ndarray:
+    """Frame indices of motion beats: local minima of `arm_speed(q, sigma)`, attributed to frame t+1;
+    a flat minimum counts once, at its middle."""
     from scipy.signal import find_peaks
 
-    q = _checked_trajectory(q, "motion_beats", min_frames=2)
-    speed = np.abs(wrap_angle(np.diff(q, axis=0))).mean(axis=1)
-    smooth = gaussian_filter1d(speed, sigma, mode="nearest") if sigma > 0 else speed
-    minima, _ = find_peaks(-smooth)  # unlike a strict comparison, finds flat minima (a symmetric turn)
+    minima, _ = find_peaks(-arm_speed(q, sigma))  # unlike a strict comparison, finds flat minima (a symmetric turn)
     return minima + 1
 
 

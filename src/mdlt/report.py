@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.evaluate import BASELINES, SUMMARY_METRICS
+from mdlt.evaluate import BASELINES, SUMMARY_METRICS, EvalConfig
 from mdlt.fileio import atomic_path
+from mdlt.metrics import arm_speed, motion_beats
 
 VARIANTS = ("transformer", "mamba")
 VARIANT_NAMES = {"transformer": "MDLT-T", "mamba": "MDLT-M"}
@@ -339,8 +340,12 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
         if (metrics.get("smoothing_s") or {}).get(v):
             setting.append(f"smoothed σ {metrics['smoothing_s'][v]:g} s")
         sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
-        sources += [(f"{VARIANT_NAMES[v]} ({key.removeprefix(v + '_')}, same checkpoints)", metrics[key])
-                    for key in metrics if key.startswith(v + "_")]
+        smoothing = (metrics.get("smoothing_s") or {}).get(v)
+        for key in (k for k in metrics if k.startswith(v + "_")):
+            setting = key.removeprefix(v + "_")
+            if smoothing and setting != "unsmoothed":
+                setting += f", smoothed σ {smoothing:g} s"
+            sources.append((f"{VARIANT_NAMES[v]} ({setting}, same checkpoints)", metrics[key]))
     sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]
     sources.append((METHOD_NAMES["ground_truth"] + " (reference)", metrics["ground_truth"]))
     return header, [[name, *(_pm(m["all"][k]) for k in SUMMARY_METRICS)] for name, m in sources]
@@ -462,11 +467,52 @@ def find_audio(audio_dir: str | Path, track: str) -> Path:
     raise FileNotFoundError(f"{audio_dir}: no music file for track {track} ({track}.wav or similar)")
 
 
-def render_video(q: np.ndarray, fps: float, audio: str | Path, out: str | Path, seconds: float,
-                 video_fps: int, robot_config=None, progress: bool = True) -> Path:
-    """MP4 (H.264 + AAC) of the UR3 performing angles q (T, 4) at `fps` with the music, headless.
+def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: np.ndarray, fps: float,
+               track: str, seconds: float, sigma: float, out: str | Path) -> Path:
+    """The arm's mean angular speed (smoothed as BAS smooths it) of the true and generated dances over
+    the first `seconds`, with the music's beats as vertical lines and each motion beat as a dot."""
+    import matplotlib
 
-    The first `seconds` (or all of q if shorter), subsampled to `video_fps`; the music is cut to it.
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = max(2, min(len(true), int(round(seconds * fps))))
+    fig, ax = plt.subplots(figsize=(11, 3.6))
+    for beat in music_beats[music_beats < n]:
+        ax.axvline(beat / fps, color="0.75", lw=0.8, zorder=0)
+    for name, q in {"true": true, **predicted}.items():
+        speed = arm_speed(q[:n], sigma) * fps                                # rad/s
+        t = (np.arange(len(speed)) + 1) / fps
+        line, = ax.plot(t, speed, lw=1.6 if name == "true" else 1.1, color="black" if name == "true" else None,
+                        label=name, zorder=3 if name == "true" else 2)
+        beats = motion_beats(q[:n], sigma) - 1
+        ax.plot(t[beats], speed[beats], "o", ms=3.5, color=line.get_color(), zorder=4)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("mean joint speed (rad/s)")
+    ax.set_title(f"{track}: the arm's speed against the music's beats (grey lines); dots: motion beats")
+    ax.legend(fontsize=8, ncol=len(predicted) + 1)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return Path(out)
+
+
+def find_audio(audio_dir: str | Path, track: str) -> Path:
+    """The music file of a track (`<track>.wav`, or another extension librosa reads)."""
+    audio_dir = Path(audio_dir)
+    for ext in (".wav", ".flac", ".ogg", ".mp3"):
+        if (audio_dir / f"{track}{ext}").is_file():
+            return audio_dir / f"{track}{ext}"
+    raise FileNotFoundError(f"{audio_dir}: no music file for track {track} ({track}.wav or similar)")
+
+
+def render_video(panels: list[np.ndarray], fps: float, audio: str | Path, out: str | Path, seconds: float,
+                 video_fps: int, robot_config=None, progress: bool = True) -> Path:
+    """MP4 (H.264 + AAC) of the UR3 performing each of `panels` (angles (T, 4) at `fps`) side by side,
+    left to right, with the music, headless. The first `seconds` (or the shortest panel if shorter),
+    subsampled to `video_fps`; the music is cut to it.
     """
     import imageio_ffmpeg
     from tqdm import tqdm
@@ -476,18 +522,20 @@ def render_video(q: np.ndarray, fps: float, audio: str | Path, out: str | Path, 
     robot_config = robot_config or RobotConfig()
     if not Path(audio).is_file():
         raise FileNotFoundError(f"{audio}: no such music file for the video")
-    n_frames = max(1, int(round(min(seconds, len(q) / fps) * video_fps)))
-    index = np.minimum(np.round(np.arange(n_frames) * fps / video_fps).astype(int), len(q) - 1)
+    length = min(len(q) for q in panels)
+    n_frames = max(1, int(round(min(seconds, length / fps) * video_fps)))
+    index = np.minimum(np.round(np.arange(n_frames) * fps / video_fps).astype(int), length - 1)
     render = robot_config.render
     with atomic_path(out) as tmp, Ur3(robot_config) as robot:
         writer = imageio_ffmpeg.write_frames(
-            str(tmp), (render.width, render.height), fps=video_fps, codec="libx264", macro_block_size=8, ffmpeg_log_level="error",
-            audio_path=str(audio), audio_codec="aac", output_params=["-shortest", "-f", "mp4"])
+            str(tmp), (render.width * len(panels), render.height), fps=video_fps, codec="libx264", macro_block_size=8,
+            ffmpeg_log_level="error", audio_path=str(audio), audio_codec="aac", output_params=["-shortest", "-f", "mp4"])
         writer.send(None)
-        try:
-            for image in tqdm(robot.frames(np.asarray(q)[index]), total=n_frames, desc="rendering video",
-                              unit="frame", disable=not progress, leave=False):
-                writer.send(np.ascontiguousarray(image))
+        try:  # one renderer, the panels' configurations in turn; each image is a fresh array
+            streams = [robot.frames(np.asarray(q)[index]) for q in panels]
+            for images in tqdm(zip(*streams), total=n_frames, desc="rendering video", unit="frame",
+                               disable=not progress, leave=False):
+                writer.send(np.ascontiguousarray(np.concatenate(images, axis=1)))
         finally:
             writer.close()
     return Path(out)
@@ -528,13 +576,16 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     predicted = {VARIANT_NAMES[v]: _read_angles(evals_dir / f"{v}-{folds[0]}.parquet", track)
                  for v in variants if track in {t["track"] for t in results[v][0]["tracks"]}}
     angles_png = plot_angles(true, predicted, fps, track, media / f"angles_{track}.png")
+    music_beats = np.flatnonzero(pairs.loc[pairs["track"] == track].sort_values("frame")["beat"].to_numpy() > 0.5)
+    beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds,
+                           float(first.get("config", {}).get("beat_smoothing", EvalConfig().beat_smoothing)), media / f"beats_{track}.png")
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
-    video = render_video(_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), fps,
+    video = render_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
                          find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
                          config.video_seconds, config.video_fps, robot_config, progress)
 
     blocks = _blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir,
-                     angles_png, curves_png, video, models_dir, results[variants[0]])
+                     angles_png, beats_png, curves_png, video, models_dir, results[variants[0]])
     title = f"mdlt report: {dataset}"
     with atomic_path(out_dir / "metrics.json") as tmp:
         tmp.write_text(json.dumps(metrics, indent=1) + "\n")
@@ -545,7 +596,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     return metrics
 
 
-def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir, angles_png,
+def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir, angles_png, beats_png,
             curves_png, video, models_dir, fold_results) -> list[tuple]:
     def rel(path: Path) -> str:  # media links relative to the page, so the folder moves as a whole
         return Path(path).relative_to(out_dir).as_posix()
@@ -598,8 +649,13 @@ def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, o
         blocks.append(("p", f"No dvclive files were found under `{models_dir}` (`*/live/plots/metrics/`)."))
     blocks.append(("h", 2, f"Predicted vs true angles: {track}"))
     blocks.append(("img", rel(angles_png), f"predicted vs true joint angles of {track}"))
+    blocks.append(("h", 2, f"On the beat? {track}"))
+    blocks.append(("p", "The arm's mean joint speed, smoothed as the beat alignment score smooths it: a dance on "
+                        "the beat slows to a turn (a dot, a motion beat) at each grey line (a music beat)."))
+    blocks.append(("img", rel(beats_png), f"arm speed against the music's beats, {track}"))
     blocks.append(("h", 2, "The UR3 dancing"))
-    blocks.append(("p", f"{VARIANT_NAMES[config.video_variant]} on {track} (fold {folds[0]}, held out), the first "
+    blocks.append(("p", f"Left: {VARIANT_NAMES[config.video_variant]}'s generated dance on {track} (fold {folds[0]}, "
+                        f"held out, before the safety filter); right: the true dance. The first "
                         f"{config.video_seconds:g} s, rendered headless in MuJoCo with the music."))
     blocks.append(("video", rel(video), f"UR3 video ({rel(video)})"))
     blocks.append(("h", 2, "Metrics"))
