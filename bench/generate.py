@@ -5,8 +5,9 @@
   re-runs the last K frames per frame, which is what `generate` does already, so its baseline is
   the unbatched loop; its `crossfade` generation (params.yaml's) extends two windows by one frame
   from their cached keys and values, against re-running both windows per frame from scratch;
-  MDLT-M's baseline re-runs the parallel forward over the whole prefix for every new frame (cost
-  grows with t) instead of one recurrent step;
+  MDLT-M's recurrent step against `mambapy`'s (the same embedding and head around mambapy 1.2.0's
+  Mamba and its `step`, feeding back its own poses; `pip install -e ".[bench]"`), and against
+  re-running the parallel forward over the whole prefix for every new frame (cost grows with t);
 * MDLT-M's cost per frame around minute 1 and minute 10 of one piece (recurrent steps from frame 0).
 Run: `.venv/bin/python bench/generate.py [--seconds S] [--minutes M] [--threads N]`.
 """
@@ -51,6 +52,25 @@ def transformer_window_rerun_fps(model: torch.nn.Module, audio: np.ndarray) -> f
                                          torch.tensor([lo]))[:, -1]
         if t + 1 < len(audio):
             prev[:, t + 1] = pose
+    return len(audio) / (time.perf_counter() - began)
+
+
+@torch.no_grad()
+def mambapy_step_fps(config: MambaConfig, audio: np.ndarray) -> float:
+    """Frame-by-frame generation through mambapy's recurrent `step`, MDLT-M's embedding and head around it."""
+    from mambapy.mamba import Mamba, MambaConfig as MambapyConfig
+
+    shell = build_model("mamba", config).eval()
+    core = Mamba(MambapyConfig(d_model=config.d_model, n_layers=config.layers, d_state=config.d_state,
+                               expand_factor=config.expand, d_conv=config.d_conv)).eval()
+    caches = [(torch.zeros(1, config.d_inner, config.d_state), torch.zeros(1, config.d_inner, config.d_conv - 1))
+              for _ in range(config.layers)]
+    x = torch.from_numpy(audio)
+    pose = torch.zeros(1, config.pose_dim)
+    began = time.perf_counter()
+    for t in range(len(audio)):
+        h, caches = core.step(shell.audio_embed(x[t:t + 1]) + shell.pose_embed(pose), caches)
+        pose = shell._out(h)
     return len(audio) / (time.perf_counter() - began)
 
 
@@ -110,6 +130,12 @@ def main() -> None:
             print(f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
                   f"{single / naive:.1f}x faster")
         if variant == "mamba":
+            try:
+                peer = mambapy_step_fps(config, ten[0])
+                print(f"{'':21s}  mambapy's recurrent step: {peer:8.0f} frames/s -> MDLT-M's step "
+                      f"{single / peer:.2f}x")
+            except ImportError:
+                print(f"{'':21s}  mambapy is not installed (pip install -e '.[bench]'): no peer for the step")
             naive = mamba_prefix_rerun_fps(model, ten[0][: min(frames, 300)])
             print(f"{'':21s}  re-running the whole prefix per frame (first {min(frames, 300)} frames): "
                   f"{naive:8.0f} frames/s -> recurrent step {single / naive:.1f}x faster (and it grows with t)")
