@@ -161,6 +161,9 @@ def _add_show_pose(sub: argparse._SubParsersAction) -> None:
         from mdlt.retarget import RetargetConfig, load_motion_file, write_pose_figure
         from mdlt.robot import RobotConfig
 
+        from mdlt.dance import check_output_path
+
+        check_output_path(args.out, (".png",), "the figure")  # it is written as PNG whatever the name says
         params = _retarget_params(args.params)
         config = RetargetConfig.from_params(params)
         motion = load_motion_file(args.motion, config)

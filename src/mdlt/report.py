@@ -470,22 +470,25 @@ def find_audio(audio_dir: str | Path, track: str) -> Path:
 def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: np.ndarray, fps: float,
                track: str, seconds: float, sigma: float, out: str | Path) -> Path:
     """The arm's mean angular speed (smoothed as BAS smooths it) of the true and generated dances over
-    the first `seconds`, with the music's beats as vertical lines and each motion beat as a dot."""
+    `seconds` from one second before the first music beat, with the music's beats as vertical lines and
+    each motion beat as a dot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = max(2, min(len(true), int(round(seconds * fps))))
+    start = int(min(max(0, music_beats[0] - fps), len(true) - n)) if len(music_beats) else 0
     fig, ax = plt.subplots(figsize=(11, 3.6))
-    for beat in music_beats[music_beats < n]:
-        ax.axvline(beat / fps, color="0.75", lw=0.8, zorder=0)
+    for beat in music_beats[(music_beats >= start) & (music_beats < start + n)]:
+        ax.axvline(beat / fps, color="0.6", lw=0.9)
     for name, q in {"true": true, **predicted}.items():
-        speed = arm_speed(q[:n], sigma) * fps                                # rad/s
-        t = (np.arange(len(speed)) + 1) / fps
+        window = q[start:start + n]
+        speed = arm_speed(window, sigma) * fps                                # rad/s
+        t = (start + np.arange(len(speed)) + 1) / fps
         line, = ax.plot(t, speed, lw=1.6 if name == "true" else 1.1, color="black" if name == "true" else None,
                         label=name, zorder=3 if name == "true" else 2)
-        beats = motion_beats(q[:n], sigma) - 1
+        beats = motion_beats(window, sigma) - 1
         ax.plot(t[beats], speed[beats], "o", ms=3.5, color=line.get_color(), zorder=4)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("mean joint speed (rad/s)")

@@ -110,8 +110,11 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for key in ("steps", "eval_every", "batch_size", "log_every"):
-            if not isinstance(getattr(self, key), int) or getattr(self, key) < 1:
-                raise ValueError(f"params.yaml: train.{key} must be a positive integer, got {getattr(self, key)!r}")
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"params.yaml: train.{key} must be a positive integer, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"params.yaml: train.seed must be an integer >= 0, got {self.seed!r}")
         if not isinstance(self.lr, (int, float)) or not self.lr > 0:
             raise ValueError(f"params.yaml: train.lr must be positive, got {self.lr!r}")
         if not isinstance(self.rollout_passes, int) or self.rollout_passes < 1:

@@ -33,6 +33,18 @@ class AudioEmbedding(nn.Linear):
         return super().forward(0.5 + self.gain * (audio - 0.5))
 
 
+def check_sizes(section: str, config: object, names: tuple[str, ...]) -> None:
+    """ValueError naming the key unless each named field of `config` is a positive integer and its
+    `dropout` is in [0, 1) (a negative width would otherwise end in a tensor-shape traceback)."""
+    for name in names:
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"params.yaml: {section}.{name} must be a positive integer, got {value!r}")
+    dropout = getattr(config, "dropout")
+    if isinstance(dropout, bool) or not isinstance(dropout, (int, float)) or not 0 <= dropout < 1:
+        raise ValueError(f"params.yaml: {section}.dropout must be in [0, 1), got {dropout!r}")
+
+
 def check_gains(section: str, audio_dim: int, tempogram_dim: int, frame_gain: float, tempogram_gain: float) -> None:
     """ValueError naming `section` unless both gains are positive and the tempogram fits the features."""
     for name, value in (("frame_gain", frame_gain), ("tempogram_gain", tempogram_gain)):

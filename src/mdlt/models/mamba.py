@@ -22,9 +22,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from mdlt.models.dropout import Dropout
-from mdlt.models.embedding import AudioEmbedding, check_gains
+from mdlt.models.embedding import AudioEmbedding, check_gains, check_sizes
 from mdlt.models.scan import selective_scan
-
 
 
 @dataclass(frozen=True)
@@ -43,6 +42,8 @@ class MambaConfig:
     pose_dim: int = 4            # joint angles q1..q4 per frame
 
     def __post_init__(self) -> None:
+        check_sizes("model.mamba", self, ("d_model", "layers", "d_state", "d_conv", "expand", "context", "audio_dim",
+                                          "pose_dim"))
         check_gains("model.mamba", self.audio_dim, self.tempogram_dim, self.frame_gain, self.tempogram_gain)
 
     @property

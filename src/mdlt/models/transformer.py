@@ -46,7 +46,7 @@ import torch
 from torch import nn
 
 from mdlt.models.dropout import use_fast_dropout
-from mdlt.models.embedding import AudioEmbedding, check_gains
+from mdlt.models.embedding import AudioEmbedding, check_gains, check_sizes
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,8 @@ class TransformerConfig:
     pose_dim: int = 4            # joint angles q1..q4 per frame
 
     def __post_init__(self) -> None:
+        check_sizes("model.transformer", self, ("d_model", "encoder_layers", "decoder_layers", "heads", "feedforward",
+                                                "context", "max_positions", "audio_dim", "pose_dim"))
         check_gains("model.transformer", self.audio_dim, self.tempogram_dim, self.frame_gain, self.tempogram_gain)
         if self.d_model % self.heads:
             raise ValueError(f"model.transformer: heads ({self.heads}) must divide d_model ({self.d_model})")
