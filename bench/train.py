@@ -22,7 +22,6 @@ import multiprocessing
 import os
 import statistics
 import time
-from collections.abc import Callable
 from unittest import mock
 
 import mdlt  # noqa: F401  (before torch: its OpenMP settings)

@@ -198,9 +198,9 @@ def _scan_inputs(batch: int, frames: int, width: int, states: int, seed: int) ->
     return [x, dt, A, b, c]
 
 
-@pytest.mark.parametrize(("batch", "frames", "width", "states"), [(3, 37, 20, 5), (1, 1, 8, 16), (2, 300, 64, 16)])
-def test_cpu_scan_kernel_matches_the_float64_reference(batch: int, frames: int, width: int, states: int) -> None:
-    exact = [v.requires_grad_() for v in _scan_inputs(batch, frames, width, states, seed=frames)]
+def _assert_scan_matches_reference(exact: list[torch.Tensor], tolerance: float) -> None:
+    """selective_scan in float32 against the float64 reference: output and all five gradients."""
+    exact = [v.requires_grad_() for v in exact]
     fast = [v.detach().float().requires_grad_() for v in exact]
     expected = reference_scan(*exact)
     y = selective_scan(*fast)
@@ -208,22 +208,18 @@ def test_cpu_scan_kernel_matches_the_float64_reference(batch: int, frames: int, 
     grads = torch.autograd.grad((expected * weights).sum(), exact)
     fast_grads = torch.autograd.grad((y * weights.float()).sum(), fast)
     for name, want, got in zip(["y", "x", "dt", "A", "b", "c"], [expected, *grads], [y, *fast_grads]):
-        scale = want.abs().max().item()
-        assert (got.double() - want).abs().max().item() <= 2e-5 * scale, name
+        assert (got.double() - want).abs().max().item() <= tolerance * want.abs().max().item(), name
+
+
+@pytest.mark.parametrize(("batch", "frames", "width", "states"), [(3, 37, 20, 5), (1, 1, 8, 16), (2, 300, 64, 16)])
+def test_cpu_scan_kernel_matches_the_float64_reference(batch: int, frames: int, width: int, states: int) -> None:
+    _assert_scan_matches_reference(_scan_inputs(batch, frames, width, states, seed=frames), 2e-5)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available() or scan.selective_scan_fn is None,
                     reason="needs a CUDA GPU and mamba_ssm")
 def test_mamba_ssm_kernel_matches_the_reference_scan() -> None:
-    exact = [v.cuda().requires_grad_() for v in _scan_inputs(4, 200, 64, 16, seed=2)]
-    fast = [v.detach().float().requires_grad_() for v in exact]
-    expected = reference_scan(*exact)
-    y = selective_scan(*fast)
-    weights = torch.randn_like(expected)
-    grads = torch.autograd.grad((expected * weights).sum(), exact)
-    fast_grads = torch.autograd.grad((y * weights.float()).sum(), fast)
-    for name, want, got in zip(["y", "x", "dt", "A", "b", "c"], [expected, *grads], [y, *fast_grads]):
-        assert (got.double() - want).abs().max().item() <= 1e-4 * want.abs().max().item(), name
+    _assert_scan_matches_reference([v.cuda() for v in _scan_inputs(4, 200, 64, 16, seed=2)], 1e-4)
 
 
 def test_float64_scan_runs_the_reference() -> None:
