@@ -336,11 +336,11 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
     header = ["method", *(METRIC_NAMES[m] for m in SUMMARY_METRICS)]
     sources = []
     for v in variants:
-        setting = [metrics["generation"][v]] if v == "transformer" else []
-        if (metrics.get("smoothing_s") or {}).get(v):
-            setting.append(f"smoothed σ {metrics['smoothing_s'][v]:g} s")
-        sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         smoothing = (metrics.get("smoothing_s") or {}).get(v)
+        setting = [metrics["generation"][v]] if v == "transformer" else []
+        if smoothing:
+            setting.append(f"smoothed σ {smoothing:g} s")
+        sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         for key in (k for k in metrics if k.startswith(v + "_")):
             setting = key.removeprefix(v + "_")
             if smoothing and setting != "unsmoothed":
@@ -502,15 +502,6 @@ def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: 
     return Path(out)
 
 
-def find_audio(audio_dir: str | Path, track: str) -> Path:
-    """The music file of a track (`<track>.wav`, or another extension librosa reads)."""
-    audio_dir = Path(audio_dir)
-    for ext in (".wav", ".flac", ".ogg", ".mp3"):
-        if (audio_dir / f"{track}{ext}").is_file():
-            return audio_dir / f"{track}{ext}"
-    raise FileNotFoundError(f"{audio_dir}: no music file for track {track} ({track}.wav or similar)")
-
-
 def render_video(panels: list[np.ndarray], fps: float, audio: str | Path, out: str | Path, seconds: float,
                  video_fps: int, robot_config=None, progress: bool = True) -> Path:
     """MP4 (H.264 + AAC) of the UR3 performing each of `panels` (angles (T, 4) at `fps`) side by side,
@@ -580,8 +571,9 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
                  for v in variants if track in {t["track"] for t in results[v][0]["tracks"]}}
     angles_png = plot_angles(true, predicted, fps, track, media / f"angles_{track}.png")
     music_beats = np.flatnonzero(pairs.loc[pairs["track"] == track].sort_values("frame")["beat"].to_numpy() > 0.5)
-    beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds,
-                           float(first.get("config", {}).get("beat_smoothing", EvalConfig().beat_smoothing)), media / f"beats_{track}.png")
+    beat_smoothing = float(first.get("config", {}).get("beat_smoothing", EvalConfig().beat_smoothing))
+    beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing,
+                           media / f"beats_{track}.png")
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
     video = render_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
                          find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
