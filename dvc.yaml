@@ -2,6 +2,15 @@
 # every stage depends on the whole package folder, so that any library change re-runs what may use it
 # (imports are transitive), and on exactly the params it reads.
 stages:
+  params:
+    # Checks every section of params.yaml on any change to it: the stages below depend on the keys they
+    # read, so a misspelt or misplaced key would otherwise re-run nothing and be silently ignored.
+    cmd: python stages/params.py
+    deps:
+      - stages/params.py
+      - src/mdlt
+    params:
+      - params.yaml:
   download:
     cmd: python stages/download.py --out data/raw/${dataset}
     deps:

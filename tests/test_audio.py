@@ -70,9 +70,9 @@ def test_config_from_params_yaml_matches_the_defaults_and_picks_fps_per_dataset(
     with pytest.raises(ValueError, match="per data set"):
         FeatureConfig.from_params(features)
     assert FeatureConfig.from_params({"fps": 25}).fps == 25.0
-    with pytest.raises(ValueError, match=r"unknown features keys \['n_mfc'\]"):
+    with pytest.raises(ValueError, match=r"features: unknown key\(s\) n_mfc"):
         FeatureConfig.from_params({"n_mfc": 13})
-    with pytest.raises(ValueError, match="features.hop must be int"):
+    with pytest.raises(ValueError, match="features.hop must be an integer"):
         FeatureConfig.from_params({"hop": 256.5})
     with pytest.raises(ValueError, match="features.delta_width must be odd"):
         FeatureConfig(delta_width=4)

@@ -1,14 +1,18 @@
-"""Bad values in params.yaml sections: a one-line ValueError naming the key, before any work is done."""
+"""Bad keys and values in params.yaml: a one-line ValueError naming the key, before any work is done."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from mdlt.cli import main
 from mdlt.data.synthetic import SynthConfig
 from mdlt.models import config_from_params
+from mdlt.project import ProjectConfig
 from mdlt.train import TrainConfig
 
 
@@ -28,7 +32,7 @@ def test_train_counts_must_be_integers(key: str, value: object) -> None:
 
 
 @pytest.mark.parametrize(("values", "message"), [
-    ({"bogus": 1}, "unknown data.synthetic keys"), ({"seed": 1.5}, r"data\.synthetic\.seed"),
+    ({"bogus": 1}, r"data\.synthetic: unknown key\(s\) bogus"), ({"seed": 1.5}, r"data\.synthetic\.seed"),
     ({"pieces": 2.5}, r"data\.synthetic\.pieces"), ({"seconds": [10, float("inf")]}, r"data\.synthetic\.seconds"),
 ])
 def test_synthetic_section_is_checked(values: dict, message: str) -> None:
@@ -49,3 +53,67 @@ def test_show_pose_refuses_a_figure_name_it_would_not_honour(aistpp_sample: Path
     motion = aistpp_sample / "annotations" / "motions" / "gBR_sBM_cAll_d04_mBR2_ch08.pkl"
     assert main(["show-pose", str(motion), "--out", str(tmp_path / "pose.jpg")]) == 2
     assert not (tmp_path / "pose.jpg").exists()
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def committed_params() -> dict:
+    return yaml.safe_load((REPO / "params.yaml").read_text())
+
+
+def test_the_committed_params_read_as_one_tree() -> None:
+    config = ProjectConfig.from_params(committed_params())
+    assert config.dataset == "synthetic" and config.train_folds == (0, 1, 2)
+    assert config.features.fps == 60.0 and config.models["mamba"].context == 120
+    assert config.robot.render.lookat == (0.0, 0.0, 0.15)  # a YAML list, read as the tuple it is
+
+
+# One bad key or value in every section, including those no stage about to run reads.
+@pytest.mark.parametrize(("where", "key", "value", "message"), [
+    ("", "trian", {}, r"unknown top-level key\(s\) trian"),
+    ("", "protocol", "aistpp-everything", r"protocol must be one of"),
+    ("data", "aistp", {}, r"data: unknown data set\(s\) aistp"),
+    ("data.aistpp", "rooot", "/data", r"data\.aistpp: unknown key\(s\) rooot"),
+    ("data.phantomdance", "root", 5, r"data\.phantomdance"),
+    ("features", "hopp", 256, r"features: unknown key\(s\) hopp"),
+    ("features.fps", "aist", 60, r"features\.fps: unknown data set\(s\) aist"),
+    ("features.fps", "aistpp", "sixty", r"features\.fps must be a finite number"),
+    ("features", "jobs", -1, r"features\.jobs"),
+    ("retarget", "smpl_gender", 3, r"retarget\.smpl_gender must be a string"),
+    ("robot.render", "lookat", [1, 2], r"robot\.render\.lookat must be a list of 3"),
+    ("folds", "select_seed", "zero", r"folds\.select_seed must be an integer"),
+    ("model", "mamba2", {}, r"model: unknown variant\(s\) mamba2"),
+    ("model.transformer", "causal_encoder", "yes", r"model\.transformer\.causal_encoder must be true or false"),
+    ("train", "rolout_passes", 2, r"train: unknown key\(s\) rolout_passes"),
+    ("train", "lr", "fast", r"train\.lr must be a finite number"),
+    ("train", "folds", [0.5], r"train\.folds must be a non-empty list"),
+    ("dance.video", "fps", float("inf"), r"dance\.video\.fps must be a finite number"),
+    ("dance.stream", "chunks", 1, r"dance\.stream: unknown key\(s\) chunks"),
+    ("evaluate", "smoothing_s", float("nan"), r"evaluate\.smoothing_s must be a finite number"),
+    ("report", "video_fps", 2.5, r"report\.video_fps must be an integer"),
+])
+def test_every_section_names_a_bad_key(where: str, key: str, value: object, message: str) -> None:
+    params = committed_params()
+    node = params
+    for name in filter(None, where.split(".")):
+        node = node[name]
+    node[key] = value
+    with pytest.raises(ValueError, match=message):
+        ProjectConfig.from_params(params)
+
+
+def test_yaml_reads_1e_4_as_a_string_and_a_float_field_takes_it() -> None:
+    assert TrainConfig.from_params(yaml.safe_load("lr: 1e-4")).lr == pytest.approx(1e-4)
+
+
+def test_the_params_stage_gives_one_line_for_a_typo(tmp_path: Path) -> None:
+    bad = tmp_path / "params.yaml"
+    bad.write_text((REPO / "params.yaml").read_text().replace("  velocity_weight:", "  velocity_wieght:", 1))
+    result = subprocess.run([sys.executable, str(REPO / "stages" / "params.py"), "--params", str(bad)],
+                            capture_output=True, text=True)
+    assert result.returncode == 2
+    assert "train: unknown key(s) velocity_wieght" in result.stderr and "Traceback" not in result.stderr
+    good = subprocess.run([sys.executable, str(REPO / "stages" / "params.py"), "--params", str(REPO / "params.yaml")],
+                          capture_output=True, text=True)
+    assert good.returncode == 0, good.stderr

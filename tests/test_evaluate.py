@@ -191,7 +191,7 @@ def test_dishonest_evaluations_are_refused(files: dict[str, Path]) -> None:
     assert tuned["scored"] == "select" and "model_sliding" not in tuned["methods"]
     with pytest.raises(ValueError, match="not in the pairs table"):
         evaluate_files(files["model"], files["pairs"], tracks=["mJS1"], progress=False)
-    with pytest.raises(ValueError, match="unknown evaluate keys"):
+    with pytest.raises(ValueError, match=r"evaluate: unknown key\(s\)"):
         EvalConfig.from_params({"seeds": 1})
     for bad in (["smooth"], [], ["sliding", "sliding"]):
         with pytest.raises(ValueError, match="evaluate.generation"):

@@ -569,5 +569,5 @@ def test_params_yaml_defaults_are_the_library_defaults() -> None:
     params = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
     assert AistppSource.from_params(section(params, "data.aistpp")) == AistppSource()
     assert PhantomDanceSource.from_params(section(params, "data.phantomdance")) == PhantomDanceSource()
-    with pytest.raises(ValueError, match=r"data\.aistpp: unknown keys \['mirrors'\]"):
+    with pytest.raises(ValueError, match=r"data\.aistpp: unknown key\(s\) mirrors"):
         AistppSource.from_params({"mirrors": []})

@@ -385,7 +385,7 @@ def test_smpl_model_path_uses_smplx_joints_and_the_fingertip(tmp_path: Path, sam
 def test_config_defaults_match_params_yaml() -> None:
     params = load_params(ROOT / "params.yaml")
     assert RetargetConfig.from_params(params) == RetargetConfig()
-    with pytest.raises(ValueError, match=r"unknown retarget keys \['max_gap'\]"):
+    with pytest.raises(ValueError, match=r"retarget: unknown key\(s\) max_gap"):
         RetargetConfig.from_params({"retarget": {"max_gap": 3}})
     with pytest.raises(ValueError, match="max_nan_gap_s"):
         RetargetConfig(max_nan_gap_s=-1)

@@ -43,7 +43,7 @@ def test_committed_mjcf_is_the_generated_one() -> None:
 
 def test_config_defaults_match_params_yaml() -> None:
     assert RobotConfig.from_params(load_params(ROOT / "params.yaml")) == RobotConfig()
-    with pytest.raises(ValueError, match=r"unknown robot keys \['speed'\]"):
+    with pytest.raises(ValueError, match=r"robot: unknown key\(s\) speed"):
         RobotConfig.from_params({"robot": {"speed": 1}})
     with pytest.raises(ValueError, match="velocity_limits_deg_s must be 6 positive numbers"):
         RobotConfig(velocity_limits_deg_s=(180, 180, 180))

@@ -23,13 +23,14 @@ import json
 import os
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 import pandas as pd
 
+from mdlt.config import read_section
 from mdlt.data.schema import FEATURE_COLUMNS, SCHEMA_VERSION, feature_columns, write_table
 from mdlt.fileio import atomic_path, check_outputs
 
@@ -112,11 +113,7 @@ class FeatureConfig:
         `features.fps` may be one number or a mapping data set → fps; a mapping needs `dataset`.
         The key `jobs` belongs to the stage, not the recipe, and is ignored here.
         """
-        defaults = {f.name: f.default for f in fields(cls)}
-        unknown = sorted(set(section) - set(defaults) - {"jobs"})
-        if unknown:
-            raise ValueError(f"params.yaml: unknown features keys {unknown} (known: {sorted(defaults)} and jobs)")
-        values = {key: section[key] for key in defaults if key in section}
+        values = {key: value for key, value in section.items() if key != "jobs"}
         fps = values.get("fps", cls.fps)
         if isinstance(fps, dict):
             if dataset is None:
@@ -124,9 +121,7 @@ class FeatureConfig:
             if dataset not in fps:
                 raise ValueError(f"params.yaml: features.fps has no entry for data set {dataset!r} (has {sorted(fps)})")
             values["fps"] = fps[dataset]
-        for key, value in values.items():
-            values[key] = _coerce(key, value, defaults[key])
-        return cls(**values)
+        return read_section(cls, values, "features", ignore=("jobs",))
 
 
 def _coerce(key: str, value: Any, default: Any) -> Any:

@@ -1,9 +1,12 @@
-"""Reading `params.yaml`, the one source of configuration."""
+"""Reading `params.yaml`, the one source of configuration, into the modules' frozen config dataclasses."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import fields, is_dataclass
 from pathlib import Path
-from typing import Any
+from types import UnionType
+from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
@@ -37,3 +40,77 @@ def section(params: dict[str, Any], dotted: str) -> dict[str, Any]:
     if not isinstance(node, dict):
         raise ValueError(f"params.yaml: {dotted!r} must be a mapping")
     return node
+
+
+T = TypeVar("T")
+
+
+def read_section(cls: type[T], values: Any, where: str, ignore: tuple[str, ...] = ()) -> T:
+    """The frozen dataclass `cls` from the params.yaml mapping at `where` (None = all defaults).
+
+    Every key must be a field of `cls` (or in `ignore`, keys another part of the project reads) and
+    every value of the field's type: ValueError names the key. Lists become tuples, whole numbers
+    become floats where a float is asked for, and nested dataclass fields are read the same way.
+    """
+    if values is None:
+        values = {}
+    if not isinstance(values, dict):
+        raise ValueError(f"params.yaml: {where} must be a mapping, got {values!r}")
+    hints = get_type_hints(cls)
+    known = [f.name for f in fields(cls) if f.init]
+    unknown = sorted(set(values) - set(known) - set(ignore), key=str)
+    if unknown:
+        raise ValueError(f"params.yaml: {where}: unknown key(s) {', '.join(map(str, unknown))}; "
+                         f"known: {', '.join(sorted([*known, *ignore]))}")
+    return cls(**{name: _typed(values[name], hints[name], f"{where}.{name}") for name in known if name in values})
+
+
+def _typed(value: Any, hint: Any, key: str) -> Any:
+    """`value` as type `hint`, or ValueError naming `key`; no lossy conversions (3.5 for an int)."""
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for option in (a for a in args if a is not type(None)):
+            try:
+                return _typed(value, option, key)
+            except ValueError as err:
+                errors.append(err)
+        raise errors[0]
+    if is_dataclass(hint):
+        return read_section(hint, value, key)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"params.yaml: {key} must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_typed(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ValueError(f"params.yaml: {key} must be a list of {len(args)}, got {value!r}")
+        return tuple(_typed(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"params.yaml: {key} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"params.yaml: {key} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"params.yaml: {key} must be a finite number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"params.yaml: {key} must be a string, got {value!r}")
+        return value
+    if hint is Path:
+        if not isinstance(value, (str, Path)) or not str(value):
+            raise ValueError(f"params.yaml: {key} must be a path, got {value!r}")
+        return Path(value).expanduser()
+    return value  # Any and the like: the dataclass checks it

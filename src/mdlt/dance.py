@@ -30,6 +30,7 @@ import pandas as pd
 
 from mdlt.audio import BadAudioError, FeatureConfig, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
+from mdlt.config import read_section
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.generate import generate, set_generation, smooth, torch_threads
@@ -72,16 +73,9 @@ class DanceConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "DanceConfig":
-        """From the whole params dict (its `dance:` section, which may be absent); unknown keys are errors."""
-        section = dict(params.get("dance") or {})
-        parts = {"urscript": URScriptConfig, "video": VideoConfig, "stream": StreamConfig}
-        values: dict[str, Any] = {}
-        for name, kind in parts.items():
-            given = dict(section.pop(name, None) or {})
-            _check_keys(f"dance.{name}", given, kind)
-            values[name] = kind(**given)
-        _check_keys("dance", section, cls)
-        return cls(**section, **values)
+        """From the whole params dict (its `dance:` section, which may be absent); unknown keys and wrong
+        types are errors."""
+        return read_section(cls, params.get("dance"), "dance")
 
 
 def _check_keys(where: str, given: dict[str, Any], kind: type) -> None:

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt import metrics
+from mdlt.config import read_section
 from mdlt.metrics import mean_pose
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
@@ -76,12 +77,8 @@ class EvalConfig:
 
     @classmethod
     def from_params(cls, section: dict[str, Any]) -> "EvalConfig":
-        """From params.yaml `evaluate:`; unknown keys are an error."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ValueError(f"params.yaml: unknown evaluate keys {unknown}")
-        return cls(**section)
+        """From params.yaml `evaluate:`; unknown keys and wrong types are errors."""
+        return read_section(cls, section, "evaluate")
 
 
 # --- Baselines -----------------------------------------------------------------------------------

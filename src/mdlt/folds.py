@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mdlt.config import read_section
 from mdlt.data.aistpp import check_music_id
 from mdlt.fileio import atomic_path
 
@@ -52,12 +53,8 @@ class FoldsConfig:
 
     @classmethod
     def from_params(cls, values: dict) -> "FoldsConfig":
-        """From the `folds` mapping; ValueError names unknown keys."""
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"params.yaml: folds: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return cls(**values)
+        """From the `folds` mapping; ValueError names unknown keys and wrong types."""
+        return read_section(cls, values, "folds")
 
 
 def _by_genre(tracks: list[str]) -> dict[str, dict[int, str]]:

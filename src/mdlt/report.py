@@ -20,12 +20,13 @@ from __future__ import annotations
 import html
 import json
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mdlt.config import read_section
 from mdlt.evaluate import BASELINES, SUMMARY_METRICS, EvalConfig
 from mdlt.fileio import atomic_path
 from mdlt.metrics import arm_speed, motion_beats
@@ -78,10 +79,8 @@ class ReportConfig:
 
     @classmethod
     def from_params(cls, section: dict[str, Any]) -> "ReportConfig":
-        unknown = sorted(set(section) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"params.yaml: unknown report keys {unknown}")
-        return cls(**section)
+        """From params.yaml `report:`; unknown keys and wrong types are errors."""
+        return read_section(cls, section, "report")
 
 
 # --- Aggregation ---------------------------------------------------------------------------------

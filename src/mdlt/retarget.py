@@ -37,7 +37,7 @@ import multiprocessing
 import os
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
 
@@ -45,6 +45,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from mdlt.config import read_section
 from mdlt.data.dataset import Track, list_tracks, load_track_motion
 from mdlt.data.motion import Motion
 from mdlt.data.schema import ANGLE_COLUMNS
@@ -86,13 +87,8 @@ class RetargetConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "RetargetConfig":
-        """From the whole params dict (its `retarget:` section); unknown keys are an error."""
-        section = params.get("retarget") or {}
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(section) - known)
-        if unknown:
-            raise ValueError(f"params.yaml: unknown retarget keys {unknown} (known: {sorted(known)})")
-        return cls(**section)
+        """From the whole params dict (its `retarget:` section); unknown keys and wrong types are errors."""
+        return read_section(cls, params.get("retarget"), "retarget")
 
 
 # --- Geometry ----------------------------------------------------------------------------------

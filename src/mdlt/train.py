@@ -71,6 +71,7 @@ from tqdm import tqdm
 
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from mdlt.config import read_section
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.fileio import atomic_path
 from mdlt.folds import fold_sets
@@ -88,7 +89,7 @@ class TrainConfig:
     """`params.yaml: train` (less `folds`, which the pipeline fans out over); defaults = params.yaml."""
 
     steps: int = 250              # optimisation steps (the paper: 250 000)
-    eval_every: int = 125         # validate (generate all validation tracks) every this many steps
+    eval_every: int = 125         # validate (generate the select and test tracks) every this many steps
     batch_size: int = 16          # windows per step (the paper: 16)
     lr: float = 1e-4              # Adam learning rate (the paper: 1e-4)
     seed: int = 0                 # model initialisation, window draws and dropout
@@ -136,12 +137,8 @@ class TrainConfig:
 
     @classmethod
     def from_params(cls, values: dict[str, Any]) -> "TrainConfig":
-        """From the `train` mapping; ValueError names unknown keys."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known - {"folds"})
-        if unknown:
-            raise ValueError(f"params.yaml: train: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        return cls(**{k: v for k, v in values.items() if k in known})
+        """From the `train` mapping (its `folds` is the pipeline's); ValueError names unknown keys and wrong types."""
+        return read_section(cls, values, "train", ignore=("folds",))
 
 
 @dataclass
@@ -259,14 +256,20 @@ def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tens
 
 
 def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1,
-             generation: str | None = None) -> dict[str, float]:
-    """Free-running generation of every piece of `tracks`: mean AJE and mean paper FID (rad, rad²)."""
+             generation: str | None = None) -> dict[str, dict[str, float]]:
+    """Free-running generation of every piece of `tracks` in one batch: AJE and paper FID per piece
+    (rad, rad²), by track name."""
     pieces = [tracks.piece(i) for i in range(len(tracks.names))]
     with torch_threads(threads or os.cpu_count() or 1):
         generated = generate(model, [audio for audio, _ in pieces], device=device, progress=False,
                              generation=generation)
-    return {"aje": float(np.mean([aje(g, true) for g, (_, true) in zip(generated, pieces)])),
-            "fid": float(np.mean([fid_paper(g, true) for g, (_, true) in zip(generated, pieces)]))}
+    return {name: {"aje": aje(g, true), "fid": fid_paper(g, true)}
+            for name, g, (_, true) in zip(tracks.names, generated, pieces)}
+
+
+def mean_scores(scores: dict[str, dict[str, float]], tracks: list[str]) -> dict[str, float]:
+    """Mean AJE and paper FID of `validate`'s per-piece `scores` over `tracks`."""
+    return {key: float(np.mean([scores[t][key] for t in tracks])) for key in ("aje", "fid")}
 
 
 def load_fold(pairs_path: str | Path, folds_path: str | Path, fold: int) -> tuple[pd.DataFrame, dict]:
@@ -343,8 +346,9 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
                          f"the last {int(tempogram.sum())} the tempogram)")
     normaliser = Normaliser.fit_tracks(table, chosen["train"], columns)
     train_set = TrackSet.from_table(table, chosen["train"], normaliser, columns)
-    select_set = TrackSet.from_table(table, chosen["select"], normaliser, columns) if chosen["select"] else None
-    test_set = TrackSet.from_table(table, chosen["test"], normaliser, columns)
+    # Selection and test pieces are generated in one batch: a step of the batch costs about as much as
+    # one of either alone.
+    validation_set = TrackSet.from_table(table, chosen["select"] + chosen["test"], normaliser, columns)
     del table
 
     torch.manual_seed(config.seed)
@@ -359,7 +363,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
            "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],
            "test_tracks": chosen["test"], "normaliser": normaliser.to_dict(),
            "features": dataclasses.asdict(feature_config), "code": _code_fingerprint()}
-    selection = "select" if select_set is not None else "last"
+    selection = "select" if chosen["select"] else "last"
 
     step, smoothed, best, metrics, resumed = 0, None, math.inf, {}, None
     paper = {"aje": math.inf, "step": None}  # the paper's rule: lowest test AJE over training
@@ -418,17 +422,18 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
                 live.log_metric("train/loss", smoothed)
                 bar.set_postfix(loss=f"{smoothed:.4f}", **({"select_aje": f"{metrics['aje']:.3f}"} if metrics else {}))
             if step % config.eval_every == 0 or step == config.steps:
-                test = validate(model, test_set, device, config.val_threads, config.val_generation)
+                scores = validate(model, validation_set, device, config.val_threads, config.val_generation)
+                test = mean_scores(scores, chosen["test"])
                 if test["aje"] < paper["aje"]:
                     paper = {"aje": test["aje"], "step": step}
                 live.step = step
                 live.log_metric("test/aje", test["aje"])  # the paper's selection figure only (module docstring)
-                if select_set is not None:
-                    metrics = validate(model, select_set, device, config.val_threads, config.val_generation)
+                if chosen["select"]:
+                    metrics = mean_scores(scores, chosen["select"])
                     live.log_metric("select/aje", metrics["aje"])
                     live.log_metric("select/fid", metrics["fid"])
                 live.make_summary()
-                if select_set is None or metrics["aje"] < best:
+                if not chosen["select"] or metrics["aje"] < best:
                     best = metrics.get("aje", math.nan)
                     checkpoint(out / "best.pt", {"train_loss_ema": smoothed})
                 checkpoint(last_path, {"train_loss_ema": smoothed, "best_aje": best,

@@ -17,6 +17,7 @@ Every output folder is built beside its destination and moved into place only wh
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 import re
@@ -30,7 +31,7 @@ from typing import Any
 import soundfile as sf
 from tqdm import tqdm
 
-from mdlt.config import DATASETS, section
+from mdlt.config import DATASETS, read_section, section
 from mdlt.data.aistpp import (
     SPLIT_FILES, AistppLayout, SequenceName, check_genres, load_motion, select_pairs, validate_release,
 )
@@ -48,24 +49,6 @@ AISTDANCEDB_MUSIC_URL = "https://aistdancedb.ongaaccel.jp/v1.0.0/audio/wav.zip"
 PHANTOMDANCE_PAGE = "https://github.com/libuyu/PhantomDanceDataset"
 
 
-def _path(value: Any) -> Path | None:
-    return None if value in (None, "") else Path(value).expanduser()
-
-
-def _known_keys(params: dict[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(set(params) - allowed)
-    if unknown:
-        raise ValueError(f"params.yaml: {where}: unknown keys {unknown} (known: {sorted(allowed)})")
-
-
-def _remote(params: dict[str, Any], default: Remote, where: str) -> Remote:
-    _known_keys(params, {"file", "mirrors"}, where)
-    mirrors = params.get("mirrors", default.mirrors)
-    if isinstance(mirrors, str) or not mirrors:
-        raise ValueError(f"params.yaml: {where}.mirrors must be a non-empty list of URLs")
-    return Remote(str(params.get("file", default.file)), tuple(str(m) for m in mirrors))
-
-
 @dataclass(frozen=True)
 class AistppSource:
     """Where AIST++ comes from (defaults match params.yaml `data.aistpp`)."""
@@ -80,18 +63,20 @@ class AistppSource:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "AistppSource":
-        retry_keys = {f.name for f in fields(FetchConfig)}
-        _known_keys(params, {f.name for f in fields(cls)} - {"fetch"} | retry_keys, "data.aistpp")
-        genres = params.get("genres")
-        return cls(
-            root=_path(params.get("root")),
-            genres=check_genres(list(genres)) if genres is not None else None,
-            download_dir=_path(params.get("download_dir")),
-            manifest=Path(params.get("manifest", cls.manifest)),
-            annotations=_remote(params.get("annotations") or {}, cls.annotations, "data.aistpp.annotations"),
-            music=_remote(params.get("music") or {}, cls.music, "data.aistpp.music"),
-            fetch=FetchConfig(**{k: params[k] for k in retry_keys if k in params}),
-        )
+        """From params.yaml `data.aistpp` (the retry settings sit beside the rest); unknown keys and wrong
+        types are errors; a remote gives `file`, `mirrors` or both."""
+        values = dict(params or {})
+        if "fetch" in values:
+            raise ValueError("params.yaml: data.aistpp: unknown key(s) fetch; the retry settings (retries, "
+                             "backoff_s, timeout_s) sit in data.aistpp itself")
+        retry_keys = [f.name for f in fields(FetchConfig)]
+        values["fetch"] = {key: values.pop(key) for key in retry_keys if key in values}
+        for name in ("annotations", "music"):
+            given = values.get(name) or {}
+            values[name] = {**dataclasses.asdict(getattr(cls, name)), **given} if isinstance(given, dict) else given
+        source = read_section(cls, values, "data.aistpp")
+        check_genres(source.genres)
+        return source
 
 
 @dataclass(frozen=True)
@@ -103,8 +88,8 @@ class PhantomDanceSource:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "PhantomDanceSource":
-        _known_keys(params, {"root", "archive"}, "data.phantomdance")
-        return cls(root=_path(params.get("root")), archive=_path(params.get("archive")))
+        """From params.yaml `data.phantomdance`; unknown keys and wrong types are errors."""
+        return read_section(cls, params, "data.phantomdance")
 
 
 def download(params: dict[str, Any], out_dir: str | Path, progress: bool = True) -> Path:

@@ -15,7 +15,6 @@ each piece's tempo, key and sections) lie beside the AIST++-style folders.
 
 from __future__ import annotations
 
-import math
 import json
 import pickle
 from dataclasses import asdict, dataclass, field
@@ -27,6 +26,7 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from mdlt.config import read_section
 from mdlt.data.aistpp import GENRES, MOTION_FPS, PIECES_PER_GENRE, music_tempo
 from mdlt.fileio import atomic_dir
 
@@ -118,23 +118,12 @@ class SynthConfig:
 
     @classmethod
     def from_params(cls, params: dict) -> "SynthConfig":
-        """From params.yaml `data.synthetic`; unknown keys and non-integer counts are errors."""
-        known = ("seed", "genres", "pieces", "seconds", "sample_rate")
-        unknown = sorted(set(params) - set(known))
-        if unknown:
-            raise ValueError(f"params.yaml: unknown data.synthetic keys {unknown} (known: {list(known)})")
-        for key in ("seed", "pieces", "sample_rate"):
-            value = params.get(key, getattr(cls, key))
-            if isinstance(value, bool) or not isinstance(value, int):
-                raise ValueError(f"params.yaml: data.synthetic.{key} must be an integer, got {value!r}")
-        seconds = params.get("seconds", cls.seconds)
-        if isinstance(seconds, (int, float)):
-            seconds = (seconds, seconds)
-        if len(seconds) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in seconds):
-            raise ValueError(f"params.yaml: data.synthetic.seconds must be [min, max] in seconds, got {seconds!r}")
-        return cls(seed=params.get("seed", cls.seed), genres=tuple(params.get("genres", cls.genres)),
-                   pieces=params.get("pieces", cls.pieces), seconds=(float(seconds[0]), float(seconds[1])),
-                   sample_rate=params.get("sample_rate", cls.sample_rate))
+        """From params.yaml `data.synthetic`; unknown keys and wrong types are errors. One number for
+        `seconds` is the same minimum and maximum."""
+        values = dict(params or {})
+        if isinstance(values.get("seconds"), (int, float)) and not isinstance(values["seconds"], bool):
+            values["seconds"] = [values["seconds"]] * 2
+        return read_section(cls, values, "data.synthetic")
 
 
 # ----------------------------------------------------------------------------------------------

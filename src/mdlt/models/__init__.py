@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import torch
 from torch import nn
 
+from mdlt.config import read_section
 from mdlt.models.mamba import MambaConfig, MDLTMamba
 from mdlt.models.transformer import MDLTTransformer, TransformerConfig
 
@@ -26,15 +26,9 @@ def _check_variant(variant: str) -> None:
 
 
 def config_from_params(variant: str, values: dict[str, Any]) -> TransformerConfig | MambaConfig:
-    """The variant's config from a `model.<variant>` mapping; ValueError names unknown keys."""
+    """The variant's config from a `model.<variant>` mapping; ValueError names unknown keys and wrong types."""
     _check_variant(variant)
-    config_cls = VARIANTS[variant][0]
-    known = {f.name for f in dataclasses.fields(config_cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"params.yaml: model.{variant}: unknown key(s) {', '.join(unknown)}; "
-                         f"known: {', '.join(sorted(known))}")
-    return config_cls(**values)
+    return read_section(VARIANTS[variant][0], values, f"model.{variant}")
 
 
 def build_model(variant: str, config: TransformerConfig | MambaConfig | None = None) -> nn.Module:

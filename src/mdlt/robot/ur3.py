@@ -12,12 +12,14 @@ Rendering is headless: an offscreen OpenGL context of the back end MUJOCO_GL nam
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 import mujoco
 import numpy as np
+
+from mdlt.config import read_section
 
 UR3_XML = Path(__file__).with_name("ur3.xml")
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
@@ -72,16 +74,8 @@ class RobotConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "RobotConfig":
-        """From the whole params dict (its `robot:` section); unknown keys are an error."""
-        section = dict(params.get("robot") or {})
-        render = dict(section.pop("render", None) or {})
-        for where, given, known in (("robot", section, cls), ("robot.render", render, RenderConfig)):
-            unknown = sorted(set(given) - {f.name for f in fields(known)})
-            if unknown:
-                raise ValueError(f"params.yaml: unknown {where} keys {unknown}")
-        if "lookat" in render:
-            render["lookat"] = tuple(float(v) for v in render["lookat"])
-        return cls(**section, render=RenderConfig(**render))
+        """From the whole params dict (its `robot:` section); unknown keys and wrong types are errors."""
+        return read_section(cls, params.get("robot"), "robot")
 
     @property
     def position_limits(self) -> np.ndarray:
