@@ -89,3 +89,24 @@ def test_synth_never_replaces_a_folder_mdlt_did_not_write(target: str, tmp_path:
     if target == "cwd":
         assert main(["synth", "--out", "raw", *args[3:]]) == 0 and (tmp_path / "raw" / OUTPUT_MARKER).is_file()
         assert main(["synth", "--out", "raw", *args[3:]]) == 0  # its own output: replaced whole
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(tables: dict, tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ValueError, match=r"--out is a folder; give a file path"):
+        check_outputs({"the song": tables["song"]}, {"--out": tmp_path})
+    with pytest.raises(ValueError, match=r"--video cannot be written: .*a-file is a file, not a folder"):
+        check_outputs({"the song": tables["song"]}, {"--video": blocker / "sub" / "dance.mp4"})
+    check_outputs({"the song": tables["song"]}, {"--out": tmp_path / "new" / "deeper" / "dance.csv"})
+
+
+@pytest.mark.parametrize("out", ["folder", "under-a-file"])
+def test_features_refuses_an_unwritable_out_and_writes_nothing(tables: dict, tmp_path: Path, out: str, capsys) -> None:
+    (tmp_path / "a-file").write_text("x")
+    target = tmp_path if out == "folder" else tmp_path / "a-file" / "features.parquet"
+    assert main(["features", str(tables["song"]), "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot be written" in err or "is a folder" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]

@@ -65,7 +65,8 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
 
 
 def check_outputs(inputs: dict[str, str | Path | None], outputs: dict[str, str | Path | None]) -> None:
-    """ValueError, before any work, when an output path is one of the inputs or another output.
+    """ValueError, before any work, when an output path is one of the inputs or another output, or
+    could not be written: a folder, or a path under a file or an unwritable folder.
 
     Keys name the paths for the message (e.g. "--out", "the checkpoint"); None values are skipped.
     Paths are compared after resolving links and `..`, so `./a/../x.wav` is `x.wav`.
@@ -81,3 +82,18 @@ def check_outputs(inputs: dict[str, str | Path | None], outputs: dict[str, str |
         if target in seen:
             raise ValueError(f"{path}: {name} and {seen[target]} are the same file; give each its own path")
         seen[target] = name
+        check_writable(path, name)
+
+
+def check_writable(path: str | Path, name: str = "the output") -> None:
+    """ValueError unless a file could be written at `path` (its missing parent folders created)."""
+    target = Path(path).expanduser().resolve()
+    if target.is_dir():
+        raise ValueError(f"{path}: {name} is a folder; give a file path")
+    folder = target.parent
+    while not folder.exists():  # the nearest existing ancestor is where the parents would be made
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"{path}: {name} cannot be written: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"{path}: {name} cannot be written: no write permission in {folder}")
