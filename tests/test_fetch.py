@@ -28,7 +28,7 @@ import soundfile as sf
 
 from mdlt.cli import main
 from mdlt.data import safe_pickle
-from mdlt.data.aistpp import AistppLayout, load_motion
+from mdlt.data.aistpp import AistppLayout, load_motion, validate_release
 from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.download import AistppSource, PhantomDanceSource, acquire, download_aistpp, import_phantomdance
 from mdlt.data.fetch import (
@@ -458,16 +458,45 @@ def _broken_copy(release: Path, tmp_path: Path) -> Path:
     return root
 
 
-def test_local_root_missing_files_are_all_named(release: Path, tmp_path: Path) -> None:
+def test_a_partial_copy_is_used_as_it_is_and_what_is_dropped_is_listed(release: Path, tmp_path: Path) -> None:
     root = _broken_copy(release, tmp_path)
-    (root / "annotations" / "motions" / "gJS_sBM_cAll_d03_mJS2_ch07.pkl").unlink()
-    (root / "audio" / "mBR2.wav").unlink()
+    (root / "annotations" / "motions" / "gJS_sBM_cAll_d03_mJS2_ch07.pkl").unlink()  # mJS2's only dance
+    (root / "audio" / "mJS4.wav").unlink()
+    (root / "annotations" / "motions" / "gBR_sBM_cAll_d04_mBR2_ch08.pkl").unlink()  # mBR2 has another dance
+    out = acquire("aistpp", {"root": str(root)}, tmp_path / "raw", progress=False)
+    summary = json.loads((out / "aistpp.json").read_text())
+    assert [p["music_id"] for p in summary["pairs"]] == ["mBR2"]
+    assert summary["dropped"] == {
+        "mJS2": "no motion file (annotations/motions/gJS_sBM_cAll_d03_mJS2_ch07.pkl is the paper's dance)",
+        "mJS4": "no music file (audio/mJS4.wav or .mp3)",
+    }
+    assert summary["substituted"] == {"mBR2": "gBR_sBM_cAll_d06_mBR2_ch06 (the paper's gBR_sBM_cAll_d04_mBR2_ch08 is absent)"}
+    # The written copy is whole: its split lists name the imported dance only, so the pipeline's reader agrees.
+    assert [(p.music_id, p.sequence) for p in AistppLayout(out).pairs()] == [("mBR2", "gBR_sBM_cAll_d06_mBR2_ch06")]
+
+
+def test_the_real_split_lists_over_the_four_sampled_dances(aistpp_sample: Path, tmp_path: Path) -> None:
+    # The shared sample is what a partial copy looks like: the release's whole split lists (60 pieces),
+    # motions of four sequences, and (here) generated music for their three pieces.
+    root = tmp_path / "aistpp"
+    shutil.copytree(aistpp_sample / "annotations", root / "annotations", ignore=shutil.ignore_patterns("keypoints3d"))
+    (root / "audio").mkdir()
+    for music_id in SELECTED:
+        sf.write(root / "audio" / f"{music_id}.wav", np.zeros(22050) + 0.1 * np.sin(np.arange(22050)), 22050)
+    release = validate_release(root)
+    assert {p.music_id: p.sequence for p in release.pairs} == SELECTED
+    assert len(release.dropped) == 57 and all(why.startswith("no motion file") for why in release.dropped.values())
+
+
+def test_a_copy_without_any_pair_names_what_is_missing(release: Path, tmp_path: Path) -> None:
+    root = _broken_copy(release, tmp_path)
+    shutil.rmtree(root / "audio")
+    (root / "audio").mkdir()
     with pytest.raises(FileNotFoundError) as caught:
         acquire("aistpp", {"root": str(root)}, tmp_path / "raw", progress=False)
     message = str(caught.value)
-    assert "lacks 2 file(s) that the 3 selected pairs need" in message
-    assert "annotations/motions/gJS_sBM_cAll_d03_mJS2_ch07.pkl (the dance selected for mJS2)" in message
-    assert "audio/mBR2.wav (or .mp3)" in message
+    assert "has no complete pair (motion and music) of the 3 music pieces" in message
+    assert "mBR2: no music file (audio/mBR2.wav or .mp3)" in message
     assert not (tmp_path / "raw").exists()
 
 

@@ -81,11 +81,24 @@ def test_too_small_for_a_selection_set_is_one_clear_error_or_the_documented_fall
     _check_partition(folds, tracks)
 
 
+def test_aistpp_all_on_a_partial_copy_tests_the_pieces_that_exist() -> None:
+    partial = [t for t in AISTPP if t not in ("mHO3", "mBR0", "mBR5")]
+    folds = make_folds(partial, "aistpp-all")
+    assert [f["name"] for f in folds] == [f"all-{i}" for i in range(6)]
+    assert "mHO3" not in folds[3]["test"] and len(folds[3]["test"]) == 9 and len(folds[0]["test"]) == 9
+    _check_partition(folds, partial)
+    # The shared AIST++ sample's three pieces: BR has only piece 2, JS pieces 2 and 4.
+    sample = make_folds(["mBR2", "mJS2", "mJS4"], "aistpp-all", FoldsConfig(select_per_genre=0))
+    assert [(f["train"], f["test"]) for f in sample] == [(["mJS4"], ["mBR2", "mJS2"]), (["mBR2", "mJS2"], ["mJS4"])]
+
+
 def test_bad_inputs() -> None:
     with pytest.raises(ValueError, match="unknown protocol"):
         make_folds(AISTPP, "leave-one-out")
-    with pytest.raises(ValueError, match="genre HO has pieces"):
-        make_folds([t for t in AISTPP if t != "mHO3"], "aistpp-all")
+    with pytest.raises(ValueError, match=r"aistpp-genre needs at least 2 in every genre \(aistpp-all needs"):
+        make_folds(["mBR2", "mJS2", "mJS4"], "aistpp-genre")
+    with pytest.raises(ValueError, match=r"aistpp-all needs at least 2 piece numbers, the tracks have \[2\]"):
+        make_folds(["mBR2", "mJS2"], "aistpp-all")
     with pytest.raises(ValueError, match="unknown AIST"):
         make_folds(["0001", "0002"], "aistpp-all")
     with pytest.raises(ValueError, match="folds: unknown key"):

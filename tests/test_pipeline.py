@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import soundfile as sf
 import yaml
+
+from mdlt.data.aistpp import music_tempo
+from mdlt.data.synthetic import MusicPlan, genre_style, render_music
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,3 +87,40 @@ def test_repro_twice_then_experiment(project: Path) -> None:
     assert "Running stage 'download'" in out
     assert _digest(raw) != first
     assert "seed: 1" in (project / "params.yaml").read_text()
+
+
+def _partial_aistpp_root(aistpp_sample: Path, root: Path) -> Path:
+    """The shared sample as a partial AIST++ copy: real motions and the release's whole split lists
+    (60 pieces), with generated music for the sample's three pieces (AIST's own music is not shared)."""
+    shutil.copytree(aistpp_sample / "annotations", root / "annotations", ignore=shutil.ignore_patterns("keypoints3d"))
+    (root / "audio").mkdir()
+    sr = 22050
+    for k, (music_id, seconds) in enumerate([("mBR2", 10.0), ("mJS2", 10.0), ("mJS4", 32.5)]):
+        plan = MusicPlan(music_id, music_tempo(music_id), seconds, first_beat=0.1, key=k, section_intensity=(0.6, 1.0) * 4)
+        audio = render_music(plan, genre_style(music_id[1:3]), sr, np.random.default_rng(k))
+        sf.write(root / "audio" / f"{music_id}.wav", audio, sr, subtype="PCM_16")
+    return root
+
+
+def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistpp_sample: Path, tmp_path: Path) -> None:
+    root = _partial_aistpp_root(aistpp_sample, tmp_path / "aistpp")
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["dataset"] = "aistpp"
+    params["data"]["aistpp"]["root"] = str(root)
+    params["folds"]["select_per_genre"] = 0  # 3 pieces cannot spare selection pieces (docs/pipeline.md)
+    params["train"].update(steps=2, eval_every=2, folds=[0, 1])
+    params["model"]["transformer"].update(d_model=16, heads=2, feedforward=32, encoder_layers=1, decoder_layers=1)
+    params["model"]["mamba"].update(d_model=16, layers=1)
+    params["report"]["video_seconds"] = 1.0
+    (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    _run(["dvc", "repro"], project)
+
+    imported = json.loads((project / "data" / "raw" / "aistpp" / "aistpp.json").read_text())
+    assert [p["music_id"] for p in imported["pairs"]] == ["mBR2", "mJS2", "mJS4"]
+    assert len(imported["dropped"]) == 57  # the pieces the split lists name and the copy lacks
+    folds = json.loads((project / "data" / "folds" / "aistpp-all.json").read_text())["folds"]
+    assert [f["test"] for f in folds] == [["mBR2", "mJS2"], ["mJS4"]]
+    metrics = json.loads((project / "reports" / "metrics.json").read_text())
+    assert set(metrics) >= {"transformer", "mamba"}
+    index = (project / "reports" / "index.md").read_text()
+    assert "fold all-4: selection none (best.pt: last); test mJS4" in index, index[:2500]

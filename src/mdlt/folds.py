@@ -4,7 +4,8 @@ Every fold has three disjoint sets:
 
 * `test`:   the protocol's held-out pieces, scored once, by `evaluate`.
   - `aistpp-genre`: per genre, fold k tests piece k and trains on the genre's other pieces.
-  - `aistpp-all`:   fold k tests piece k of every genre and trains on all the other pieces.
+  - `aistpp-all`:   fold k tests piece k of every genre and trains on all the other pieces (on a partial
+    copy, where a genre lacks piece k, fold k tests the pieces k that exist).
   - `phantomdance`: the ids sorted, cut into `n_folds` contiguous blocks; fold k tests block k.
 * `select`: pieces taken from the fold's training side, on which training chooses its best checkpoint
   (and every tuning decision is made). The rule: for the AIST++ protocols, `select_per_genre` pieces
@@ -71,7 +72,8 @@ def _test_splits(tracks: list[str], protocol: str, n_folds: int) -> list[tuple[s
         folds = []
         for genre, pieces in _by_genre(tracks).items():
             if len(pieces) < 2:
-                raise ValueError(f"folds: genre {genre} has {len(pieces)} piece; aistpp-genre needs at least 2")
+                raise ValueError(f"folds: genre {genre} has {len(pieces)} piece; aistpp-genre needs at least 2 in "
+                                 "every genre (aistpp-all needs 2 piece numbers in all)")
             for index, track in sorted(pieces.items()):
                 folds.append((f"{genre}-{index}", [t for t in pieces.values() if t != track], [track]))
         return folds
@@ -79,11 +81,9 @@ def _test_splits(tracks: list[str], protocol: str, n_folds: int) -> list[tuple[s
         genres = _by_genre(tracks)
         indices = sorted({i for pieces in genres.values() for i in pieces})
         if len(indices) < 2:
-            raise ValueError("folds: aistpp-all needs at least 2 pieces per genre")
-        for genre, pieces in genres.items():
-            if sorted(pieces) != indices:
-                raise ValueError(f"folds: genre {genre} has pieces {sorted(pieces)}, others have {indices}")
-        return [(f"all-{i}", [t for t in tracks if check_music_id(t)[1] != i], [p[i] for p in genres.values()])
+            raise ValueError(f"folds: aistpp-all needs at least 2 piece numbers, the tracks have {indices}")
+        # A partial copy may lack some genre's piece k: fold k then tests the pieces k that exist.
+        return [(f"all-{i}", [t for t in tracks if check_music_id(t)[1] != i], [p[i] for p in genres.values() if i in p])
                 for i in indices]
     if protocol == "phantomdance":
         if not 2 <= n_folds <= len(tracks):

@@ -278,33 +278,53 @@ def check_genres(genres: list[str] | tuple[str, ...] | None) -> tuple[str, ...] 
     return tuple(genres)
 
 
-def validate_release(root: str | Path, genres: list[str] | tuple[str, ...] | None = None) -> list[Pair]:
-    """The selected pairs of an AIST++ copy (optionally of some genres), after checking its layout.
+@dataclass(frozen=True)
+class ReleasePairs:
+    """The pairs a local AIST++ copy yields, and why any music piece its split lists name is left out."""
 
-    Unlike `AistppLayout.pairs`, which stops at the first gap, this names every file the selected
-    pairs need and the copy lacks, so a user can complete a partial copy in one go. The ignore list
-    is required: without it the pair rule would silently pick other sequences than the paper's.
+    pairs: list[Pair]
+    dropped: dict[str, str]      # music id -> why it has no pair
+    substituted: dict[str, str]  # music id -> which dance stands in for the paper's absent one
+
+
+def validate_release(root: str | Path, genres: list[str] | tuple[str, ...] | None = None) -> ReleasePairs:
+    """The pairs of an AIST++ copy, whole or partial (optionally of some genres), after checking its layout.
+
+    The rule for partial copies, which researchers often start from: the paper's pair rule
+    (`select_pairs`) runs over the listed sequences whose motion file the copy has, so a whole copy
+    gets exactly the paper's pairs, and a piece whose paper dance is absent gets its first present one
+    (`substituted`). A piece with no motion file, or no music file, is dropped (`dropped`, with the
+    reason). No pair at all is an error naming what is missing. The ignore list is required: without it
+    the rule would silently pick other sequences than the paper's.
     """
     genres = check_genres(genres)
     layout = AistppLayout(root)
     ignore = layout.annotations / "ignore_list.txt"
     if not ignore.is_file():
         raise FileNotFoundError(f"{ignore}: missing; the pair selection needs the release's ignore list")
-    selected = select_pairs(layout.sequences(), layout.ignore_list())
+    listed = layout.sequences()
+    paper = select_pairs(listed, layout.ignore_list())
+    present = select_pairs([s for s in listed if layout.motion_path(s).is_file()], layout.ignore_list())
     if genres is not None:
-        selected = {m: s for m, s in selected.items() if m[1:3] in genres}
-    if not selected:
+        paper = {m: s for m, s in paper.items() if m[1:3] in genres}
+    if not paper:
         raise ValueError(f"{layout.annotations / 'splits'}: the split lists name no sequence of genres {genres}")
-    missing = []
-    for music_id, sequence in selected.items():
-        if not layout.motion_path(sequence).is_file():
-            missing.append(f"annotations/motions/{sequence}.pkl (the dance selected for {music_id})")
-        if layout.audio_path(music_id) is None:
-            missing.append(f"audio/{music_id}.wav (or .mp3)")
-    if missing:
-        shown = "\n  ".join(missing[:12]) + (f"\n  ... and {len(missing) - 12} more" if len(missing) > 12 else "")
-        raise FileNotFoundError(
-            f"{layout.root}: this AIST++ copy lacks {len(missing)} file(s) that the {len(selected)} selected "
-            f"pairs need:\n  {shown}\n(complete the copy, or choose the genres you have with data.aistpp.genres)"
-        )
-    return layout.pairs(list(genres) if genres is not None else None)
+    dropped, substituted, pairs = {}, {}, []
+    for music_id, sequence in paper.items():
+        audio = layout.audio_path(music_id)
+        if music_id not in present:
+            dropped[music_id] = f"no motion file (annotations/motions/{sequence}.pkl is the paper's dance)"
+        elif audio is None:
+            dropped[music_id] = f"no music file (audio/{music_id}.wav or .mp3)"
+        else:
+            chosen = present[music_id]
+            if chosen != sequence:
+                substituted[music_id] = f"{chosen} (the paper's {sequence} is absent)"
+            k2d = layout.keypoints2d_path(chosen)
+            pairs.append(Pair(music_id, chosen, layout.motion_path(chosen), audio, k2d if k2d.is_file() else None))
+    if not pairs:
+        shown = "\n  ".join(f"{m}: {why}" for m, why in list(dropped.items())[:12])
+        more = f"\n  ... and {len(dropped) - 12} more" if len(dropped) > 12 else ""
+        raise FileNotFoundError(f"{layout.root}: this AIST++ copy has no complete pair (motion and music) of the "
+                                f"{len(paper)} music pieces its split lists name:\n  {shown}{more}")
+    return ReleasePairs(pairs, dropped, substituted)

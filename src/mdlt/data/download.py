@@ -22,6 +22,7 @@ import json
 import pickle
 import re
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass, field, fields
 from functools import partial
@@ -33,7 +34,7 @@ from tqdm import tqdm
 
 from mdlt.config import DATASETS, read_section, section
 from mdlt.data.aistpp import (
-    SPLIT_FILES, AistppLayout, SequenceName, check_genres, load_motion, select_pairs, validate_release,
+    SPLIT_FILES, AistppLayout, check_genres, load_motion, select_pairs, validate_release,
 )
 from mdlt.data.fetch import (
     FetchConfig, Manifest, Remote, SafeArchive, check_archive, default_download_dir, fetch, sha256_of,
@@ -146,7 +147,11 @@ def import_aistpp(
     Every selected pair's motion (and timestamps) is read with the same reader the pipeline uses and
     its music is opened, so a missing, truncated or hostile file stops the stage here, named.
     """
-    pairs = validate_release(root, genres)
+    release = validate_release(root, genres)
+    pairs = release.pairs
+    if release.dropped:
+        tqdm.write(f"aistpp: {root}: {len(pairs)} of {len(pairs) + len(release.dropped)} music pieces have a pair; "
+                   f"the other {len(release.dropped)} are dropped (listed in aistpp.json)", file=sys.stderr)
     layout = AistppLayout(root)
     with atomic_dir(out_dir) as tmp:
         ann = tmp / "annotations"
@@ -172,12 +177,11 @@ def import_aistpp(
                     **music,
                 }
             )
+        kept = {pair.sequence for pair in pairs}  # the lists name the imported dances only: the copy is whole
         for name in SPLIT_FILES:
             split = layout.annotations / "splits" / name
             if split.is_file():
-                names = split.read_text().split()
-                if genres is not None:
-                    names = [n for n in names if SequenceName.parse(n).genre in genres]
+                names = [n for n in split.read_text().split() if n in kept]
                 (ann / "splits" / name).write_text("".join(f"{n}\n" for n in names))
         shutil.copyfile(layout.annotations / "ignore_list.txt", ann / "ignore_list.txt")
         _write_json(
@@ -188,6 +192,8 @@ def import_aistpp(
                 "genres": list(genres) if genres is not None else "all",
                 "note": "keypoints2d pickles hold only the frame timestamps; see docs/data.md",
                 "pairs": records,
+                "dropped": release.dropped,          # music id -> why this copy gives it no pair
+                "substituted": release.substituted,  # music id -> the dance used instead of the paper's
             },
         )
     return Path(out_dir)
