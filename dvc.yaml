@@ -56,6 +56,7 @@ stages:
     params:
       - dataset
       - retarget.max_nan_gap_s
+      - retarget.skeleton
       - retarget.smpl_model_dir
       - retarget.smpl_gender
       - retarget.jobs

@@ -54,7 +54,8 @@ features:
 # Retargeting (SPEC §4.1, docs/retargeting.md): the dancer's right arm -> UR3 joint angles q1..q4.
 retarget:
   max_nan_gap_s: 0.1        # NaN frames in gaps up to this long (seconds) are interpolated and reported; longer: error
-  smpl_model_dir: null      # folder with SMPL_<GENDER>.pkl (smplx format) for exact joints; null = bundled rest skeleton
+  skeleton: calibrated      # bundled rest skeleton: calibrated (on AIST++ keypoints3d, docs/retargeting.md) or anthropometric
+  smpl_model_dir: null      # folder with SMPL_<GENDER>.pkl (smplx format) for exact joints; null = the bundled skeleton
   smpl_gender: neutral      # which SMPL model file: neutral, male or female
   jobs: 0                   # worker processes over tracks; 0 = all cores
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import pickle
 import warnings
 from pathlib import Path
@@ -28,14 +29,18 @@ from mdlt.retarget import (
 from mdlt.robot import Ur3, dh_forward
 from mdlt.skeleton import (
     BODY_HEIGHT_M,
+    COCO_FOR_SMPL,
+    SMPL_JOINT_NAMES,
     SMPL_PARENTS,
-    bundled_rest_joints,
+    anthropometric_rest_joints,
+    calibrated_rest_joints,
+    fit_rest_joints,
     forward_kinematics,
     rest_joints_from_offsets,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-REST = bundled_rest_joints()
+REST = anthropometric_rest_joints()  # the T-pose skeleton: known poses give known angles
 QUARTER = np.pi / 2  # a quarter turn
 
 
@@ -197,10 +202,10 @@ def test_invariant_to_heading_tilt_and_translation_on_synthetic_poses() -> None:
 def test_invariant_to_heading_tilt_and_translation_on_real_aistpp(sample_motions: list[Motion]) -> None:
     rng = np.random.default_rng(4)
     for motion in sample_motions:
-        reference = retarget_motion(motion)
+        reference = retarget_motion(motion)  # the default, calibrated skeleton
         for turn in TURNS[1::2]:  # headings 45..315 and three of the tilts
             poses, trans = _turned(motion.poses, motion.trans, turn, rng.normal(0, 5, 3))
-            assert np.abs(_angles(poses, trans) - reference).max() < 1e-6, (motion.name, turn.as_euler("yxz", degrees=True))
+            assert np.abs(_angles(poses, trans, calibrated_rest_joints()) - reference).max() < 1e-6, (motion.name, turn.as_euler("yxz", degrees=True))
 
 
 # --- Continuity --------------------------------------------------------------------------------------
@@ -316,17 +321,18 @@ def test_nan_joints_are_refused_not_passed_on() -> None:
 # --- Skeletons ------------------------------------------------------------------------------------
 
 
-def test_bundled_skeleton_is_symmetric_with_the_tabulated_arm() -> None:
+def test_anthropometric_skeleton_is_symmetric_with_the_tabulated_arm() -> None:
+    rest = anthropometric_rest_joints()
     left = [1, 4, 7, 10, 13, 16, 18, 20, 22]  # each right joint is the next index
-    assert np.allclose(REST[left] * [-1, 1, 1], REST[[i + 1 for i in left]])
-    arm = np.diff(REST[[17, 19, 21]], axis=0)
+    assert np.allclose(rest[left] * [-1, 1, 1], rest[[i + 1 for i in left]])
+    arm = np.diff(rest[[17, 19, 21]], axis=0)
     assert np.allclose(arm[:, 1:], 0)  # T-pose: the arm straight out sideways
     assert np.linalg.norm(arm, axis=1) / BODY_HEIGHT_M == pytest.approx([0.186, 0.146])
 
 
 def test_bundled_skeleton_against_the_smpl_reference_on_real_motions(shared_data: Path, sample_motions) -> None:
-    # How far the bundled skeleton's angles are from those of SMPL's own rest skeleton (the figures
-    # quoted in docs/retargeting.md); the reference is only compared against, never bundled.
+    # How far the default (calibrated) skeleton's angles are from those of SMPL's own rest skeleton
+    # (the figures quoted in docs/retargeting.md); the reference is only compared against, never bundled.
     offsets = np.load(shared_data / "smpl-skeleton" / "skel_smpl_neutral.npz")["offsets"]
     reference = rest_joints_from_offsets(offsets)
     arm_error, elbow_error, wrist_error = [], [], []
@@ -337,9 +343,53 @@ def test_bundled_skeleton_against_the_smpl_reference_on_real_motions(shared_data
         elbow_error.append(np.abs(q_own[:, 2] - q_ref[:, 2]))
         wrist_error.append(np.abs(q_own[:, 3] - q_ref[:, 3]))
     arm, elbow, wrist = (np.degrees(np.concatenate(e)) for e in (arm_error, elbow_error, wrist_error))
-    assert np.median(arm) < 13 and np.percentile(arm, 95) < 21
-    assert np.median(elbow) < 5 and np.percentile(elbow, 95) < 6.5
+    assert np.median(arm) < 4 and np.percentile(arm, 95) < 5.5
+    assert np.median(elbow) < 3 and np.percentile(elbow, 95) < 4
     assert np.median(wrist) < 8 and np.percentile(wrist, 95) < 8.5
+
+
+def test_the_fit_recovers_a_known_rest_skeleton_from_its_own_keypoints(shared_data: Path, sample_motions) -> None:
+    # Keypoints made by forward kinematics of real poses on a known skeleton (SMPL's reference): the
+    # fit, started from the anthropometric prior, must find that skeleton's arm, shoulder and hip joints.
+    truth = rest_joints_from_offsets(np.load(shared_data / "smpl-skeleton" / "skel_smpl_neutral.npz")["offsets"])
+    truth = truth - truth[0]
+    sequences = []
+    for motion in sample_motions[:2]:
+        joints, _ = forward_kinematics(motion.poses, motion.trans, truth)
+        keypoints = np.zeros((len(joints), 17, 3))
+        for name, index in COCO_FOR_SMPL.items():
+            keypoints[:, index] = joints[:, SMPL_JOINT_NAMES.index(name)]
+        sequences.append((motion.poses, motion.trans, keypoints))
+    fitted = fit_rest_joints(sequences, anthropometric_rest_joints(), ridge=1e-12)
+    for name in COCO_FOR_SMPL:
+        j = SMPL_JOINT_NAMES.index(name)
+        assert np.allclose(fitted[j], truth[j], atol=1e-6), name
+    hand, wrist, elbow = (fitted[SMPL_JOINT_NAMES.index(f"right_{n}")] for n in ("hand", "wrist", "elbow"))
+    assert _angle(hand - wrist, wrist - elbow) < 1e-9  # a straight wrist at rest
+    assert np.linalg.norm(hand - wrist) == pytest.approx(0.5 * 0.108 * BODY_HEIGHT_M)
+
+
+def _calibration_script():
+    spec = importlib.util.spec_from_file_location("calibrate_skeleton", ROOT / "experiments" / "calibrate_skeleton.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_calibrated_skeleton_is_true_to_the_dancer_on_the_held_out_sequence_too(aistpp_sample: Path) -> None:
+    script = _calibration_script()
+    assert "gJS_sFM_cAll_d02_mJS4_ch09" in script.CHECK and "gJS_sFM_cAll_d02_mJS4_ch09" not in script.FIT
+    assert np.allclose(script.calibrate(aistpp_sample), calibrated_rest_joints(), atol=1e-6)  # the committed fit
+    rows = script.agreement_table(aistpp_sample, {"calibrated": calibrated_rest_joints(),
+                                                  "anthropometric": anthropometric_rest_joints()})
+    calibrated = [r for r in rows if r["skeleton"] == "calibrated"]
+    assert [r["role"] for r in calibrated] == ["fit", "fit", "fit", "check"]
+    for row in calibrated:  # median degrees per sequence (docs/retargeting.md)
+        assert row["elbow"] < 3 and row["upper_arm"] < 3, row
+        assert row["upper_arm_base"] < 6.5 and row["forearm_base"] < 5, row
+    old = {r["sequence"]: r for r in rows if r["skeleton"] == "anthropometric"}
+    assert all(r["elbow"] < old[r["sequence"]]["elbow"] and r["upper_arm"] < old[r["sequence"]]["upper_arm"]
+               for r in calibrated)
 
 
 def _fake_smpl_file(folder: Path, rest: np.ndarray, fingertip: np.ndarray) -> None:
@@ -448,7 +498,9 @@ def test_cli_retarget_reads_phantomdance_json(tmp_path: Path) -> None:
     path.write_text(json.dumps({"bone_name": list(PHANTOMDANCE_BONES), "root_positions": [[0, 1, 0], [0.1, 1, 0]],
                                 "rotations": rotations.tolist()}))
     out = tmp_path / "angles.parquet"
-    assert main(["retarget", str(path), "--out", str(out)]) == 0
+    params = tmp_path / "params.yaml"  # the T-pose skeleton, whose rest angles are known exactly
+    params.write_text("dataset: phantomdance\nretarget:\n  skeleton: anthropometric\n")
+    assert main(["retarget", str(path), "--out", str(out), "--params", str(params)]) == 0
     table = pd.read_parquet(out)
     assert table["t"].tolist() == [0.0, 1 / 30]  # PhantomDance is 30 fps
     q = np.degrees(table[["q1", "q2", "q3", "q4"]].to_numpy())

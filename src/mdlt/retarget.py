@@ -51,6 +51,9 @@ from mdlt.data.motion import Motion
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path
 from mdlt.skeleton import (
+    BUNDLED_SKELETONS,
+    COCO_FOR_SMPL,
+    SMPL_JOINT_NAMES,
     bundled_rest_joints,
     forward_kinematics,
     load_smpl_model,
@@ -73,13 +76,16 @@ class RetargetConfig:
     """How motions become arm angles; defaults match params.yaml `retarget:`."""
 
     max_nan_gap_s: float = 0.1  # NaN gaps up to this long (seconds) are interpolated; longer: error
-    smpl_model_dir: str | None = None  # folder with SMPL_<GENDER>.pkl for exact joints; None: bundled skeleton
+    skeleton: str = "calibrated"  # bundled rest skeleton: calibrated (on AIST++ keypoints3d) or anthropometric
+    smpl_model_dir: str | None = None  # folder with SMPL_<GENDER>.pkl for exact joints; None: the bundled skeleton
     smpl_gender: str = "neutral"  # which SMPL model file (neutral, male, female)
     jobs: int = 0  # worker processes over tracks; 0 = all cores
 
     def __post_init__(self) -> None:
         if not self.max_nan_gap_s >= 0:
             raise ValueError(f"retarget.max_nan_gap_s must be >= 0, got {self.max_nan_gap_s}")
+        if self.skeleton not in BUNDLED_SKELETONS:
+            raise ValueError(f"retarget.skeleton must be one of {', '.join(BUNDLED_SKELETONS)}, got {self.skeleton!r}")
         if self.smpl_gender not in ("neutral", "male", "female"):
             raise ValueError(f"retarget.smpl_gender must be neutral, male or female, got {self.smpl_gender!r}")
         if self.jobs < 0:
@@ -180,6 +186,33 @@ def arm_angles(joints: np.ndarray, hand: np.ndarray | None = None) -> np.ndarray
     return np.stack([q1, q2, q3, q4], axis=1)
 
 
+def arm_agreement(joints: np.ndarray, keypoints: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame angles (degrees) between the right arm of SMPL joints (N, 24, 3) and of COCO-17
+    keypoints (N, 17, 3) of the same motion: how true a rest skeleton is to the dancer.
+
+    upper_arm: shoulder-to-elbow directions in the world; upper_arm_base, forearm_base: the same and
+    elbow-to-wrist in each one's robot base frame (what q1, q2 and the arm plane encode; the keypoints'
+    pelvis is their hips' midpoint); elbow: the difference of the elbow flexion angles (what q3 encodes).
+    """
+    coco = np.zeros((len(keypoints), 24, 3))
+    for name, index in COCO_FOR_SMPL.items():
+        coco[:, SMPL_JOINT_NAMES.index(name)] = keypoints[:, index]
+    coco[:, PELVIS] = 0.5 * (keypoints[:, COCO_FOR_SMPL["left_hip"]] + keypoints[:, COCO_FOR_SMPL["right_hip"]])
+    arms = []
+    for points in (np.asarray(joints, dtype=np.float64), coco):
+        upper = _unit(points[:, RIGHT_ELBOW] - points[:, RIGHT_SHOULDER])
+        forearm = _unit(points[:, RIGHT_WRIST] - points[:, RIGHT_ELBOW])
+        frames = base_frames(points)
+        arms.append((upper, forearm, np.einsum("nij,ni->nj", frames, upper), np.einsum("nij,ni->nj", frames, forearm)))
+    (upper, forearm, upper_base, forearm_base), (k_upper, k_forearm, k_upper_base, k_forearm_base) = arms
+    return {name: np.degrees(value) for name, value in (
+        ("upper_arm", _angle_between(upper, k_upper)),
+        ("upper_arm_base", _angle_between(upper_base, k_upper_base)),
+        ("forearm_base", _angle_between(forearm_base, k_forearm_base)),
+        ("elbow", np.abs(_angle_between(upper, forearm) - _angle_between(k_upper, k_forearm))),
+    )}
+
+
 # --- Motions -----------------------------------------------------------------------------------
 
 
@@ -191,7 +224,7 @@ def _smpl_model(model_dir: str, gender: str):
 def motion_joints(motion: Motion, config: RetargetConfig) -> tuple[np.ndarray, np.ndarray | None]:
     """Joints (N, 24, 3) of a motion, and the index fingertip (N, 3) when the SMPL model is used."""
     if config.smpl_model_dir is None:
-        joints, _ = forward_kinematics(motion.poses, motion.trans, bundled_rest_joints())
+        joints, _ = forward_kinematics(motion.poses, motion.trans, bundled_rest_joints(config.skeleton))
         return joints, None
     return smpl_model_joints(motion.poses, motion.trans, _smpl_model(config.smpl_model_dir, config.smpl_gender))
 
@@ -323,7 +356,7 @@ def load_motion_file(path: str | Path, config: RetargetConfig = RetargetConfig()
 def rest_joints(config: RetargetConfig) -> np.ndarray:
     """The rest skeleton (24, 3) in use: the SMPL model's when configured, else the bundled one."""
     if config.smpl_model_dir is None:
-        return bundled_rest_joints()
+        return bundled_rest_joints(config.skeleton)
     from mdlt.skeleton import smpl_model_rest_joints
 
     return smpl_model_rest_joints(_smpl_model(config.smpl_model_dir, config.smpl_gender))

@@ -2,14 +2,15 @@
 
 Joint positions come from chaining each joint's rotation down the SMPL tree with rest-pose bone
 offsets (`smplx.lbs.batch_rigid_transform`), vectorised over frames. Readers, retargeting and tests
-all use this one implementation. The rest skeleton is either the project's own
-(`bundled_rest_joints`, from published anthropometric proportions) or, when the user has the SMPL
-model files, the model's exact one (`load_smpl_model`, `smpl_model_joints`); the model files are
-licensed by their authors and never bundled.
+all use this one implementation. The rest skeleton is one of the project's own (`bundled_rest_joints`:
+by default calibrated on AIST++ keypoints3d, or from published anthropometric proportions) or, when
+the user has the SMPL model files, the model's exact one (`load_smpl_model`, `smpl_model_joints`); the
+model files are licensed by their authors and never bundled.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -79,8 +80,8 @@ _ANTHROPOMETRY = {  # fraction of body height
 }
 
 
-def bundled_rest_joints() -> np.ndarray:
-    """Rest-pose joint positions (24, 3) in metres of the bundled skeleton (pelvis at the origin)."""
+def anthropometric_rest_joints() -> np.ndarray:
+    """Rest-pose joint positions (24, 3) in metres of the anthropometric skeleton (pelvis at the origin)."""
     f = {k: v * BODY_HEIGHT_M for k, v in _ANTHROPOMETRY.items()}
     pelvis_height = f["hip_height"] + 0.05 * BODY_HEIGHT_M  # sacrum level, a little above the hips
     hip_x = 0.25 * f["hip_breadth"]  # hip joint centres: half way to the trochanters
@@ -107,6 +108,100 @@ def bundled_rest_joints() -> np.ndarray:
             at[f"{side}_{name}"] = (x, f["shoulder_height"], 0.0)
     joints = np.array([at[name] for name in SMPL_JOINT_NAMES], dtype=np.float64)
     return joints - joints[0]
+
+
+# --- The rest skeleton calibrated on AIST++ keypoints3d (the default) ------------------------
+# SMPL's pose parameters are rotations of SMPL's own rest skeleton, so the joint positions they give
+# depend on the rest skeleton they are applied to. `fit_rest_joints` finds the rest skeleton whose
+# forward kinematics of AIST++'s SMPL fits best reproduces the data set's own keypoints3d_optim (an
+# independent measurement, triangulated from video): linear least squares, since every joint position
+# is the pelvis plus a sum of rest offsets, each turned by its parent's global rotation. The fitted
+# figures (AIST++ annotations, CC BY 4.0: Li et al., "AI Choreographer", ICCV 2021) are in
+# `skeleton_aistpp.json`, written by experiments/calibrate_skeleton.py; docs/retargeting.md gives the
+# fit and its check on a held-out sequence.
+CALIBRATED_SKELETON = Path(__file__).with_name("skeleton_aistpp.json")
+# The COCO-17 keypoints (AIST++ keypoints3d) that stand for SMPL joints in the fit.
+COCO_FOR_SMPL = {"left_hip": 11, "right_hip": 12, "left_shoulder": 5, "right_shoulder": 6,
+                 "left_elbow": 7, "right_elbow": 8, "left_wrist": 9, "right_wrist": 10}
+
+
+def _chain(joint: int) -> list[int]:
+    """The joints from the pelvis down to `joint`, in order."""
+    chain = []
+    while joint >= 0:
+        chain.append(joint)
+        joint = SMPL_PARENTS[joint]
+    return chain[::-1]
+
+
+def rest_offsets(rest_joints: np.ndarray) -> np.ndarray:
+    """Per-joint offsets (24, 3) to the parent of rest joints (24, 3); offset 0 = the pelvis position."""
+    rest_joints = np.asarray(rest_joints, dtype=np.float64)
+    parents = np.array([max(p, 0) for p in SMPL_PARENTS])
+    offsets = rest_joints - rest_joints[parents]
+    offsets[0] = rest_joints[0]
+    return offsets
+
+
+def fit_rest_joints(sequences: list[tuple[np.ndarray, np.ndarray, np.ndarray]], prior: np.ndarray,
+                    ridge: float = 1e-4) -> np.ndarray:
+    """The rest skeleton (24, 3), pelvis at the origin, whose forward kinematics best matches keypoints.
+
+    sequences: (poses (N, 24, 3) axis-angle, trans (N, 3), keypoints (N, 17, 3) COCO-17) per sequence,
+               trans and keypoints in the same units and world frame.
+    prior:     rest joints (24, 3) whose offsets the fit is pulled towards, with weight `ridge` per
+               frame, for directions the motions barely determine; it also gives the joints no
+               keypoint constrains (legs below the hips, neck, head). Each hand keeps the prior's length,
+               along the fitted forearm (a straight wrist at rest), as keypoints3d has no hand.
+    """
+    targets = {SMPL_JOINT_NAMES.index(name): coco for name, coco in COCO_FOR_SMPL.items()}
+    free = sorted({k for joint in targets for k in _chain(joint)})
+    column = {k: 3 * i for i, k in enumerate(free)}
+    normal, right_side, frames = np.zeros((3 * len(free),) * 2), np.zeros(3 * len(free)), 0
+    for poses, trans, keypoints in sequences:
+        _, rotations = forward_kinematics(poses, trans, prior)  # global rotations: the rest does not matter
+        n = len(poses)
+        for joint, coco in targets.items():
+            design = np.zeros((n, 3, 3 * len(free)))  # joint - trans = sum over the chain of G_parent @ offset
+            for k in _chain(joint):
+                design[:, :, column[k]:column[k] + 3] = np.eye(3) if k == 0 else rotations[:, SMPL_PARENTS[k]]
+            design = design.reshape(3 * n, -1)
+            normal += design.T @ design
+            right_side += design.T @ (np.asarray(keypoints, np.float64)[:, coco] - trans).reshape(-1)
+        frames += n
+    prior_offsets = rest_offsets(prior)
+    pull = ridge * frames * len(targets)
+    solution = np.linalg.solve(normal + pull * np.eye(len(normal)),
+                               right_side + pull * np.concatenate([prior_offsets[k] for k in free]))
+    offsets = prior_offsets.copy()
+    for k in free:
+        offsets[k] = solution[column[k]:column[k] + 3]
+    for wrist, hand in ((SMPL_JOINT_NAMES.index("left_wrist"), SMPL_JOINT_NAMES.index("left_hand")),
+                        (SMPL_JOINT_NAMES.index("right_wrist"), SMPL_JOINT_NAMES.index("right_hand"))):
+        offsets[hand] = np.linalg.norm(prior_offsets[hand]) * offsets[wrist] / np.linalg.norm(offsets[wrist])
+    joints = rest_joints_from_offsets(offsets)
+    return joints - joints[0]
+
+
+def calibrated_rest_joints() -> np.ndarray:
+    """Rest-pose joints (24, 3) of the skeleton calibrated on AIST++ keypoints3d (pelvis at the origin)."""
+    joints = np.asarray(json.loads(CALIBRATED_SKELETON.read_text())["rest_joints"], dtype=np.float64)
+    if joints.shape != (24, 3):
+        raise ValueError(f"{CALIBRATED_SKELETON}: rest_joints must be 24 × 3, got {joints.shape}")
+    return joints
+
+
+BUNDLED_SKELETONS = ("calibrated", "anthropometric")
+
+
+def bundled_rest_joints(name: str = "calibrated") -> np.ndarray:
+    """A bundled rest skeleton (24, 3), pelvis at the origin: `calibrated` on AIST++ keypoints3d (the
+    default) or `anthropometric` (from published body proportions, the calibration's prior)."""
+    if name == "calibrated":
+        return calibrated_rest_joints()
+    if name == "anthropometric":
+        return anthropometric_rest_joints()
+    raise ValueError(f"unknown bundled skeleton {name!r}; expected one of {', '.join(BUNDLED_SKELETONS)}")
 
 
 # --- Exact joints from the SMPL model files (never bundled) -----------------------------------
