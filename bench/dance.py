@@ -4,10 +4,10 @@
     .venv/bin/python bench/dance.py --validation data/models/transformer-0 [--raw data/raw/synthetic]
         [--pairs data/pairs/synthetic.parquet] [--val-seconds S]
 
-Without --model a small untrained MDLT-M (d_model 32, 2 blocks; its normaliser fitted on the song) is
-made: the paper-size models generate far more slowly per frame on a CPU (the generation bench measures
-them), and 11 minutes are 39 600 frames. The frame checks and the feature, safety and streaming code are
-the same either way; the stream-vs-offline AJE only means something with a trained model. The song is made from the synthetic data set's music generator
+Without --model an untrained MDLT-M of the shipped size (params.yaml's `model.mamba`: d_model 128, 6
+blocks; its normaliser fitted on the song) is made: the speed is that of the shipped model, 11 minutes
+being 39 600 frames. The frame checks and the feature, safety and streaming code are the same either way;
+the stream-vs-offline AJE only means something with a trained model. The song is made from the synthetic data set's music generator
 (`mdlt.data.synthetic.render_music`), one piece of each of three genres, repeated to the length.
 
 Reports: features, generation and total time and × real time (offline), the baseline being real time
@@ -68,7 +68,7 @@ def make_song(path: Path, minutes: float) -> Path:
 
 def make_checkpoint(path: Path, song: Path) -> Path:
     torch.manual_seed(0)
-    config = config_from_params("mamba", dict(load_params("params.yaml")["model"]["mamba"], d_model=32, layers=2))
+    config = config_from_params("mamba", load_params("params.yaml")["model"]["mamba"])  # the shipped size
     recipe = FeatureConfig()
     normaliser = Normaliser.fit(features_from_signal(load_audio(song, recipe)[: 60 * recipe.sample_rate], recipe))
     save_checkpoint(Checkpoint("mamba", dataclasses.asdict(config), build_model("mamba", config).state_dict(),

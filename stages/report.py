@@ -6,9 +6,8 @@ import argparse
 from pathlib import Path
 
 from mdlt.cli import stage_main
-from mdlt.config import load_params, section
-from mdlt.report import ReportConfig, bar_lines, write_report
-from mdlt.robot import RobotConfig
+from mdlt.config import load_params
+from mdlt.report import bar_lines, report_from_params
 
 
 def main() -> None:
@@ -19,10 +18,7 @@ def main() -> None:
     parser.add_argument("--audio", required=True, type=Path, help="the raw data set's audio folder")
     parser.add_argument("--out", required=True, type=Path)
     args = parser.parse_args()
-    params = load_params()
-    metrics = write_report(args.evals, args.models, args.pairs, args.audio, args.out, params["dataset"],
-                           params["protocol"], list(section(params, "train")["folds"]),
-                           ReportConfig.from_params(section(params, "report")), RobotConfig.from_params(params))
+    metrics = report_from_params(load_params(), args.evals, args.models, args.pairs, args.audio, args.out)
     for line in bar_lines(metrics):
         print(line.replace("**", ""))
     print(f"wrote {args.out}/index.html, index.md, metrics.json")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -117,3 +118,20 @@ def test_the_params_stage_gives_one_line_for_a_typo(tmp_path: Path) -> None:
     good = subprocess.run([sys.executable, str(REPO / "stages" / "params.py"), "--params", str(REPO / "params.yaml")],
                           capture_output=True, text=True)
     assert good.returncode == 0, good.stderr
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["synth", "--out", "{tmp}/set", "--seconds", "100000"], r"data\.synthetic\.seconds must be .* <= 600"),
+    (["synth", "--out", "{tmp}/set", "--seconds", "nan"], r"data\.synthetic\.seconds"),
+    (["synth", "--out", "{tmp}/set", "--sample-rate", "10000000"], r"sample_rate must be 8000 to 192000 Hz"),
+    (["features", "{song}", "--out", "{tmp}/f.parquet", "--fps", "inf"], r"features\.fps must be a positive number of at most 1000"),
+    (["features", "{song}", "--out", "{tmp}/f.parquet", "--fps", "1000000"], r"features\.fps must be a positive number of at most 1000"),
+])
+def test_numbers_that_would_take_unbounded_memory_are_refused(args: list[str], message: str, tmp_path: Path,
+                                                               synthetic_root: Path, capsys) -> None:
+    song = sorted((synthetic_root / "audio").glob("*.wav"))[0]
+    args = [a.format(tmp=tmp_path, song=song) for a in args]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert re.search(message, err) and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert list(tmp_path.iterdir()) == []

@@ -600,3 +600,28 @@ def test_params_yaml_defaults_are_the_library_defaults() -> None:
     assert PhantomDanceSource.from_params(section(params, "data.phantomdance")) == PhantomDanceSource()
     with pytest.raises(ValueError, match=r"data\.aistpp: unknown key\(s\) mirrors"):
         AistppSource.from_params({"mirrors": []})
+
+
+@pytest.mark.parametrize("kind", ["zip", "tar.gz"])
+def test_a_compression_bomb_is_refused_before_anything_is_extracted(tmp_path: Path, kind: str) -> None:
+    from mdlt.data.fetch import BOMB_MIN_BYTES
+
+    size = BOMB_MIN_BYTES + (1 << 20)  # zeros: they compress about 1000x
+    path = tmp_path / f"bomb.{kind}"
+    if kind == "zip":
+        with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+            with archive.open("motion/0001.json", "w") as entry:
+                for _ in range(size >> 20):
+                    entry.write(bytes(1 << 20))
+    else:
+        import io
+        import tarfile
+
+        with tarfile.open(path, "w:gz") as archive:
+            info = tarfile.TarInfo("motion/0001.json")
+            info.size = size
+            archive.addfile(info, io.BytesIO(bytes(size)))
+    assert path.stat().st_size < size / 200
+    with pytest.raises(UnsafeArchiveError, match="a compression bomb"):
+        SafeArchive(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]

@@ -190,6 +190,23 @@ def test_json_truncated(tmp_path: Path) -> None:
         read_motion_json(path)
 
 
+def test_json_nested_too_deeply(tmp_path: Path) -> None:
+    path = tmp_path / "dance.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError, match=r"dance\.json: not a PhantomDance motion file \(JSON nested too deeply\)"):
+        read_motion_json(path)
+
+
+def test_json_too_large_is_refused_unread(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import mdlt.data.phantomdance as phantomdance
+
+    path = tmp_path / "dance.json"
+    path.write_text(json.dumps(_pd()))
+    monkeypatch.setattr(phantomdance, "MAX_MOTION_JSON_BYTES", path.stat().st_size - 1)
+    with pytest.raises(ValueError, match=r"dance\.json: .* MiB is more than a PhantomDance motion file holds"):
+        read_motion_json(path)
+
+
 def test_json_missing_keys_or_not_an_object(tmp_path: Path) -> None:
     data = _pd()
     del data["rotations"]

@@ -110,3 +110,48 @@ def test_features_refuses_an_unwritable_out_and_writes_nothing(tables: dict, tmp
     assert "cannot be written" in err or "is a folder" in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]
+
+
+def _children(pid: int) -> set[int]:
+    """Live child processes of `pid`, from /proc/<n>/stat (state and parent follow the command name)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            state, parent = stat.read_text().rsplit(")", 1)[1].split()[:2]
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        if int(parent) == pid and state != "Z":
+            found.add(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc to see worker processes")
+def test_sigterm_of_a_parallel_features_run_leaves_no_worker_and_no_file(synthetic_root: Path, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    songs = sorted((synthetic_root / "audio").glob("*.wav"))
+    out = tmp_path / "out"
+    out.mkdir()
+    run = subprocess.Popen([sys.executable, "-m", "mdlt.cli", "features", *map(str, songs), "--jobs", "2",
+                            "--out", str(out / "features.parquet"), "--params", str(tmp_path / "none.yaml")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    workers: set[int] = set()
+    while time.monotonic() < deadline and len(workers) < 2 and run.poll() is None:
+        workers = _children(run.pid)
+        time.sleep(0.05)
+    assert len(workers) >= 2, "the run never started two workers"
+    run.send_signal(signal.SIGTERM)
+    assert run.wait(30) == 128 + signal.SIGTERM
+    time.sleep(0.5)
+    assert not [w for w in workers if _alive(w)], "workers outlived the run"
+    assert list(out.iterdir()) == []  # no temporary file, no partial table

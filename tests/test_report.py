@@ -213,3 +213,19 @@ def test_one_fold_reports_no_spread(report: dict, tmp_path: Path) -> None:
     assert metrics["paper_selection"]["mamba"] == {"mean": None, "std": None, "folds": 0}
     from mdlt.report import _pm
     assert _pm(metrics["transformer"]["all"]["aje"]) == "0.200 ± n/a"
+
+
+def test_mdlt_report_writes_what_the_stage_writes(report: dict, tmp_path: Path) -> None:
+    from mdlt.cli import main
+
+    root = report["out"].parent
+    params = tmp_path / "params.yaml"
+    params.write_text("dataset: synthetic\nprotocol: aistpp-all\ntrain:\n  folds: [0, 1]\n"
+                      "report:\n  video_seconds: 1.5\n  video_fps: 12\n"
+                      "robot:\n  render:\n    width: 64\n    height: 64\n")
+    out = tmp_path / "reports"
+    assert main(["report", "--evals", str(report["evals"]), "--models", str(root / "models"), "--pairs",
+                 str(root / "pairs.parquet"), "--audio", str(root / "audio"), "--out", str(out),
+                 "--params", str(params)]) == 0
+    assert json.loads((out / "metrics.json").read_text()) == json.loads((report["out"] / "metrics.json").read_text())
+    assert (out / "index.md").read_text() == (report["out"] / "index.md").read_text()

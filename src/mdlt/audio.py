@@ -20,9 +20,8 @@ one pass.
 from __future__ import annotations
 
 import json
-import os
+import math
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -33,13 +32,18 @@ import pandas as pd
 from mdlt.config import read_section
 from mdlt.data.schema import FEATURE_COLUMNS, SCHEMA_VERSION, feature_columns, write_table
 from mdlt.fileio import atomic_path, check_outputs
+from mdlt.workers import parallel_map, resolve_jobs
 
 __all__ = [
-    "FEATURE_COLUMNS", "BadAudioError", "FeatureConfig", "Normaliser", "SkippedAudioWarning", "extract_features",
-    "features_from_signal", "features_table", "load_audio", "resolve_jobs", "write_features",
+    "FEATURE_COLUMNS", "BadAudioError", "FeatureConfig", "Normaliser", "SkippedAudioWarning", "check_finite",
+    "extract_features", "features_from_signal", "features_table", "load_audio", "write_features",
 ]
 _AGGREGATES: dict[str, Callable[..., np.ndarray]] = {"mean": np.mean, "median": np.median}
 _CQT_FMIN = 32.70319566257483  # C1, librosa's default lowest CQT bin
+# Bounds that keep a mistyped frame rate from asking for unbounded memory (a frame per fps-th of a
+# second, each resampled at fps × hop): far beyond any motion capture rate and any audio rate.
+MAX_FPS = 1000
+MAX_SAMPLE_RATE = 384_000
 
 
 class BadAudioError(ValueError):
@@ -77,8 +81,10 @@ class FeatureConfig:
             if not ok:
                 raise ValueError(f"params.yaml: features.{key} must be {what}, got {getattr(self, key)!r}")
 
-        need(self.fps > 0, "fps", "positive")
+        need(math.isfinite(self.fps) and 0 < self.fps <= MAX_FPS, "fps", f"a positive number of at most {MAX_FPS}")
         need(self.hop > 0, "hop", "positive")
+        need(self.fps * self.hop <= MAX_SAMPLE_RATE, "hop", f"such that fps × hop, the rate the audio is resampled "
+             f"to, is at most {MAX_SAMPLE_RATE} Hz")
         need(abs(self.fps * self.hop - round(self.fps * self.hop)) < 1e-9, "fps",
              "such that fps × hop is a whole sample rate")
         need(self.n_fft > 0, "n_fft", "positive")
@@ -304,24 +310,18 @@ def extract_features(audio_path: str | Path, config: FeatureConfig = FeatureConf
 
     Errors as `load_audio`, plus BadAudioError if the recipe produced a non-finite value.
     """
-    features = features_from_signal(load_audio(audio_path, config), config)
+    return check_finite(features_from_signal(load_audio(audio_path, config), config), str(audio_path))
+
+
+def check_finite(features: np.ndarray, what: str) -> np.ndarray:
+    """`features` if every value is finite; BadAudioError naming `what` (a file, frames) otherwise."""
     if not np.isfinite(features).all():
-        raise BadAudioError(f"{audio_path}: the features came out with NaN or infinite values")
+        raise BadAudioError(f"{what}: the features came out with NaN or infinite values")
     return features
 
 
 # ----------------------------------------------------------------------------------------------
 # Tables of many pieces
-
-
-def resolve_jobs(jobs: int | None) -> int:
-    """Worker processes for `jobs` (None or 0: all cores available to this process)."""
-    if jobs is None or jobs == 0:
-        count = getattr(os, "process_cpu_count", None)  # Python 3.13+
-        return (count() if count else len(os.sched_getaffinity(0))) or 1
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 0:
-        raise ValueError(f"features.jobs must be 0 (all cores) or a positive number, got {jobs!r}")
-    return jobs
 
 
 def _compile_in_parent(config: FeatureConfig) -> None:
@@ -347,34 +347,33 @@ def _extract_all(
     results: dict[str, np.ndarray] = {}
     skipped: list[dict[str, str]] = []
 
-    def collect(name: str, path: Path, compute: Callable[[], np.ndarray]) -> None:
-        try:
-            results[name] = compute()
-        except (BadAudioError, FileNotFoundError) as err:
-            if not config.skip_bad:
-                raise
-            warnings.warn(f"features: skipped piece {name}: {err}", SkippedAudioWarning, stacklevel=3)
-            skipped.append({"track": name, "audio_path": str(path), "error": str(err)})
+    def collect(name: str, path: Path, features: np.ndarray | None, error: Exception | None) -> None:
+        if error is None:
+            results[name] = features
+            return
+        if not config.skip_bad:
+            raise error
+        warnings.warn(f"features: skipped piece {name}: {error}", SkippedAudioWarning, stacklevel=3)
+        skipped.append({"track": name, "audio_path": str(path), "error": str(error)})
 
-    bar = tqdm(total=len(tracks), desc="features", unit="piece", disable=not progress)
-    workers = min(resolve_jobs(jobs), len(tracks))
-    if workers == 1:
-        for name, path in tracks:
-            collect(name, Path(path), lambda: extract_features(path, config))
-            bar.update()
-    else:
+    workers = min(resolve_jobs(jobs, "features.jobs"), len(tracks))
+    if workers > 1:
         _compile_in_parent(config)
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(extract_features, path, config): (name, Path(path)) for name, path in tracks}
-            try:
-                for future in as_completed(futures):
-                    collect(*futures[future], future.result)
-                    bar.update()
-            except BaseException:
-                pool.shutdown(cancel_futures=True)
-                raise
-    bar.close()
+    with tqdm(total=len(tracks), desc="features", unit="piece", disable=not progress) as bar:
+        for i, (features, error) in parallel_map(_features_or_error, [(path, config) for _, path in tracks], workers):
+            name, path = tracks[i]
+            collect(name, Path(path), features, error)
+            bar.update()
     return results, skipped
+
+
+def _features_or_error(path: str | Path, config: FeatureConfig) -> tuple[np.ndarray | None, Exception | None]:
+    """A worker's result: the features, or the bad-audio error that `collect` may skip."""
+    try:
+        return extract_features(path, config), None
+    except (BadAudioError, FileNotFoundError) as err:
+        return None, err
+
 
 
 def features_table(
@@ -545,7 +544,7 @@ class Normaliser:
             raise FileNotFoundError(f"{path}: no such normaliser file")
         try:
             return cls.from_dict(json.loads(path.read_text()))
-        except (ValueError, TypeError) as err:  # json.JSONDecodeError is a ValueError
+        except (ValueError, TypeError, RecursionError) as err:  # json.JSONDecodeError is a ValueError
             raise ValueError(f"{path}: {err}") from err
 
 

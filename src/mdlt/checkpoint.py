@@ -66,6 +66,22 @@ class Checkpoint:
 
         return Normaliser.from_dict(self.normaliser)
 
+    def feature_recipe(self, where: str | Path = "the checkpoint"):
+        """The feature recipe (`FeatureConfig`) the model was trained on, checked against the normaliser and
+        the model's input width; ValueError naming `where` otherwise."""
+        from mdlt.audio import FeatureConfig
+
+        try:
+            recipe = FeatureConfig(**self.features)
+            width = len(self.build_normaliser().low)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where}: bad feature recipe or normaliser in the checkpoint ({err})") from err
+        audio_dim = self.model_config.get("audio_dim", width)
+        if not len(recipe.columns) == width == audio_dim:
+            raise ValueError(f"{where}: the checkpoint's recipe gives {len(recipe.columns)} features, its normaliser "
+                             f"has {width} and its model reads {audio_dim}")
+        return recipe
+
 
 def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
     """Write `checkpoint` to `path` atomically (a killed writer never leaves a partial file)."""

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mdlt import __version__
-from mdlt.fileio import check_outputs
+from mdlt.fileio import check_outputs, check_suffix
 
 # The errors a user's input can cause: reported in one line (a traceback only with MDLT_DEBUG=1).
 USER_ERRORS = (ValueError, FileNotFoundError, NotImplementedError, IsADirectoryError, NotADirectoryError,
@@ -161,9 +161,7 @@ def _add_show_pose(sub: argparse._SubParsersAction) -> None:
         from mdlt.retarget import RetargetConfig, load_motion_file, write_pose_figure
         from mdlt.robot import RobotConfig
 
-        from mdlt.dance import check_output_path
-
-        check_output_path(args.out, (".png",), "the figure")  # it is written as PNG whatever the name says
+        check_suffix(args.out, (".png",), "the figure")  # it is written as PNG whatever the name says
         params = _retarget_params(args.params)
         config = RetargetConfig.from_params(params)
         motion = load_motion_file(args.motion, config)
@@ -337,6 +335,29 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="the evaluation report (metrics.json, index.md/html, media) from evaluations")
+    p.add_argument("--evals", type=Path, default=Path("data/eval"), help="folder of <variant>-<fold>.json/.parquet")
+    p.add_argument("--models", type=Path, default=Path("data/models"), help="folder of <variant>-<fold>/live/")
+    p.add_argument("--pairs", type=Path, help="the pairs parquet (default: data/pairs/<dataset>.parquet)")
+    p.add_argument("--audio", type=Path, help="the music folder (default: data/raw/<dataset>/audio)")
+    p.add_argument("--out", type=Path, default=Path("reports"))
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="dataset, protocol, train.folds, report")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
+        from mdlt.report import bar_lines, report_from_params
+
+        params = load_params(args.params)
+        dataset = params["dataset"]
+        metrics = report_from_params(params, args.evals, args.models, args.pairs or Path(f"data/pairs/{dataset}.parquet"),
+                                     args.audio or Path(f"data/raw/{dataset}/audio"), args.out)
+        print("\n".join(line.replace("**", "") for line in bar_lines(metrics)))
+        print(f"wrote {args.out}/index.html, index.md, metrics.json")
+
+    p.set_defaults(func=run)
+
+
 def _add_dance(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("dance", help="a song to a safe UR3 trajectory (CSV/parquet), video and URScript")
     p.add_argument("song", type=Path, metavar="SONG", help="any audio file librosa reads (any length, rate, channels)")
@@ -380,7 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"mdlt {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in (_add_synth, _add_fetch, _add_features, _add_retarget, _add_show_pose,
-                _add_sync, _add_folds, _add_inspect, _add_model_info, _add_train, _add_evaluate, _add_dance):
+                _add_sync, _add_folds, _add_inspect, _add_model_info, _add_train, _add_evaluate, _add_report,
+                _add_dance):
         add(sub)
     return parser
 
@@ -388,10 +410,14 @@ def build_parser() -> argparse.ArgumentParser:
 def report_errors(where: str, run: Callable[[], object]) -> int:
     """Run `run`; a user error becomes one line on stderr naming `where`, and exit status 2.
 
-    Set MDLT_DEBUG=1 for the traceback instead.
+    Set MDLT_DEBUG=1 for the traceback instead. SIGTERM ends it as SystemExit(143), after the cleanups
+    (temporary files, worker processes) have run.
     """
+    from mdlt.workers import terminate_cleanly
+
     try:
-        run()
+        with terminate_cleanly():
+            run()
     except USER_ERRORS as err:
         if os.environ.get("MDLT_DEBUG") == "1":
             raise

@@ -16,7 +16,6 @@ program (`mdlt.robot.urscript`).
 
 from __future__ import annotations
 
-import dataclasses
 import subprocess
 import sys
 import tempfile
@@ -28,11 +27,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mdlt.audio import BadAudioError, FeatureConfig, features_from_signal, load_audio
+from mdlt.audio import FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.config import read_section
 from mdlt.data.schema import ANGLE_COLUMNS
-from mdlt.fileio import atomic_path, check_outputs
+from mdlt.fileio import atomic_path, check_outputs, check_suffix
 from mdlt.generate import generate, set_generation, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
@@ -78,12 +77,6 @@ class DanceConfig:
         return read_section(cls, params.get("dance"), "dance")
 
 
-def _check_keys(where: str, given: dict[str, Any], kind: type) -> None:
-    unknown = sorted(set(given) - {f.name for f in dataclasses.fields(kind)})
-    if unknown:
-        raise ValueError(f"params.yaml: unknown {where} keys {unknown}")
-
-
 @dataclass
 class Dance:
     """A generated, filtered dance and what it took."""
@@ -117,16 +110,7 @@ class Dance:
 def load_dance_checkpoint(path: str | Path, variant: str | None = None) -> tuple[Checkpoint, FeatureConfig]:
     """The checkpoint and its feature recipe; ValueError names the file for a bad recipe."""
     checkpoint = load_checkpoint(path, variant)
-    try:
-        features = FeatureConfig(**checkpoint.features)
-        width = len(checkpoint.build_normaliser().low)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{path}: bad feature recipe or normaliser in the checkpoint ({err})") from err
-    audio_dim = checkpoint.model_config.get("audio_dim", width)
-    if not len(features.columns) == width == audio_dim:
-        raise ValueError(f"{path}: the checkpoint's recipe gives {len(features.columns)} features, its normaliser "
-                         f"has {width} and its model reads {audio_dim}")
-    return checkpoint, features
+    return checkpoint, checkpoint.feature_recipe(path)
 
 
 def held_wrists(robot: RobotConfig) -> np.ndarray:
@@ -147,14 +131,6 @@ def trajectory_table(arm: np.ndarray, fps: float, robot: RobotConfig) -> pd.Data
     for i, name in enumerate(JOINT_NAMES):
         table[name] = arm[:, i] if i < 4 else wrists[i - 4]
     return table
-
-
-def check_output_path(path: str | Path, suffixes: tuple[str, ...], what: str) -> Path:
-    """`path` if its suffix is one of `suffixes` (checked before any work is done)."""
-    path = Path(path)
-    if path.suffix.lower() not in suffixes:
-        raise ValueError(f"{path}: {what} must end in {' or '.join(suffixes)}")
-    return path
 
 
 @dataclass
@@ -188,9 +164,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         duration = len(samples) / recipe.sample_rate
         if progress:  # one library call, no bar: say what is taking the time
             print(f"features of {song.name} ({duration:.0f} s of audio) ...", file=sys.stderr, flush=True)
-        raw = features_from_signal(samples, recipe)
-        if not np.isfinite(raw).all():
-            raise BadAudioError(f"{song}: the features came out with NaN or infinite values")
+        raw = check_finite(features_from_signal(samples, recipe), str(song))
         features_s = time.perf_counter() - begin
         begin = time.perf_counter()
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
@@ -219,7 +193,7 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
 
 def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
     """The dance table as CSV (floats in full precision) or parquet, by suffix, atomically."""
-    path = check_output_path(path, TRAJECTORY_SUFFIXES, "the trajectory file")
+    path = check_suffix(path, TRAJECTORY_SUFFIXES, "the trajectory file")
     with atomic_path(path) as tmp:
         if path.suffix.lower() == ".csv":
             table.to_csv(tmp, index=False, float_format="%.17g")
@@ -241,7 +215,7 @@ def write_video(joints: np.ndarray, fps: float, song: str | Path, path: str | Pa
 
     from mdlt.robot import Ur3
 
-    path = check_output_path(path, (".mp4",), "the video file")
+    path = check_suffix(path, (".mp4",), "the video file")
     duration = len(joints) / fps
     picks = np.minimum(np.round(np.arange(int(duration * config.fps)) * fps / config.fps).astype(int), len(joints) - 1)
     ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
@@ -274,9 +248,9 @@ def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, co
     """`mdlt dance`: generate, then write the trajectory and the optional video and URScript."""
     check_outputs({"the song": song, "the checkpoint": checkpoint_path},
                   {"--out": out, "--video": video, "--urscript": urscript})
-    check_output_path(out, TRAJECTORY_SUFFIXES, "--out")
+    check_suffix(out, TRAJECTORY_SUFFIXES, "--out")
     if video is not None:
-        check_output_path(video, (".mp4",), "--video")
+        check_suffix(video, (".mp4",), "--video")
     result = dance(song, checkpoint_path, config, robot, variant, stream, progress)
     write_trajectory(result.table, out)
     if urscript is not None:

@@ -174,7 +174,6 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     training tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines. `tracks`
     must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
     """
-    from mdlt.audio import FeatureConfig
     from mdlt.generate import generate, smooth, torch_threads
     from mdlt.robot import RobotConfig, Ur3
 
@@ -193,7 +192,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     if selected and not allow_select:
         raise ValueError(f"evaluate: tracks {selected} are the selection tracks the checkpoint was chosen on; "
                          "a result needs other tracks (--select-pieces scores them for tuning only)")
-    feature_config = FeatureConfig.from_params(dict(checkpoint.features)) if checkpoint.features else FeatureConfig()
+    feature_config = checkpoint.feature_recipe()
     fps = float(feature_config.fps)
     columns = list(feature_config.columns)
     normaliser = checkpoint.build_normaliser()

@@ -85,6 +85,14 @@ def check_outputs(inputs: dict[str, str | Path | None], outputs: dict[str, str |
         check_writable(path, name)
 
 
+def check_suffix(path: str | Path, suffixes: tuple[str, ...], what: str) -> Path:
+    """`path` if its suffix is one of `suffixes` (checked before any work is done); ValueError else."""
+    path = Path(path)
+    if path.suffix.lower() not in suffixes:
+        raise ValueError(f"{path}: {what} must end in {' or '.join(suffixes)}")
+    return path
+
+
 def check_writable(path: str | Path, name: str = "the output") -> None:
     """ValueError unless a file could be written at `path` (its missing parent folders created)."""
     target = Path(path).expanduser().resolve()

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from mdlt.audio import FeatureConfig, resolve_jobs
+from mdlt.audio import FeatureConfig
 from mdlt.config import DATASETS, section
 from mdlt.dance import DanceConfig
 from mdlt.data.download import AistppSource, PhantomDanceSource
@@ -23,6 +23,7 @@ from mdlt.report import ReportConfig
 from mdlt.retarget import RetargetConfig
 from mdlt.robot import RobotConfig
 from mdlt.train import TrainConfig
+from mdlt.workers import resolve_jobs
 
 SECTIONS = ("dataset", "protocol", "data", "features", "retarget", "robot", "folds", "model", "train",
             "dance", "evaluate", "report")
@@ -73,7 +74,7 @@ class ProjectConfig:
                                  f"known: {', '.join(DATASETS)}")
             for name in features["fps"]:  # every data set's recipe, not only the chosen one's
                 FeatureConfig.from_params(features, name)
-        resolve_jobs(features.get("jobs"))  # checks it
+        resolve_jobs(features.get("jobs"), "params.yaml: features.jobs")  # checks it
         models = section(params, "model")
         unknown = sorted(set(models) - set(VARIANTS), key=str)
         if unknown:

@@ -669,3 +669,14 @@ def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, o
         f"{settings.get('nn_window', 'n/a')} frames (same normaliser).",
     ]))
     return blocks
+
+
+def report_from_params(params: dict[str, Any], evals_dir: str | Path, models_dir: str | Path, pairs_path: str | Path,
+                       audio_dir: str | Path, out_dir: str | Path) -> dict[str, Any]:
+    """`write_report` with the data set, protocol, folds and settings of `params` (the stage and `mdlt report`)."""
+    from mdlt.config import section
+    from mdlt.robot import RobotConfig
+
+    return write_report(evals_dir, models_dir, pairs_path, audio_dir, out_dir, params["dataset"], params["protocol"],
+                        list(section(params, "train")["folds"]), ReportConfig.from_params(params.get("report") or {}),
+                        RobotConfig.from_params(params))

@@ -33,10 +33,7 @@ of up to `max_nan_gap_s` and reported; a longer gap is a ValueError naming the m
 from __future__ import annotations
 
 import functools
-import multiprocessing
-import os
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
@@ -59,6 +56,7 @@ from mdlt.skeleton import (
     load_smpl_model,
     smpl_model_joints,
 )
+from mdlt.workers import parallel_map, resolve_jobs
 
 if TYPE_CHECKING:
     from mdlt.robot import RobotConfig
@@ -314,20 +312,12 @@ def retarget_dataset(
     tracks = list_tracks(dataset, raw_dir)
     if not tracks:
         raise ValueError(f"{raw_dir}: no tracks to retarget")
-    workers = min(config.jobs or os.cpu_count() or 1, len(tracks))
-
-    def results():
-        if workers == 1:
-            yield from ((i, _track_table(dataset, config, t)) for i, t in enumerate(tracks))
-            return
-        # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init) as pool:
-            futures = {pool.submit(_track_table, dataset, config, t): i for i, t in enumerate(tracks)}
-            yield from ((futures[f], f.result()) for f in as_completed(futures))
-
+    workers = min(resolve_jobs(config.jobs, "retarget.jobs"), len(tracks))
+    # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
+    results = parallel_map(_track_table, [(dataset, config, t) for t in tracks], workers, "spawn",
+                           _worker_init if workers > 1 else None)
     tables: list[pd.DataFrame | None] = [None] * len(tracks)
-    bar = tqdm(results(), total=len(tracks), desc=f"retarget {dataset}", unit="track", disable=not progress)
+    bar = tqdm(results, total=len(tracks), desc=f"retarget {dataset}", unit="track", disable=not progress)
     for i, (table, report) in bar:
         tables[i] = table
         if report:

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mdlt.audio import (BadAudioError, FeatureConfig, Normaliser, check_audio_file, check_not_silent,
+from mdlt.audio import (BadAudioError, FeatureConfig, Normaliser, check_audio_file, check_finite, check_not_silent,
                         features_from_signal)
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
@@ -100,9 +100,7 @@ class StreamingFeatures:
             warnings.simplefilter("ignore", UserWarning)
             features = features_from_signal(self.buffer, self.config)
         first = self.offset // hop
-        new = features[self.emitted - first: last + 1 - first]
-        if not np.isfinite(new).all():
-            raise BadAudioError(f"features of frames {self.emitted}..{last} came out with NaN or infinite values")
+        new = check_finite(features[self.emitted - first: last + 1 - first], f"frames {self.emitted}..{last}")
         self.emitted = last + 1
         return new
 
@@ -175,24 +173,23 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
     compute = 0.0
     samples = 0
     known_delay = features.n_fft // 2
-    bar = tqdm(desc="streaming", unit="frame", disable=not progress, leave=False)
-    for chunk, arrival, last in read_chunks(path, features, config.chunk_s):
-        samples += len(chunk)
-        begin = time.perf_counter()
-        first_frame = extractor.emitted
-        new = extractor.push(chunk, final=last)
-        raw.append(new)
-        rows = normaliser.transform(new) if len(new) else new
-        start_clock = max(clock, arrival)
-        for j, row in enumerate(rows):
-            poses.append(generator.step(row))
-            known = min((first_frame + j) * features.hop + known_delay, samples) / features.sample_rate
-            latency.append(start_clock + time.perf_counter() - begin - known)
-        spent = time.perf_counter() - begin
-        compute += spent
-        clock = start_clock + spent
-        bar.update(len(rows))
-    bar.close()
+    with tqdm(desc="streaming", unit="frame", disable=not progress, leave=False) as bar:
+        for chunk, arrival, last in read_chunks(path, features, config.chunk_s):
+            samples += len(chunk)
+            begin = time.perf_counter()
+            first_frame = extractor.emitted
+            new = extractor.push(chunk, final=last)
+            raw.append(new)
+            rows = normaliser.transform(new) if len(new) else new
+            start_clock = max(clock, arrival)
+            for j, row in enumerate(rows):
+                poses.append(generator.step(row))
+                known = min((first_frame + j) * features.hop + known_delay, samples) / features.sample_rate
+                latency.append(start_clock + time.perf_counter() - begin - known)
+            spent = time.perf_counter() - begin
+            compute += spent
+            clock = start_clock + spent
+            bar.update(len(rows))
     if not poses:
         raise BadAudioError(f"{path}: contains no audio samples")
     return StreamResult(np.stack(poses), np.concatenate(raw), np.asarray(latency), compute,

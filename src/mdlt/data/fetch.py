@@ -39,6 +39,11 @@ from tqdm import tqdm
 from mdlt.fileio import atomic_path
 
 _CHUNK_BYTES = 1 << 20  # read and hash in 1 MiB pieces
+# A compression bomb expands a small archive into gigabytes. Real data compresses a few times at most
+# (float arrays, WAV, JSON of numbers: under 20x); an entry of more than 64 MiB that expands more than
+# 200x is refused before anything is extracted.
+BOMB_MIN_BYTES = 64 << 20
+BOMB_RATIO = 200
 _CORRUPT = (zipfile.BadZipFile, tarfile.TarError, EOFError, zlib.error)  # what damaged archive data raises
 _USER_AGENT = "mdlt-fetch/1"
 
@@ -361,11 +366,21 @@ class SafeArchive:
                 raise UnsafeArchiveError(f"{self.path}: refused: entry {info.filename!r} is a symbolic link")
             if kind not in (0, stat.S_IFREG, stat.S_IFDIR):
                 raise UnsafeArchiveError(f"{self.path}: refused: entry {info.filename!r} is not a regular file")
+            if info.file_size > BOMB_MIN_BYTES and info.file_size > BOMB_RATIO * max(info.compress_size, 1):
+                raise UnsafeArchiveError(
+                    f"{self.path}: refused: entry {info.filename!r} expands {info.file_size / max(info.compress_size, 1):.0f}x "
+                    f"({info.compress_size} bytes to {info.file_size}), a compression bomb")
             self._add(info.filename, info, None if info.is_dir() else info.file_size)
 
     def _scan_tar(self) -> None:
         assert self._tar is not None
+        packed = self.path.stat().st_size
+        unpacked = 0
         for member in self._tar.getmembers():
+            unpacked += member.size if member.isreg() else 0
+            if unpacked > BOMB_MIN_BYTES and unpacked > BOMB_RATIO * packed:
+                raise UnsafeArchiveError(f"{self.path}: refused: its files expand past {BOMB_RATIO}x the archive's "
+                                         f"{packed} bytes, a compression bomb")
             if member.issym() or member.islnk():
                 raise UnsafeArchiveError(
                     f"{self.path}: refused: entry {member.name!r} is a link (to {member.linkname!r})"

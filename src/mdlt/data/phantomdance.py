@@ -68,11 +68,20 @@ def _array(data: dict, key: str, path: Path) -> np.ndarray:
         raise ValueError(f"{path}: {key} is not a rectangular array of numbers ({err})") from err
 
 
+# An hour at 30 fps of 24 quaternions and a root position is about 180 000 numbers a minute, some
+# 200 MiB of JSON text. Larger files are refused unread rather than loaded whole into memory.
+MAX_MOTION_JSON_BYTES = 256 << 20
+
+
 def read_motion_json(path: str | Path) -> PhantomDanceFrames:
     """Read and check a PhantomDance motion file; ValueError naming the file and the problem."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    size = path.stat().st_size
+    if size > MAX_MOTION_JSON_BYTES:
+        raise ValueError(f"{path}: {size / 2**20:.0f} MiB is more than a PhantomDance motion file holds "
+                         f"(at most {MAX_MOTION_JSON_BYTES >> 20} MiB, over an hour at 30 fps); not read")
     text = path.read_text(encoding="utf-8", errors="replace")
     if not text.strip():
         raise ValueError(f"{path}: empty file, expected a PhantomDance motion JSON")
@@ -80,6 +89,8 @@ def read_motion_json(path: str | Path) -> PhantomDanceFrames:
         data = json.loads(text)
     except json.JSONDecodeError as err:
         raise ValueError(f"{path}: not valid JSON ({err})") from err
+    except RecursionError as err:  # nesting deeper than Python's parser goes: no motion file is like that
+        raise ValueError(f"{path}: not a PhantomDance motion file (JSON nested too deeply)") from err
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object, got {type(data).__name__}")
     missing = [k for k in ("bone_name", "root_positions", "rotations") if k not in data]

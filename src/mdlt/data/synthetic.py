@@ -91,6 +91,9 @@ def genre_style(genre: str) -> GenreStyle:
     )
 
 
+MAX_SECONDS = 600.0  # longest generated piece: its audio and dance are rendered whole in memory
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """Settings of the generator (`params.yaml: data.synthetic`)."""
@@ -111,10 +114,11 @@ class SynthConfig:
         if not 1 <= self.pieces <= PIECES_PER_GENRE:
             raise ValueError(f"data.synthetic.pieces must be 1..{PIECES_PER_GENRE}, got {self.pieces}")
         low, high = self.seconds
-        if not 2.0 <= low <= high:
-            raise ValueError(f"data.synthetic.seconds must be [min, max] with 2 <= min <= max, got {self.seconds}")
-        if self.sample_rate < 8000:
-            raise ValueError(f"data.synthetic.sample_rate must be at least 8000 Hz, got {self.sample_rate}")
+        if not 2.0 <= low <= high <= MAX_SECONDS:
+            raise ValueError(f"data.synthetic.seconds must be [min, max] with 2 <= min <= max <= {MAX_SECONDS} "
+                             f"(a piece is rendered whole in memory), got {self.seconds}")
+        if not 8000 <= self.sample_rate <= 192_000:
+            raise ValueError(f"data.synthetic.sample_rate must be 8000 to 192000 Hz, got {self.sample_rate}")
 
     @classmethod
     def from_params(cls, params: dict) -> "SynthConfig":
