@@ -62,6 +62,11 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     (root / "text.pt").write_text("not a checkpoint\n")
     (root / "text.parquet").write_text("not a table\n")
     (root / "payload.pkl").write_bytes(pickle.dumps({"smpl_poses": Payload(root / "payload-ran")}))
+    for name, poses in (("strings", np.full((10, 72), "a")), ("complex", np.zeros((10, 72), np.complex64)),
+                        ("bools", np.zeros((10, 72), bool)), ("huge", np.full((10, 72), 1e30, np.float32))):
+        motion_data = {"smpl_poses": poses, "smpl_trans": np.zeros((10, 3), np.float32),
+                       "smpl_scaling": np.array([93.0], np.float32), "smpl_loss": 1.0}
+        (root / f"{name}-poses.pkl").write_bytes(pickle.dumps(motion_data, protocol=4))
     (root / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     (root / "motion.txt").write_text("a motion?\n")
     (root / "notazip.zip").write_text("PK? no\n")
@@ -104,6 +109,10 @@ ROWS = [
     (["retarget", "{root}/text.pkl", "--out", "{out}/a.parquet"], "text.pkl"),
     (["retarget", "{root}/payload.pkl", "--out", "{out}/a.parquet"], "payload.pkl"),
     (["retarget", "{root}/deep.json", "--out", "{out}/a.parquet"], "deep.json"),
+    (["retarget", "{root}/strings-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses must hold real numbers"),
+    (["retarget", "{root}/complex-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses must hold real numbers"),
+    (["retarget", "{root}/bools-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses must hold real numbers"),
+    (["retarget", "{root}/huge-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses reaches 1e+30"),
     (["retarget", "{root}/motion.txt", "--out", "{out}/a.parquet"], "motion.txt"),
     (["retarget", "{motion}", "--out", "{motion}"], "refusing to overwrite an input"),
     (["show-pose", "{motion}", "--out", "{out}/pose.jpg"], "pose.jpg"),

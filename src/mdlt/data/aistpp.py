@@ -182,10 +182,19 @@ def _require(obj: object, keys: tuple[str, ...], path: Path) -> dict:
     return obj
 
 
-def _finite(array: np.ndarray, what: str, path: Path) -> None:
+# No motion has joint rotations beyond this (axis-angle, rad): larger values are damage, not dance.
+MAX_ROTATION_RAD = 1000.0
+
+
+def _finite(array: np.ndarray, what: str, path: Path, bound: float | None = None) -> None:
+    """ValueError naming `path` unless `array` holds real, finite numbers (within ±`bound`)."""
+    if array.dtype.kind not in "fiu":  # bool, complex, strings and objects are not coordinates
+        raise ValueError(f"{path}: {what} must hold real numbers, got dtype {array.dtype}")
     bad = ~np.isfinite(array)
     if bad.any():
         raise ValueError(f"{path}: {what} has {int(bad.sum())} NaN/inf values")
+    if bound is not None and np.abs(array).max() > bound:
+        raise ValueError(f"{path}: {what} reaches {np.abs(array).max():.3g}, beyond ±{bound:g}: not a motion")
 
 
 def load_timestamps(path: str | Path) -> np.ndarray:
@@ -223,7 +232,7 @@ def load_motion(path: str | Path, keypoints2d_path: str | Path | None = None) ->
         raise ValueError(f"{path}: smpl_trans must be ({len(poses)}, 3), got {trans.shape}")
     if scaling.shape != (1,) or not np.isfinite(scaling[0]) or scaling[0] <= 0:
         raise ValueError(f"{path}: smpl_scaling must be one positive number, got {data['smpl_scaling']!r}")
-    _finite(poses, "smpl_poses", path)
+    _finite(poses, "smpl_poses", path, MAX_ROTATION_RAD)
     _finite(trans, "smpl_trans", path)
     timestamps = None
     if keypoints2d_path is not None:
