@@ -27,7 +27,7 @@ _PR_SET_PDEATHSIG = 1
 def resolve_jobs(jobs: Any, key: str = "jobs") -> int:
     """Worker processes for `jobs` (0 or None: all cores available to this process); `key` names the
     setting in the error."""
-    if jobs is None or jobs == 0 and not isinstance(jobs, bool):
+    if jobs is None or (jobs == 0 and not isinstance(jobs, bool)):
         count = getattr(os, "process_cpu_count", None)  # Python 3.13+
         return (count() if count else len(os.sched_getaffinity(0))) or 1
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 0:
