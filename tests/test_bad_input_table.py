@@ -6,6 +6,7 @@ Each row is (command line, what the message must name). `{…}` are the files of
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import os
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import soundfile as sf
+import torch
 
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, save_checkpoint
@@ -53,6 +55,13 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     normaliser = Normaliser(np.zeros(438), np.ones(438))
     files["model"] = save_checkpoint(Checkpoint("mamba", dataclasses.asdict(config), build_model("mamba", config).state_dict(),
                                                 normaliser.to_dict(), dataclasses.asdict(recipe)), root / "best.pt")
+    good = torch.load(files["model"], weights_only=True)
+    for name, change in (("mismatched", lambda c: c["model_config"].update(d_model=32)),
+                         ("nan-weights", lambda c: next(iter(c["state_dict"].values())).fill_(float("nan"))),
+                         ("string-config", lambda c: c.update(model_config="d_model: 16"))):
+        tampered = copy.deepcopy(good)
+        change(tampered)
+        torch.save(tampered, root / f"{name}.pt")
     sr = 22050
     sf.write(root / "silent.wav", np.zeros(3 * sr), sr)
     sf.write(root / "short.wav", 0.3 * np.sin(np.arange(sr // 4)), sr)
@@ -137,6 +146,9 @@ ROWS = [
     # dance
     (["dance", "{root}/missing.wav", "--model", "{model}", "--out", "{out}/d.csv"], "missing.wav"),
     (["dance", "{song}", "--model", "{root}/text.pt", "--out", "{out}/d.csv"], "text.pt"),
+    (["dance", "{song}", "--model", "{root}/mismatched.pt", "--out", "{out}/d.csv"], "weights do not fit its model config"),
+    (["dance", "{song}", "--model", "{root}/nan-weights.pt", "--out", "{out}/d.csv"], "weights hold NaN"),
+    (["evaluate", "--model", "{root}/string-config.pt", "--pairs", "{features}"], "model_config must be a mapping"),
     (["dance", "{song}", "--model", "{model}", "--out", "{out}/d.txt"], "d.txt"),
     (["dance", "{song}", "--model", "{model}", "--out", "{out}/d.csv", "--urscript", "{song}"], "refusing to overwrite"),
     (["dance", "{root}/silent.wav", "--model", "{model}", "--out", "{out}/d.csv", "--stream"], "silent.wav"),

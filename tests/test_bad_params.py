@@ -91,6 +91,7 @@ def test_the_committed_params_read_as_one_tree() -> None:
     ("train", "folds", [0.5], r"train\.folds must be a non-empty list"),
     ("dance.video", "fps", float("inf"), r"dance\.video\.fps must be a finite number"),
     ("dance.stream", "chunks", 1, r"dance\.stream: unknown key\(s\) chunks"),
+    ("dance.video", "quality", 0, r"dance\.video\.quality must be 1 to 10"),
     ("evaluate", "smoothing_s", float("nan"), r"evaluate\.smoothing_s must be a finite number"),
     ("report", "video_fps", 2.5, r"report\.video_fps must be an integer"),
 ])

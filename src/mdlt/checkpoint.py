@@ -110,9 +110,25 @@ def load_checkpoint(path: str | Path, variant: str | None = None) -> Checkpoint:
     missing = sorted(n for n in names - _ADDED_LATER if n not in data)
     if missing:
         raise ValueError(f"{path}: checkpoint lacks {missing}")
+    for key in ("model_config", "state_dict", "normaliser", "features"):
+        if not isinstance(data[key], dict):
+            raise ValueError(f"{path}: the checkpoint's {key} must be a mapping, got {type(data[key]).__name__}")
+    weights = data["state_dict"]
+    if not all(isinstance(t, torch.Tensor) for t in weights.values()):
+        raise ValueError(f"{path}: the checkpoint's state_dict must hold tensors only")
+    if not all(torch.isfinite(t).all() for t in weights.values() if t.is_floating_point()):
+        raise ValueError(f"{path}: the checkpoint's weights hold NaN or infinite values")
     checkpoint = Checkpoint(**{n: data[n] for n in names if n in data})
     # Generation became an inference setting: older files name it in the model config; drop it.
     checkpoint.model_config = {k: v for k, v in checkpoint.model_config.items() if k != "generation"}
     if variant is not None and checkpoint.variant != variant:
         raise ValueError(f"{path}: a {checkpoint.variant} checkpoint, expected {variant}")
+    try:  # the weights must fit the model the config describes (a tampered or mixed-up file may not)
+        checkpoint.build_model()
+    except (RuntimeError, TypeError, KeyError) as err:
+        lines = [line.strip() for line in str(err).strip().splitlines() if line.strip()] or [type(err).__name__]
+        detail = lines[1] if len(lines) > 1 and lines[0].startswith("Error(s) in loading") else lines[0]
+        raise ValueError(f"{path}: the checkpoint's weights do not fit its model config ({detail[:160]})") from err
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
     return checkpoint

@@ -16,9 +16,7 @@ program (`mdlt.robot.urscript`).
 
 from __future__ import annotations
 
-import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +35,7 @@ from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
 from mdlt.robot.urscript import URScriptConfig, write_urscript
+from mdlt.robot.video import write_video
 from mdlt.stream import StreamConfig, stream_dance
 
 TRAJECTORY_SUFFIXES = (".csv", ".parquet")
@@ -47,8 +46,16 @@ class VideoConfig:
     """The rendered dance; defaults match params.yaml `dance.video`."""
 
     fps: float = 30.0  # video frame rate: the trajectory is sampled at the nearest frame (renders are slow)
-    quality: int = 7  # imageio-ffmpeg quality 0-10 (10 = best, largest)
+    quality: int = 7  # imageio-ffmpeg quality 1-10 (10 = best, largest)
     audio_rate: int = 48000  # Hz of the AAC music track
+
+    def __post_init__(self) -> None:
+        if not 0 < self.fps <= 240:
+            raise ValueError(f"params.yaml: dance.video.fps must be in (0, 240], got {self.fps}")
+        if not 1 <= self.quality <= 10:
+            raise ValueError(f"params.yaml: dance.video.quality must be 1 to 10, got {self.quality}")
+        if not 8000 <= self.audio_rate <= 192_000:
+            raise ValueError(f"params.yaml: dance.video.audio_rate must be 8000 to 192000 Hz, got {self.audio_rate}")
 
 
 @dataclass(frozen=True)
@@ -202,45 +209,6 @@ def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
     return path
 
 
-def write_video(joints: np.ndarray, fps: float, song: str | Path, path: str | Path,
-                robot: RobotConfig = RobotConfig(), config: VideoConfig = VideoConfig(),
-                progress: bool = True) -> Path:
-    """An MP4 of the simulated UR3 playing `joints` (N, 6) with the song's audio muxed in.
-
-    Video frame j shows the trajectory frame nearest to time j / config.fps.
-    """
-    import imageio_ffmpeg
-    import soundfile as sf
-    from tqdm import tqdm
-
-    from mdlt.robot import Ur3
-
-    path = check_suffix(path, (".mp4",), "the video file")
-    duration = len(joints) / fps
-    picks = np.minimum(np.round(np.arange(int(duration * config.fps)) * fps / config.fps).astype(int), len(joints) - 1)
-    ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
-    with tempfile.TemporaryDirectory() as tmpdir:
-        silent, music = Path(tmpdir) / "video.mp4", Path(tmpdir) / "music.wav"
-        size = (robot.render.width, robot.render.height)
-        writer = imageio_ffmpeg.write_frames(str(silent), size, fps=config.fps, quality=config.quality,
-                                             macro_block_size=1, ffmpeg_log_level="error")
-        writer.send(None)
-        with Ur3(robot) as ur3:
-            for image in tqdm(ur3.frames(joints[picks]), total=len(picks), desc="rendering", unit="frame",
-                              disable=not progress, leave=False):
-                writer.send(np.ascontiguousarray(image))
-        writer.close()
-        data, rate = sf.read(song, dtype="float32", always_2d=True)
-        sf.write(music, data[: int(round(duration * rate))], rate)
-        with atomic_path(path) as tmp:
-            command = [ffmpeg, "-y", "-loglevel", "error", "-i", str(silent), "-i", str(music), "-c:v", "copy",
-                       "-c:a", "aac", "-ar", str(config.audio_rate), "-shortest", "-f", "mp4", str(tmp)]
-            done = subprocess.run(command, capture_output=True, text=True)
-            if done.returncode:
-                raise RuntimeError(f"ffmpeg could not mux {path}: {done.stderr.strip()[-400:]}")
-    return path
-
-
 def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, config: DanceConfig = DanceConfig(),
               robot: RobotConfig = RobotConfig(), video: str | Path | None = None,
               urscript: str | Path | None = None, variant: str | None = None, stream: bool = False,
@@ -256,9 +224,11 @@ def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, co
     if urscript is not None:
         write_urscript(result.joints, result.fps, urscript, config.urscript)
     if video is not None:
-        write_video(result.joints, result.fps, song, video, robot, config.video, progress)
+        check_suffix(video, (".mp4",), "the video file")
+        write_video([result.joints], result.fps, song, video, config.video.fps, robot=robot,
+                    quality=config.video.quality, audio_rate=config.video.audio_rate, progress=progress)
     return result
 
 
 __all__ = ["Dance", "DanceConfig", "Generated", "VideoConfig", "dance", "generate_poses", "load_dance_checkpoint",
-           "run_dance", "trajectory_table", "write_trajectory", "write_video"]
+           "run_dance", "trajectory_table", "write_trajectory"]

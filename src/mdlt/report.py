@@ -501,39 +501,6 @@ def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: 
     return Path(out)
 
 
-def render_video(panels: list[np.ndarray], fps: float, audio: str | Path, out: str | Path, seconds: float,
-                 video_fps: int, robot_config=None, progress: bool = True) -> Path:
-    """MP4 (H.264 + AAC) of the UR3 performing each of `panels` (angles (T, 4) at `fps`) side by side,
-    left to right, with the music, headless. The first `seconds` (or the shortest panel if shorter),
-    subsampled to `video_fps`; the music is cut to it.
-    """
-    import imageio_ffmpeg
-    from tqdm import tqdm
-
-    from mdlt.robot import RobotConfig, Ur3
-
-    robot_config = robot_config or RobotConfig()
-    if not Path(audio).is_file():
-        raise FileNotFoundError(f"{audio}: no such music file for the video")
-    length = min(len(q) for q in panels)
-    n_frames = max(1, int(round(min(seconds, length / fps) * video_fps)))
-    index = np.minimum(np.round(np.arange(n_frames) * fps / video_fps).astype(int), length - 1)
-    render = robot_config.render
-    with atomic_path(out) as tmp, Ur3(robot_config) as robot:
-        writer = imageio_ffmpeg.write_frames(
-            str(tmp), (render.width * len(panels), render.height), fps=video_fps, codec="libx264", macro_block_size=8,
-            ffmpeg_log_level="error", audio_path=str(audio), audio_codec="aac", output_params=["-shortest", "-f", "mp4"])
-        writer.send(None)
-        try:  # one renderer, the panels' configurations in turn; each image is a fresh array
-            streams = [robot.frames(np.asarray(q)[index]) for q in panels]
-            for images in tqdm(zip(*streams), total=n_frames, desc="rendering video", unit="frame",
-                               disable=not progress, leave=False):
-                writer.send(np.ascontiguousarray(np.concatenate(images, axis=1)))
-        finally:
-            writer.close()
-    return Path(out)
-
-
 # --- The whole report -----------------------------------------------------------------------------
 
 
@@ -549,6 +516,8 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
                  config: ReportConfig = ReportConfig(), robot_config=None, progress: bool = True) -> dict[str, Any]:
     """Aggregate the fold results and write metrics.json, index.md, index.html and media/ (see module)."""
     from mdlt.data.schema import ANGLE_COLUMNS, read_table
+    from mdlt.robot import RobotConfig
+    from mdlt.robot.video import write_video
 
     evals_dir, models_dir, out_dir = Path(evals_dir), Path(models_dir), Path(out_dir)
     results = load_evaluations(evals_dir, folds)
@@ -574,9 +543,9 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing,
                            media / f"beats_{track}.png")
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
-    video = render_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
-                         find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
-                         config.video_seconds, config.video_fps, robot_config, progress)
+    video = write_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
+                        find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
+                        config.video_fps, config.video_seconds, robot_config or RobotConfig(), progress=progress)
 
     blocks = _blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir,
                      angles_png, beats_png, curves_png, video, models_dir, results[variants[0]])
