@@ -28,6 +28,16 @@ from mdlt.models import build_model, config_from_params
 ROOT = Path(__file__).resolve().parents[1]
 
 
+class Reduced:
+    """Pickles as the given __reduce__ value."""
+
+    def __init__(self, reduced: tuple) -> None:
+        self.reduced = reduced
+
+    def __reduce__(self):
+        return self.reduced
+
+
 class Payload:
     """Unpickled plainly, it would make the folder `marker`."""
 
@@ -76,6 +86,9 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
         motion_data = {"smpl_poses": poses, "smpl_trans": np.zeros((10, 3), np.float32),
                        "smpl_scaling": np.array([93.0], np.float32), "smpl_loss": 1.0}
         (root / f"{name}-poses.pkl").write_bytes(pickle.dumps(motion_data, protocol=4))
+    func, args, (version, _, dtype, fortran, raw) = np.zeros((10, 72), np.float32).__reduce__()
+    (root / "claims-huge.pkl").write_bytes(pickle.dumps(  # an array header claiming 10^12 frames
+        {"smpl_poses": Reduced((func, args, (version, (10**12, 72), dtype, fortran, raw)))}, protocol=4))
     (root / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     (root / "motion.txt").write_text("a motion?\n")
     (root / "notazip.zip").write_text("PK? no\n")
@@ -122,6 +135,7 @@ ROWS = [
     (["retarget", "{root}/complex-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses must hold real numbers"),
     (["retarget", "{root}/bools-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses must hold real numbers"),
     (["retarget", "{root}/huge-poses.pkl", "--out", "{out}/a.parquet"], "smpl_poses reaches 1e+30"),
+    (["retarget", "{root}/claims-huge.pkl", "--out", "{out}/a.parquet"], "claims-huge.pkl: not a readable pickle"),
     (["retarget", "{root}/motion.txt", "--out", "{out}/a.parquet"], "motion.txt"),
     (["retarget", "{motion}", "--out", "{motion}"], "refusing to overwrite an input"),
     (["show-pose", "{motion}", "--out", "{out}/pose.jpg"], "pose.jpg"),
