@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mdlt.cli import stage_main
 from mdlt.config import load_params
-from mdlt.report import bar_lines, report_from_params
+from mdlt.report import report_from_params, summary_text
 
 
 def main() -> None:
@@ -19,9 +19,7 @@ def main() -> None:
     parser.add_argument("--out", required=True, type=Path)
     args = parser.parse_args()
     metrics = report_from_params(load_params(), args.evals, args.models, args.pairs, args.audio, args.out)
-    for line in bar_lines(metrics):
-        print(line.replace("**", ""))
-    print(f"wrote {args.out}/index.html, index.md, metrics.json")
+    print(summary_text(metrics, args.out))
 
 
 if __name__ == "__main__":

@@ -157,6 +157,10 @@ ROWS = [
     (["evaluate", "--model", "{model}", "--pairs", "{features}", "--out", "{model}"], "refusing to overwrite"),
     (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
       "--audio", "{root}", "--out", "{out}/reports"], "transformer-0.json"),
+    (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
+      "--audio", "{root}", "--out", "{root}/empty-evals"], "refusing to write over an input"),
+    (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
+      "--audio", "{root}/users-folder", "--out", "{root}"], "refusing to write over an input"),
     # dance
     (["dance", "{root}/missing.wav", "--model", "{model}", "--out", "{out}/d.csv"], "missing.wav"),
     (["dance", "{song}", "--model", "{root}/text.pt", "--out", "{out}/d.csv"], "text.pt"),

@@ -130,20 +130,6 @@ class FeatureConfig:
         return read_section(cls, values, "features", ignore=("jobs",))
 
 
-def _coerce(key: str, value: Any, default: Any) -> Any:
-    """`value` as the type of `default`, refusing lossy conversions (3.5 for an int, "yes" for a bool)."""
-    kind = type(default)
-    ok = (
-        isinstance(value, bool) if kind is bool
-        else isinstance(value, str) if kind is str
-        else isinstance(value, (int, float)) and not isinstance(value, bool)
-        and (kind is float or float(value).is_integer())
-    )
-    if not ok:
-        raise ValueError(f"params.yaml: features.{key} must be {kind.__name__}, got {value!r}")
-    return kind(value)
-
-
 # ----------------------------------------------------------------------------------------------
 # Reading audio
 
@@ -373,7 +359,6 @@ def _features_or_error(path: str | Path, config: FeatureConfig) -> tuple[np.ndar
         return extract_features(path, config), None
     except (BadAudioError, FileNotFoundError) as err:
         return None, err
-
 
 
 def features_table(

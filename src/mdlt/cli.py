@@ -346,14 +346,13 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.config import load_params
-        from mdlt.report import bar_lines, report_from_params
+        from mdlt.report import report_from_params, summary_text
 
         params = load_params(args.params)
         dataset = params["dataset"]
         metrics = report_from_params(params, args.evals, args.models, args.pairs or Path(f"data/pairs/{dataset}.parquet"),
                                      args.audio or Path(f"data/raw/{dataset}/audio"), args.out)
-        print("\n".join(line.replace("**", "") for line in bar_lines(metrics)))
-        print(f"wrote {args.out}/index.html, index.md, metrics.json")
+        print(summary_text(metrics, args.out))
 
     p.set_defaults(func=run)
 

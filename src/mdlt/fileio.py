@@ -85,6 +85,18 @@ def check_outputs(inputs: dict[str, str | Path | None], outputs: dict[str, str |
         check_writable(path, name)
 
 
+def check_output_folder(folder: str | Path, name: str, inputs: dict[str, str | Path]) -> None:
+    """ValueError, before any work, when an output folder that is rewritten whole would hold an input:
+    it is one of `inputs` (named by the keys), or one lies inside it; or it is a file."""
+    target = Path(folder).expanduser().resolve()
+    if target.exists() and not target.is_dir():
+        raise ValueError(f"{folder}: {name} is a file, not a folder")
+    for what, path in inputs.items():
+        source = Path(path).expanduser().resolve()
+        if source == target or target in source.parents:
+            raise ValueError(f"{folder}: {name} holds {what} ({path}); refusing to write over an input")
+
+
 def check_suffix(path: str | Path, suffixes: tuple[str, ...], what: str) -> Path:
     """`path` if its suffix is one of `suffixes` (checked before any work is done); ValueError else."""
     path = Path(path)

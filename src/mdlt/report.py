@@ -28,7 +28,7 @@ import numpy as np
 
 from mdlt.config import read_section
 from mdlt.evaluate import BASELINES, SUMMARY_METRICS, EvalConfig
-from mdlt.fileio import atomic_path
+from mdlt.fileio import atomic_path, check_output_folder
 from mdlt.metrics import arm_speed, motion_beats
 
 VARIANTS = ("transformer", "mamba")
@@ -293,6 +293,12 @@ def _to_html(blocks: list[tuple], title: str) -> str:
     return "\n".join(parts)
 
 
+def summary_text(metrics: dict[str, Any], out_dir: str | Path) -> str:
+    """What the stage and `mdlt report` print: the AJE bar per variant and where the report went."""
+    bars = [line.replace("**", "") for line in bar_lines(metrics)]
+    return "\n".join([*bars, f"wrote {out_dir}/index.html, index.md, metrics.json"])
+
+
 def bar_lines(metrics: dict[str, Any]) -> list[str]:
     """One line per variant: its AJE against the mean-pose and random-dance baselines, and the bar."""
     lines = []
@@ -520,6 +526,8 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     from mdlt.robot.video import write_video
 
     evals_dir, models_dir, out_dir = Path(evals_dir), Path(models_dir), Path(out_dir)
+    check_output_folder(out_dir, "the report folder", {"the evaluations": evals_dir, "the models": models_dir,
+                                                       "the pairs table": pairs_path, "the music": audio_dir})
     results = load_evaluations(evals_dir, folds)
     variants = list(results)
     metrics = aggregate(results, config, load_paper_selection(models_dir, folds, tuple(results)))

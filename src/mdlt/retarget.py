@@ -314,8 +314,7 @@ def retarget_dataset(
         raise ValueError(f"{raw_dir}: no tracks to retarget")
     workers = min(resolve_jobs(config.jobs, "retarget.jobs"), len(tracks))
     # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
-    results = parallel_map(_track_table, [(dataset, config, t) for t in tracks], workers, "spawn",
-                           _worker_init if workers > 1 else None)
+    results = parallel_map(_track_table, [(dataset, config, t) for t in tracks], workers, "spawn", _worker_init)
     tables: list[pd.DataFrame | None] = [None] * len(tracks)
     bar = tqdm(results, total=len(tracks), desc=f"retarget {dataset}", unit="track", disable=not progress)
     for i, (table, report) in bar:

@@ -68,11 +68,9 @@ def parallel_map(function: Callable[..., T], calls: Sequence[tuple], workers: in
                  initializer: Callable[[], None] | None = None) -> Iterator[tuple[int, T]]:
     """(index, function(*calls[index])) in order of completion, over `workers` processes (in this
     process when 1). `start` is the multiprocessing start method ("spawn" for work that runs torch,
-    whose thread pool does not survive a fork). Any error, interrupt or SIGTERM stops and reaps the
-    workers before it propagates."""
+    whose thread pool does not survive a fork); `initializer` runs once in each worker process (never
+    in this one). Any error, interrupt or SIGTERM stops and reaps the workers before it propagates."""
     if workers <= 1:
-        if initializer is not None:
-            initializer()
         yield from ((i, function(*args)) for i, args in enumerate(calls))
         return
     context = multiprocessing.get_context(start)

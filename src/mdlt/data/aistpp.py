@@ -311,9 +311,9 @@ def validate_release(root: str | Path, genres: list[str] | tuple[str, ...] | Non
     ignore = layout.annotations / "ignore_list.txt"
     if not ignore.is_file():
         raise FileNotFoundError(f"{ignore}: missing; the pair selection needs the release's ignore list")
-    listed = layout.sequences()
-    paper = select_pairs(listed, layout.ignore_list())
-    present = select_pairs([s for s in listed if layout.motion_path(s).is_file()], layout.ignore_list())
+    listed, ignored = layout.sequences(), layout.ignore_list()
+    paper = select_pairs(listed, ignored)
+    present = select_pairs([s for s in listed if layout.motion_path(s).is_file()], ignored)
     if genres is not None:
         paper = {m: s for m, s in paper.items() if m[1:3] in genres}
     if not paper:
