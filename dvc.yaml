@@ -44,6 +44,7 @@ stages:
       - features.silence_dbfs
       - features.skip_bad
       - features.jobs
+      - features.chunk_seconds
     outs:
       - data/features/${dataset}.parquet
       - data/features/${dataset}.report.json

@@ -50,6 +50,7 @@ features:
   silence_dbfs: -60.0       # audio whose peak is below this level is an error (silent)
   skip_bad: false           # true: leave bad pieces out with a warning, listed in the report
   jobs: 0                   # worker processes; 0 = all cores
+  chunk_seconds: 60         # longer pieces are computed in chunks of this length (bounded memory, same result)
 
 # Retargeting (SPEC §4.1, docs/retargeting.md): the dancer's right arm -> UR3 joint angles q1..q4.
 retarget:

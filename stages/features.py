@@ -2,7 +2,7 @@
 
 import argparse
 
-from mdlt.audio import FeatureConfig, write_features
+from mdlt.audio import CHUNK_SECONDS, FeatureConfig, write_features
 from mdlt.cli import stage_main
 from mdlt.config import load_params, section
 from mdlt.data.dataset import list_tracks
@@ -25,6 +25,7 @@ def main() -> None:
         args.out or f"data/features/{dataset}.parquet",
         args.report or f"data/features/{dataset}.report.json",
         jobs=features.get("jobs"),
+        chunk_seconds=features.get("chunk_seconds", CHUNK_SECONDS),
     )
 
 

@@ -18,7 +18,7 @@ import soxr
 import yaml
 from scipy.signal import butter, sosfiltfilt
 
-from mdlt.audio import FEATURE_COLUMNS, FeatureConfig, extract_features, features_from_signal
+from mdlt.audio import FEATURE_COLUMNS, FeatureConfig, extract_features, features_from_signal, load_audio
 from mdlt.config import load_params, section
 from mdlt.data.aistpp import music_tempo
 from mdlt.data.schema import read_table
@@ -100,6 +100,28 @@ def test_the_recipe_is_bit_identical_to_the_straightforward_one(tmp_path: Path) 
     path = bench.write_pieces(tmp_path, ["JS"], 4.0)[0]
     config = FeatureConfig()
     assert np.array_equal(extract_features(path, config), bench.straightforward(path, config, {}))
+
+
+def test_a_long_piece_in_chunks_gives_the_whole_piece_recipe(tmp_path: Path) -> None:
+    """Bounded memory changes nothing a model could see: a 50-s piece in five 10-s chunks (each
+    computed with 2 s of context on either side; the tuning, dB scales and tempo over the whole)
+    agrees with the piece computed at once within 1e-6 of every block's range, beats identical."""
+    from mdlt.audio import recipe
+
+    spec = importlib.util.spec_from_file_location("bench_features", ROOT / "bench" / "features.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    config = FeatureConfig()
+    y = load_audio(bench.write_pieces(tmp_path, ["BR"], 50.0)[0], config)
+    whole = features_from_signal(y, config, chunk_seconds=100.0)
+    assert len(recipe._chunk_spans(len(whole), config, 100.0)) == 1
+    assert len(recipe._chunk_spans(len(whole), config, 10.0)) == 5
+    chunked = features_from_signal(y, config, chunk_seconds=10.0)
+    assert chunked.shape == whole.shape
+    for block, columns in BLOCKS.items():
+        error = np.abs(chunked[:, columns] - whole[:, columns]).max()
+        assert error <= 1e-6 * np.ptp(whole[:, columns]), (block, error)
+    assert np.array_equal(chunked[:, BEAT], whole[:, BEAT]) and chunked[:, BEAT].sum() >= 40
 
 
 # ----------------------------------------------------------------------------------------------

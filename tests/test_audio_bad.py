@@ -51,7 +51,7 @@ BAD_CASES = {
                                           subtype="FLOAT"), BadAudioError, "silent: its peak is -70.0 dBFS"),
     "too_short": (lambda path: sf.write(path, music(0.5), RATE), BadAudioError,
                   "0.500 s long, shorter than features.min_seconds = 1.0 s"),
-    "nan_samples": (_with_nan, BadAudioError, "10 NaN or infinite samples (the first at 0.500 s)"),
+    "nan_samples": (_with_nan, BadAudioError, "NaN or infinite samples (the first at 0.500 s)"),
 }
 
 
@@ -69,7 +69,7 @@ def test_inf_samples_are_rejected_too(tmp_path: Path) -> None:
     audio[-1] = np.inf
     path = tmp_path / "inf.wav"
     sf.write(path, audio, RATE, subtype="FLOAT")
-    with pytest.raises(BadAudioError, match=re.escape(f"{path}: 1 NaN or infinite samples")):
+    with pytest.raises(BadAudioError, match=re.escape(f"{path}: NaN or infinite samples (the first at {(len(audio) - 1) / RATE:.3f} s)")):
         extract_features(path)
 
 

@@ -81,6 +81,8 @@ def test_the_committed_params_read_as_one_tree() -> None:
     ("features.fps", "aist", 60, r"features\.fps: unknown data set\(s\) aist"),
     ("features.fps", "aistpp", "sixty", r"features\.fps must be a finite number"),
     ("features", "jobs", -1, r"features\.jobs"),
+    ("features", "chunk_seconds", 2, r"features\.chunk_seconds must be a number of seconds of at least 10"),
+    ("features", "resample", "kaiser_best", r"features\.resample must be one of soxr_vhq"),
     ("retarget", "smpl_gender", 3, r"retarget\.smpl_gender must be a string"),
     ("robot.render", "lookat", [1, 2], r"robot\.render\.lookat must be a list of 3"),
     ("folds", "select_seed", "zero", r"folds\.select_seed must be an integer"),

@@ -93,18 +93,20 @@ def _add_features(sub: argparse._SubParsersAction) -> None:
     def run(args: argparse.Namespace) -> None:
         import dataclasses
 
-        from mdlt.audio import FeatureConfig, write_features
+        from mdlt.audio import CHUNK_SECONDS, FeatureConfig, write_features
         from mdlt.config import load_params, section
 
-        config = FeatureConfig()
+        config, chunk_seconds = FeatureConfig(), CHUNK_SECONDS
         if args.params.is_file():
             params = load_params(args.params)
             config = FeatureConfig.from_params(section(params, "features"), params["dataset"])
+            chunk_seconds = section(params, "features").get("chunk_seconds", CHUNK_SECONDS)
         changes = {"skip_bad": True} if args.skip_bad else {}
         if args.fps is not None:
             changes["fps"] = args.fps
         config = dataclasses.replace(config, **changes)
-        table = write_features([(path.stem, path) for path in args.audio], config, args.out, jobs=args.jobs)
+        table = write_features([(path.stem, path) for path in args.audio], config, args.out, jobs=args.jobs,
+                               chunk_seconds=chunk_seconds)
         skipped = len(table.attrs["skipped"])
         print(f"wrote {len(table)} frames of {table['track'].nunique()} pieces at {config.fps:g} fps to {args.out}"
               + (f" ({skipped} bad files skipped)" if skipped else ""))

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from mdlt.audio import FeatureConfig
+from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_chunk_seconds
 from mdlt.config import DATASETS, section
 from mdlt.dance import DanceConfig
 from mdlt.data.download import AistppSource, PhantomDanceSource
@@ -38,6 +38,7 @@ class ProjectConfig:
     data: SynthConfig | AistppSource | PhantomDanceSource  # where `dataset` comes from
     features: FeatureConfig                       # the feature recipe at `dataset`'s fps
     feature_jobs: int                             # features.jobs: worker processes (0 = all cores)
+    feature_chunk_seconds: float                  # features.chunk_seconds: longer pieces go in chunks
     retarget: RetargetConfig
     robot: RobotConfig
     folds: FoldsConfig
@@ -75,6 +76,8 @@ class ProjectConfig:
             for name in features["fps"]:  # every data set's recipe, not only the chosen one's
                 FeatureConfig.from_params(features, name)
         resolve_jobs(features.get("jobs"), "params.yaml: features.jobs")  # checks it
+        chunk_seconds = check_chunk_seconds(features.get("chunk_seconds", CHUNK_SECONDS),
+                                            "params.yaml: features.chunk_seconds")
         models = section(params, "model")
         unknown = sorted(set(models) - set(VARIANTS), key=str)
         if unknown:
@@ -88,7 +91,7 @@ class ProjectConfig:
         return cls(
             dataset=params["dataset"], protocol=params["protocol"], data=read_sources[params["dataset"]],
             features=FeatureConfig.from_params(features, params["dataset"]),
-            feature_jobs=features.get("jobs", 0),
+            feature_jobs=features.get("jobs", 0), feature_chunk_seconds=chunk_seconds,
             retarget=RetargetConfig.from_params(params), robot=RobotConfig.from_params(params),
             folds=FoldsConfig.from_params(params.get("folds") or {}),
             models={variant: config_from_params(variant, models.get(variant) or {}) for variant in VARIANTS},

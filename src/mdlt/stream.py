@@ -15,8 +15,8 @@ features of the whole file (the effect on the trajectory is measured by `bench/d
   last `context_s` seconds only, the newest beats are decided without the next beats to confirm them,
   and librosa's normalisation of the onset envelope (by its standard deviation) and the MFCC's dB
   reference (`ref=max`) are those of the buffer, not of the whole piece.
-* Resampling to fps × hop Hz is done chunk by chunk by a soxr stream (the same soxr quality as
-  `features.resample`), which is continuous across chunks.
+* The file is read chunk by chunk by `mdlt.audio.read_blocks`, the offline path's reader, so the
+  samples are the same as offline.
 
 At the end of the file the remaining frames are emitted as offline does (1 + samples // hop frames),
 so the trajectory has the offline length.
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,8 +36,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mdlt.audio import (BadAudioError, FeatureConfig, Normaliser, check_audio_file, check_finite, check_not_silent,
-                        features_from_signal)
+from mdlt.audio import BadAudioError, FeatureConfig, Normaliser, check_finite, features_from_signal, read_blocks
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -105,52 +103,6 @@ class StreamingFeatures:
         return new
 
 
-def read_chunks(path: str | Path, config: FeatureConfig, chunk_s: float) -> Iterator[tuple[np.ndarray, float, bool]]:
-    """Mono chunks of the file resampled to fps × hop Hz, as they would arrive live.
-
-    Yields (samples, arrival time in s of the chunk's last sample, is_last). Errors name the file, and
-    the checks are the offline path's (`mdlt.audio.load_audio`): an empty or truncated file and one too
-    short are refused before the first chunk, NaN samples when their chunk arrives, and a silent file
-    after its last chunk (silence is only known at the end of a stream).
-    """
-    import soundfile as sf
-    import soxr
-
-    path = Path(path)
-    check_audio_file(path)
-    quality = {"soxr_vhq": "VHQ", "soxr_hq": "HQ", "soxr_mq": "MQ", "soxr_lq": "LQ"}.get(config.resample)
-    if quality is None:
-        raise ValueError(f"--stream resamples with soxr: features.resample must be soxr_vhq/hq/mq/lq, got {config.resample}")
-    try:
-        source = sf.SoundFile(path)
-    except (sf.SoundFileError, RuntimeError) as err:
-        raise BadAudioError(f"{path}: not a readable audio file ({err})") from err
-    with source:
-        rate = source.samplerate
-        if source.frames / rate < config.min_seconds:
-            raise BadAudioError(f"{path}: {source.frames / rate:.3f} s long, shorter than features.min_seconds = "
-                                f"{config.min_seconds} s")
-        resampler = soxr.ResampleStream(rate, config.sample_rate, 1, dtype="float32", quality=quality) \
-            if rate != config.sample_rate else None
-        block = max(1, int(round(chunk_s * rate)))
-        read, peak = 0, 0.0
-        while True:
-            data = source.read(block, dtype="float32", always_2d=True)
-            read += len(data)
-            last = read >= source.frames or len(data) < block
-            if not np.isfinite(data).all():
-                raise BadAudioError(f"{path}: NaN or infinite samples near {read / rate:.3f} s")
-            mono = data.mean(axis=1)  # as librosa.to_mono
-            peak = max(peak, float(np.abs(mono).max(initial=0.0)))
-            if last:
-                check_not_silent(path, peak, config)
-            if resampler is not None:
-                mono = resampler.resample_chunk(mono, last=last)
-            yield mono, read / rate, last
-            if last:
-                return
-
-
 @dataclass
 class StreamResult:
     poses: np.ndarray  # (T, 4) generated joint angles, rad
@@ -174,7 +126,7 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
     samples = 0
     known_delay = features.n_fft // 2
     with tqdm(desc="streaming", unit="frame", disable=not progress, leave=False) as bar:
-        for chunk, arrival, last in read_chunks(path, features, config.chunk_s):
+        for chunk, arrival, last in read_blocks(path, features, config.chunk_s):
             samples += len(chunk)
             begin = time.perf_counter()
             first_frame = extractor.emitted
