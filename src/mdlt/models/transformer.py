@@ -33,6 +33,12 @@ values in every attention layer never change: each window keeps them and runs on
 through the layers, instead of its whole length again, and the two open windows do so together, as a
 batch of two (`bench/generate.py`). A sliding window loses its first frame every frame, and a
 non-causal model's earlier outputs change as its window grows, so those windows are re-run.
+
+The blocks are the project's own (`Attention`, `EncoderBlock`, `DecoderBlock`: pre-norm, ReLU, as
+torch's `nn.TransformerEncoderLayer(norm_first=True)` and the published code), with torch's parameter
+names and initialisation, so checkpoints of the earlier torch-layer model load unchanged. Attention
+takes an optional key/value cache (`SlotCache`), so the cached generation step runs the very blocks
+training runs.
 """
 
 from __future__ import annotations
@@ -42,7 +48,10 @@ from dataclasses import dataclass
 from collections.abc import Callable
 from typing import Any
 
+import copy
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from mdlt.models.dropout import use_fast_dropout
@@ -113,6 +122,120 @@ def window_positions(start: torch.Tensor, valid: torch.Tensor, max_positions: in
     return positions.clamp(0, max_positions - 1)  # padded tail elements (masked anyway)
 
 
+# ----------------------------------------------------------------------------------------------
+# Blocks
+
+
+@dataclass
+class SlotCache:
+    """One attention layer's keys and values of the open crossfade windows, as generation keeps them.
+
+    keys, values: (B, slots, L, H, d/H); index: (slots,) the position in each slot's window where the
+    frame of this step goes. `update` writes the frame's keys and values there and gives attention all
+    L of them (those beyond a window's frames are stale and masked by the caller).
+    """
+
+    keys: torch.Tensor
+    values: torch.Tensor
+    index: torch.Tensor
+
+    def update(self, key: torch.Tensor, value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """key, value (B·slots, H, 1, d/H) -> all keys and values (B·slots, H, L, d/H)."""
+        b, slots, _, heads, dh = self.keys.shape
+        at = torch.arange(slots, device=key.device)
+        self.keys[:, at, self.index] = key.reshape(b, slots, heads, dh)
+        self.values[:, at, self.index] = value.reshape(b, slots, heads, dh)
+        return self.keys.flatten(0, 1).transpose(1, 2), self.values.flatten(0, 1).transpose(1, 2)
+
+
+class Attention(nn.Module):
+    """Multi-head attention with nn.MultiheadAttention's parameters (in_proj_weight (3d, d), in_proj_bias,
+    out_proj) and initialisation; dropout on the attention weights in training, as torch's."""
+
+    def __init__(self, d: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.heads, self.dropout = heads, dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * d, d))
+        self.in_proj_bias = nn.Parameter(torch.empty(3 * d))
+        self.out_proj = nn.Linear(d, d)
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.in_proj_bias)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def _project(self, x: torch.Tensor, part: int) -> torch.Tensor:
+        """(N, T, d) -> (N, H, T, d/H): queries (part 0), keys (1) or values (2)."""
+        d = x.shape[-1]
+        rows = slice(part * d, (part + 1) * d)
+        out = F.linear(x, self.in_proj_weight[rows], self.in_proj_bias[rows])
+        return out.unflatten(-1, (self.heads, d // self.heads)).transpose(1, 2)
+
+    def forward(self, query: torch.Tensor, source: torch.Tensor, mask: torch.Tensor | None,
+                cache: SlotCache | None = None) -> torch.Tensor:
+        """query (N, T, d) attends over source (N, S, d) -> (N, T, d); mask broadcastable to (N, H, T, S),
+        True where a query may attend. With `cache`, the source's keys and values join the cached ones."""
+        key, value = self._project(source, 1), self._project(source, 2)
+        if cache is not None:
+            key, value = cache.update(key, value)
+        out = F.scaled_dot_product_attention(self._project(query, 0), key, value, attn_mask=mask,
+                                             dropout_p=self.dropout if self.training else 0.0)  # (N, H, T, d/H)
+        return self.out_proj(out.transpose(1, 2).flatten(2))
+
+
+def feedforward(block: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """A block's position-wise ReLU layer (torch's names: linear1, dropout, linear2)."""
+    return block.linear2(block.dropout(F.relu(block.linear1(x))))
+
+
+class EncoderBlock(nn.Module):
+    """Pre-norm self-attention and feed-forward, each added back after dropout."""
+
+    def __init__(self, d: int, heads: int, hidden: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = Attention(d, heads, dropout)
+        self.linear1, self.dropout, self.linear2 = nn.Linear(d, hidden), nn.Dropout(dropout), nn.Linear(hidden, d)
+        self.norm1, self.norm2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        self.dropout1, self.dropout2 = nn.Dropout(dropout), nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None, cache: SlotCache | None = None) -> torch.Tensor:
+        h = self.norm1(x)
+        x = x + self.dropout1(self.self_attn(h, h, mask, cache))
+        return x + self.dropout2(feedforward(self, self.norm2(x)))
+
+
+class DecoderBlock(nn.Module):
+    """Pre-norm self-attention over the poses, attention to the encoded audio, feed-forward."""
+
+    def __init__(self, d: int, heads: int, hidden: int, dropout: float) -> None:
+        super().__init__()
+        self.self_attn = Attention(d, heads, dropout)
+        self.multihead_attn = Attention(d, heads, dropout)
+        self.linear1, self.dropout, self.linear2 = nn.Linear(d, hidden), nn.Dropout(dropout), nn.Linear(hidden, d)
+        self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.dropout1, self.dropout2, self.dropout3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
+
+    def forward(self, y: torch.Tensor, memory: torch.Tensor, self_mask: torch.Tensor | None,
+                memory_mask: torch.Tensor | None, self_cache: SlotCache | None = None,
+                memory_cache: SlotCache | None = None) -> torch.Tensor:
+        h = self.norm1(y)
+        y = y + self.dropout1(self.self_attn(h, h, self_mask, self_cache))
+        y = y + self.dropout2(self.multihead_attn(self.norm2(y), memory, memory_mask, memory_cache))
+        return y + self.dropout3(feedforward(self, self.norm3(y)))
+
+
+class Stack(nn.Module):
+    """`count` copies of one block (all starting from the same weights, as torch's nn.TransformerEncoder
+    and the published code), then a LayerNorm."""
+
+    def __init__(self, block: nn.Module, count: int, d: int) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(copy.deepcopy(block) for _ in range(count))
+        self.norm = nn.LayerNorm(d)
+
+
+# ----------------------------------------------------------------------------------------------
+# The model
+
+
 # Generation state (`step`): the frame index t, the last K input frames, and (crossfade) per attention
 # layer the keys and values of the two open windows, (B, 2 slots, 2h frames, heads, d / heads) each.
 KeyValues = tuple[torch.Tensor, torch.Tensor]
@@ -135,17 +258,11 @@ class MDLTTransformer(nn.Module):
         # would drown the audio and pose embeddings until training has learned to ignore most of 8 001 of them.
         nn.init.normal_(self.position_embed.weight, std=config.position_init_std)
         self.dropout = nn.Dropout(config.dropout)
-        # Pre-norm blocks (as the published code) with a final LayerNorm on each side: stable to train.
-        self.encoder = nn.TransformerEncoder(
-            nn.TransformerEncoderLayer(d, config.heads, config.feedforward, config.dropout,
-                                       batch_first=True, norm_first=True),
-            config.encoder_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False)
-        self.decoder = nn.TransformerDecoder(
-            nn.TransformerDecoderLayer(d, config.heads, config.feedforward, config.dropout,
-                                       batch_first=True, norm_first=True),
-            config.decoder_layers, norm=nn.LayerNorm(d))
+        # Pre-norm blocks (as the published code), a final LayerNorm on each side: stable to train.
+        self.encoder = Stack(EncoderBlock(d, config.heads, config.feedforward, config.dropout), config.encoder_layers, d)
+        self.decoder = Stack(DecoderBlock(d, config.heads, config.feedforward, config.dropout), config.decoder_layers, d)
         self.head = nn.Linear(d, config.pose_dim)
-        use_fast_dropout(self)  # also inside torch's layers (models/dropout.py)
+        use_fast_dropout(self)  # models/dropout.py
 
     @property
     def context(self) -> int:
@@ -212,7 +329,7 @@ class MDLTTransformer(nn.Module):
         each window at index t - (window start): the newest window's is t mod h, the older one's h
         more. Keys beyond a window's frames are stale (from its slot's previous window) and masked.
         """
-        h, device = self.config.context // 2, audio.device
+        h, device, batch = self.config.context // 2, audio.device, audio.shape[0]
         index, weights = [t % h] * 2, [0.0, 0.0]                                              # per slot
         if t >= h:
             index[1 - (t // h) % 2] += h                                                      # the older window
@@ -220,39 +337,22 @@ class MDLTTransformer(nn.Module):
             weights[(lo // h) % 2] += weight
         index, weights = torch.tensor(index, device=device), torch.tensor(weights, device=device)  # (2,) each
         mask = (torch.arange(2 * h, device=device) <= index[:, None])[:, None, None]          # (2, 1, 1, 2h)
-        slots = torch.arange(2, device=device)
-        layer = iter(cache)
+        mask = mask.repeat(batch, 1, 1, 1)                                                    # (B·2, 1, 1, 2h)
+        caches = iter([SlotCache(keys, values, index) for keys, values in cache])
 
-        def attend(attention: nn.MultiheadAttention, query: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
-            """`attention` of the new frame (B, 2, d) in each slot over that window's frames so far."""
-            d, heads = query.shape[-1], attention.num_heads
-            w, b = attention.in_proj_weight, attention.in_proj_bias
-            q = nn.functional.linear(query, w[:d], b[:d]).unflatten(-1, (heads, 1, d // heads))   # (B, 2, H, 1, d/H)
-            key, value = nn.functional.linear(source, w[d:], b[d:]).unflatten(-1, (2, heads, d // heads)).unbind(2)
-            keys, values = next(layer)                                                          # (B, 2, 2h, H, d/H)
-            keys[:, slots, index], values[:, slots, index] = key, value
-            out = nn.functional.scaled_dot_product_attention(q, keys.transpose(2, 3), values.transpose(2, 3),
-                                                             attn_mask=mask)                    # (B, 2, H, 1, d/H)
-            return attention.out_proj(out.flatten(2))                                           # (B, 2, d)
-
-        def feedforward(layer: nn.Module, x: torch.Tensor) -> torch.Tensor:
-            return layer.linear2(layer.activation(layer.linear1(x)))
+        def both_windows(x: torch.Tensor) -> torch.Tensor:
+            return x[:, None].expand(-1, 2, -1).reshape(batch * 2, 1, -1)                     # (B·2, 1, d)
 
         place = self.position_embed.weight[t]                                                   # (d,)
-        x = (self.audio_embed(audio) + place)[:, None].expand(-1, 2, -1)                        # (B, 2, d)
-        for enc in self.encoder.layers:                                                         # pre-norm blocks
-            x_norm = enc.norm1(x)
-            x = x + attend(enc.self_attn, x_norm, x_norm)
-            x = x + feedforward(enc, enc.norm2(x))
-        memory = self.encoder.norm(x)                                                           # (B, 2, d)
-        y = (self.pose_embed(prev_pose) + place)[:, None].expand(-1, 2, -1)
-        for dec in self.decoder.layers:
-            y_norm = dec.norm1(y)
-            y = y + attend(dec.self_attn, y_norm, y_norm)
-            y = y + attend(dec.multihead_attn, dec.norm2(y), memory)
-            y = y + feedforward(dec, dec.norm3(y))
-        out = torch.tanh(self.head(self.decoder.norm(y))) * math.pi                             # (B, 2, 4)
-        return (out * weights[:, None]).sum(1)                                                  # (B, 4)
+        x = both_windows(self.audio_embed(audio) + place)
+        for block in self.encoder.layers:
+            x = block(x, mask, next(caches))
+        memory = self.encoder.norm(x)                                                           # (B·2, 1, d)
+        y = both_windows(self.pose_embed(prev_pose) + place)
+        for block in self.decoder.layers:
+            y = block(y, memory, mask, mask, next(caches), next(caches))
+        out = torch.tanh(self.head(self.decoder.norm(y))) * math.pi                             # (B·2, 1, 4)
+        return (out.view(batch, 2, -1) * weights[:, None]).sum(1)                              # (B, 4)
 
     def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor,
                 start: torch.Tensor) -> torch.Tensor:
@@ -270,19 +370,19 @@ class MDLTTransformer(nn.Module):
         t = audio.shape[1]
         positions = self.position_embed(window_positions(start, valid, self.config.max_positions))  # (B, T, d)
         src = self.dropout(self.audio_embed(audio) + positions)       # (B, T, d)
-        padding = ~valid                                              # True = ignore
-        causal = torch.ones(t, t, dtype=torch.bool, device=audio.device).triu(1)  # True above the diagonal
+        keys = valid[:, None, None, :]                                # (B, 1, 1, T) True = may attend
+        causal = keys & torch.ones(t, t, dtype=torch.bool, device=audio.device).tril()  # (B, 1, T, T)
         # Causal in the audio too, by default (module docstring): frame j sees the music up to frame j only.
         c = self.config
-        memory = self.encoder(src, mask=causal if c.causal_encoder else None, is_causal=c.causal_encoder,
-                              src_key_padding_mask=padding)                                   # (B, T, d)
+        memory = src
+        for block in self.encoder.layers:
+            memory = block(memory, causal if c.causal_encoder else keys)
+        memory = self.encoder.norm(memory)                            # (B, T, d)
 
         def decode(prev_poses: torch.Tensor) -> torch.Tensor:
-            tgt = self.dropout(self.pose_embed(prev_poses) + positions)   # (B, T, d)
-            out = self.decoder(tgt, memory, tgt_mask=causal, tgt_is_causal=True,
-                               memory_mask=causal if c.causal_cross_attention else None,
-                               memory_is_causal=c.causal_cross_attention, tgt_key_padding_mask=padding,
-                               memory_key_padding_mask=padding)                               # (B, T, d)
-            return torch.tanh(self.head(out)) * math.pi                   # (B, T, 4)
+            y = self.dropout(self.pose_embed(prev_poses) + positions)     # (B, T, d)
+            for block in self.decoder.layers:
+                y = block(y, memory, causal, causal if c.causal_cross_attention else keys)
+            return torch.tanh(self.head(self.decoder.norm(y))) * math.pi  # (B, T, 4)
 
         return decode
