@@ -28,7 +28,9 @@ from typing import Any
 import torch
 from torch import nn
 
+from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.fileio import atomic_path
+from mdlt.models import build_model, config_from_params
 
 FORMAT_VERSION = 1
 # Fields newer files have and older files of the same format lack (they take the defaults).
@@ -54,23 +56,17 @@ class Checkpoint:
 
     def build_model(self, device: str | torch.device = "cpu") -> nn.Module:
         """The model with these weights, in eval mode, on `device`."""
-        from mdlt.models import build_model, config_from_params
-
         model = build_model(self.variant, config_from_params(self.variant, self.model_config))
         model.load_state_dict(self.state_dict)
         return model.to(device).eval()
 
     def build_normaliser(self):
         """The feature normaliser the model was trained with."""
-        from mdlt.audio import Normaliser
-
         return Normaliser.from_dict(self.normaliser)
 
     def feature_recipe(self, where: str | Path = "the checkpoint"):
         """The feature recipe (`FeatureConfig`) the model was trained on, checked against the normaliser and
         the model's input width; ValueError naming `where` otherwise."""
-        from mdlt.audio import FeatureConfig
-
         try:
             recipe = FeatureConfig(**self.features)
             width = len(self.build_normaliser().low)

@@ -40,7 +40,10 @@ from mdlt.metrics import mean_pose
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
+from mdlt.folds import fold_sets
+from mdlt.generate import generate, smooth, torch_threads
 from mdlt.models.transformer import check_generation
+from mdlt.robot import RobotConfig, Ur3
 
 RESULT_VERSION = 1
 BASELINES = ("mean_pose", "random_dance", "nearest_neighbour")
@@ -174,9 +177,6 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     training tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines. `tracks`
     must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
     """
-    from mdlt.generate import generate, smooth, torch_threads
-    from mdlt.robot import RobotConfig, Ur3
-
     robot_config = robot_config or RobotConfig()
     tracks = sorted(dict.fromkeys(tracks))
     train_tracks = list(checkpoint.train_tracks)
@@ -261,8 +261,6 @@ def evaluate_files(model_path: str | Path, pairs_path: str | Path, tracks: list[
     selection tracks must be the fold's), or else every pairs track the checkpoint neither trained
     nor was selected on. Writes the result JSON and the generated angles (angles schema) atomically
     when paths are given."""
-    from mdlt.folds import fold_sets
-
     check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the folds file": folds_path},
                   {"the result": out, "the angles table": angles_out})
     checkpoint = load_checkpoint(model_path)

@@ -7,6 +7,8 @@ import warnings
 import numpy as np
 from scipy import linalg
 
+from mdlt.robot.ur3 import dh_forward
+
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Angles wrapped to [-π, π)."""
@@ -70,8 +72,6 @@ def derivatives(q: np.ndarray, fps: float, order: int) -> np.ndarray:
 
 def end_effector_positions(q: np.ndarray, wrists: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
     """UR3 flange positions (T, 3), metres, of arm angles q1..q4 (T, 4), by DH forward kinematics."""
-    from mdlt.robot.ur3 import dh_forward
-
     q = _checked_trajectory(q, min_frames=1)
     full = np.hstack([q, np.broadcast_to(np.asarray(wrists, np.float64), (len(q), 2))])
     return dh_forward(full)[:, 5, :3, 3]

@@ -26,10 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.config import read_section
+from mdlt.config import read_section, section
+from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.evaluate import BASELINES, SUMMARY_METRICS, EvalConfig
 from mdlt.fileio import atomic_path, check_output_folder
 from mdlt.metrics import arm_speed, motion_beats
+from mdlt.robot import RobotConfig
+from mdlt.robot.video import write_video
 
 VARIANTS = ("transformer", "mamba")
 VARIANT_NAMES = {"transformer": "MDLT-T", "mamba": "MDLT-M"}
@@ -511,8 +514,6 @@ def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: 
 
 
 def _read_angles(path: Path, track: str) -> np.ndarray:
-    from mdlt.data.schema import ANGLE_COLUMNS, read_table
-
     table = read_table(path, "angles")
     return table.loc[table["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
 
@@ -521,10 +522,6 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
                  out_dir: str | Path, dataset: str, protocol: str, folds: list[int],
                  config: ReportConfig = ReportConfig(), robot_config=None, progress: bool = True) -> dict[str, Any]:
     """Aggregate the fold results and write metrics.json, index.md, index.html and media/ (see module)."""
-    from mdlt.data.schema import ANGLE_COLUMNS, read_table
-    from mdlt.robot import RobotConfig
-    from mdlt.robot.video import write_video
-
     evals_dir, models_dir, out_dir = Path(evals_dir), Path(models_dir), Path(out_dir)
     check_output_folder(out_dir, "the report folder", {"the evaluations": evals_dir, "the models": models_dir,
                                                        "the pairs table": pairs_path, "the music": audio_dir})
@@ -651,9 +648,6 @@ def _blocks(metrics, variants, dataset, protocol, folds, first, track, config, o
 def report_from_params(params: dict[str, Any], evals_dir: str | Path, models_dir: str | Path, pairs_path: str | Path,
                        audio_dir: str | Path, out_dir: str | Path) -> dict[str, Any]:
     """`write_report` with the data set, protocol, folds and settings of `params` (the stage and `mdlt report`)."""
-    from mdlt.config import section
-    from mdlt.robot import RobotConfig
-
     return write_report(evals_dir, models_dir, pairs_path, audio_dir, out_dir, params["dataset"], params["protocol"],
                         list(section(params, "train")["folds"]), ReportConfig.from_params(params.get("report") or {}),
                         RobotConfig.from_params(params))

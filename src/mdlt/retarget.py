@@ -36,30 +36,33 @@ import functools
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
 from mdlt.config import read_section
+from mdlt.data.aistpp import load_motion as load_aistpp
 from mdlt.data.dataset import Track, list_tracks, load_track_motion
 from mdlt.data.motion import Motion
+from mdlt.data.phantomdance import load_motion as load_phantomdance
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path
+from mdlt.robot import RobotConfig, Ur3
+from mdlt.robot.ur3 import DH_A, DH_D
 from mdlt.skeleton import (
     BUNDLED_SKELETONS,
     COCO_FOR_SMPL,
     SMPL_JOINT_NAMES,
+    SMPL_PARENTS,
     bundled_rest_joints,
     forward_kinematics,
     load_smpl_model,
     smpl_model_joints,
+    smpl_model_rest_joints,
 )
 from mdlt.workers import parallel_map, resolve_jobs
-
-if TYPE_CHECKING:
-    from mdlt.robot import RobotConfig
 
 PELVIS, LEFT_SHOULDER, RIGHT_SHOULDER, RIGHT_ELBOW, RIGHT_WRIST, RIGHT_HAND = 0, 16, 17, 19, 21, 23
 # The arm plane (q1 modulo π) a sequence is centred on: the scapular plane, 45° forward of sideways.
@@ -330,14 +333,10 @@ def load_motion_file(path: str | Path, config: RetargetConfig = RetargetConfig()
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such motion file")
     if path.suffix == ".pkl":
-        from mdlt.data.aistpp import load_motion
-
         # AIST++ layout: the frame timestamps live in annotations/keypoints2d/<seq>.pkl
         keypoints2d = path.parent.parent / "keypoints2d" / path.name
-        return load_motion(path, keypoints2d if keypoints2d.is_file() else None)
+        return load_aistpp(path, keypoints2d if keypoints2d.is_file() else None)
     if path.suffix == ".json":
-        from mdlt.data.phantomdance import load_motion as load_phantomdance
-
         return load_phantomdance(path, rest_joints(config))
     raise ValueError(f"{path}: unknown motion file type {path.suffix!r}; expected .pkl (AIST++) or .json (PhantomDance)")
 
@@ -346,8 +345,6 @@ def rest_joints(config: RetargetConfig) -> np.ndarray:
     """The rest skeleton (24, 3) in use: the SMPL model's when configured, else the bundled one."""
     if config.smpl_model_dir is None:
         return bundled_rest_joints(config.skeleton)
-    from mdlt.skeleton import smpl_model_rest_joints
-
     return smpl_model_rest_joints(_smpl_model(config.smpl_model_dir, config.smpl_gender))
 
 
@@ -383,9 +380,6 @@ def write_pose_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mdlt.robot import RobotConfig, Ur3
-    from mdlt.robot.ur3 import DH_A, DH_D
-    from mdlt.skeleton import SMPL_PARENTS
 
     robot_config = robot_config or RobotConfig()
     frames = [int(f) for f in frames]

@@ -17,6 +17,8 @@ import numpy as np
 import torch
 from smplx.lbs import batch_rigid_transform, batch_rodrigues
 
+from mdlt.data import safe_pickle
+
 SMPL_JOINT_NAMES = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
     "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
@@ -219,8 +221,6 @@ def load_smpl_model(model_dir: str | Path, gender: str = "neutral"):
     """
     import smplx
     from smplx.utils import Struct
-
-    from mdlt.data import safe_pickle
 
     path = Path(model_dir).expanduser() / f"SMPL_{gender.upper()}.pkl"
     if not path.is_file():

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mdlt.data.aistpp import SequenceName
 from mdlt.data.schema import ANGLE_COLUMNS, SCHEMA_VERSION, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 
@@ -73,8 +74,6 @@ def pair_track(features: pd.DataFrame, angles: pd.DataFrame, track: str, genre: 
 def music_id_tracks(angles: pd.DataFrame) -> pd.DataFrame:
     """AIST++ angles with sequence-name tracks (`mdlt retarget` names tracks by file) renamed to their
     music ids, as the features table names them; tracks that are already music ids stay."""
-    from mdlt.data.aistpp import SequenceName
-
     names = {str(track) for track in angles["track"].unique()}
     renamed = {name: SequenceName.parse(name).music_id for name in names if name.startswith("g")}
     if not renamed:

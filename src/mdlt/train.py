@@ -71,7 +71,7 @@ from tqdm import tqdm
 
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from mdlt.config import read_section
+from mdlt.config import read_section, section
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.fileio import atomic_path
 from mdlt.folds import fold_sets
@@ -346,8 +346,8 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
                          f"the last {int(tempogram.sum())} the tempogram)")
     normaliser = Normaliser.fit_tracks(table, chosen["train"], columns)
     train_set = TrackSet.from_table(table, chosen["train"], normaliser, columns)
-    # Selection and test pieces are generated in one batch: a step of the batch costs about as much as
-    # one of either alone.
+    # Selection and test pieces are generated in one batch: a step of the batch costs about 1.25 times
+    # one of either alone (measured), against twice for two runs.
     validation_set = TrackSet.from_table(table, chosen["select"] + chosen["test"], normaliser, columns)
     del table
 
@@ -453,8 +453,6 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
 def train_from_params(params: dict[str, Any], pairs_path: str | Path, folds_path: str | Path, fold: int,
                       variant: str, out: str | Path, progress: bool = True) -> dict[str, Any]:
     """`train_fold` with the model, feature and training settings of a params.yaml mapping."""
-    from mdlt.config import section
-
     return train_fold(pairs_path, folds_path, fold, variant, out,
                       config_from_params(variant, section(params, f"model.{variant}")),
                       FeatureConfig.from_params(section(params, "features"), params["dataset"]),

@@ -13,7 +13,11 @@ from pathlib import Path
 import numpy as np
 
 from mdlt.config import DATASETS
+from mdlt.data.aistpp import AistppLayout
+from mdlt.data.aistpp import load_motion as load_aistpp
 from mdlt.data.motion import Motion
+from mdlt.data.phantomdance import PhantomDanceLayout
+from mdlt.data.phantomdance import load_motion as load_phantomdance
 
 
 @dataclass(frozen=True)
@@ -32,14 +36,10 @@ def list_tracks(dataset: str, raw_dir: str | Path) -> list[Track]:
     if dataset not in DATASETS:
         raise ValueError(f"unknown dataset {dataset!r}: expected one of {', '.join(DATASETS)}")
     if dataset in ("synthetic", "aistpp"):
-        from mdlt.data.aistpp import AistppLayout
-
         return [
             Track(p.music_id, p.genre, p.audio_path, p.motion_path, p.keypoints2d_path)
             for p in AistppLayout(raw_dir).pairs()
         ]
-    from mdlt.data.phantomdance import PhantomDanceLayout
-
     return [Track(p.track, None, p.audio_path, p.motion_path) for p in PhantomDanceLayout(raw_dir).pairs()]
 
 
@@ -52,11 +52,7 @@ def load_track_motion(dataset: str, track: Track, rest_joints: np.ndarray | None
     ignores it.
     """
     if dataset in ("synthetic", "aistpp"):
-        from mdlt.data.aistpp import load_motion
-
-        return load_motion(track.motion_path, track.keypoints2d_path)
+        return load_aistpp(track.motion_path, track.keypoints2d_path)
     if dataset == "phantomdance":
-        from mdlt.data.phantomdance import load_motion as load_phantomdance
-
         return load_phantomdance(track.motion_path, rest_joints)
     raise ValueError(f"unknown dataset {dataset!r}: expected one of {', '.join(DATASETS)}")

@@ -1,0 +1,86 @@
+"""The package follows the data flow: no module imports one from a later stage (docs/architecture.md).
+
+The rule is the layer list below; a module may import modules of its own layer or lower ones, at
+module level. Imports inside functions are allowed only where `LAZY` names them, with the reason,
+so that an arrow against the flow or a cycle cannot hide in a function body.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+# Lower layers first: each is what the later ones build on, in the order the pipeline runs.
+LAYERS = [
+    ["mdlt", "mdlt.config", "mdlt.fileio", "mdlt.workers", "mdlt.data", "mdlt.data.schema", "mdlt.data.safe_pickle",
+     "mdlt.data.motion", "mdlt.robot.safety"],                                            # foundations
+    ["mdlt.data.*", "mdlt.skeleton", "mdlt.audio", "mdlt.audio.*", "mdlt.robot", "mdlt.robot.*"],  # data, robot
+    ["mdlt.retarget", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics"],      # tables, folds, metrics
+    ["mdlt.models", "mdlt.models.*"],                                                      # the two variants
+    ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
+    ["mdlt.train"],
+    ["mdlt.evaluate"],
+    ["mdlt.report", "mdlt.stream", "mdlt.dance"],                                          # what users see
+    ["mdlt.project", "mdlt.cli"],                                                          # the whole tree, the command
+]
+# (module, imported module) pairs allowed inside functions, with the reason.
+LAZY = {
+    ("mdlt.cli", "*"): "the command imports what its subcommand needs only, so `mdlt --help` starts fast",
+    ("mdlt.data.phantomdance", "mdlt.skeleton"): "skeleton loads torch and smplx, which checking files does not need",
+}
+
+
+def module_name(path: Path) -> str:
+    return ".".join(path.relative_to(SRC).with_suffix("").parts).removesuffix(".__init__")
+
+
+def layer_of(module: str) -> int:
+    for index, names in enumerate(LAYERS):
+        for name in names:
+            if module == name or (name.endswith(".*") and module.startswith(name[:-1])):
+                return index
+    raise AssertionError(f"{module} is in no layer of tests/test_architecture.py: add it where it belongs")
+
+
+def imports(path: Path) -> tuple[set[str], set[str]]:
+    """The mdlt modules `path` imports at module level, and inside functions."""
+    tree = ast.parse(path.read_text())
+    top, nested = set(), set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "mdlt":
+            names = {node.module}
+        elif isinstance(node, ast.Import):
+            names = {alias.name for alias in node.names if alias.name.split(".")[0] == "mdlt"}
+        else:
+            continue
+        (top if node in tree.body else nested).update(names)
+    return top, nested
+
+
+MODULES = sorted(SRC.joinpath("mdlt").rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", MODULES, ids=module_name)
+def test_no_module_imports_a_later_stage(path: Path) -> None:
+    module = module_name(path)
+    top, nested = imports(path)
+    later = sorted(name for name in top | nested if layer_of(name) > layer_of(module))
+    assert not later, f"{module} (layer {layer_of(module)}) imports the later {later}"
+    hidden = sorted(name for name in nested if (module, name) not in LAZY and (module, "*") not in LAZY)
+    assert not hidden, f"{module} imports {hidden} inside a function: import it at the top, or list why in LAZY"
+
+
+def test_the_rule_can_fail() -> None:
+    """The checker sees an arrow against the flow (train -> evaluate) and a function-level import."""
+    assert layer_of("mdlt.evaluate") > layer_of("mdlt.train") > layer_of("mdlt.models.transformer")
+    probe = SRC / "mdlt" / "_probe_for_the_test.py"
+    try:
+        probe.write_text("from mdlt.models import build_model\n\ndef f():\n    from mdlt.evaluate import x\n")
+        top, nested = imports(probe)
+        assert top == {"mdlt.models"} and nested == {"mdlt.evaluate"}
+    finally:
+        probe.unlink()
