@@ -186,7 +186,8 @@ def test_video_has_the_expected_length_and_sound(report: dict) -> None:
 
 
 def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None:
-    from mdlt.report import _main_table, load_evaluations
+    from mdlt.report import load_evaluations
+    from mdlt.report.page import _main_table
 
     metrics = aggregate(load_evaluations(report["evals"], [0, 1]))
     header, rows = _main_table(metrics, ["transformer", "mamba"], "aistpp")
@@ -211,7 +212,7 @@ def test_one_fold_reports_no_spread(report: dict, tmp_path: Path) -> None:
     metrics = aggregate(results, ReportConfig(), {"transformer": [0.15], "mamba": [None]})
     assert metrics["transformer"]["all"]["aje"] == {"mean": pytest.approx(0.2), "std": None, "folds": 1}
     assert metrics["paper_selection"]["mamba"] == {"mean": None, "std": None, "folds": 0}
-    from mdlt.report import _pm
+    from mdlt.report.page import _pm
     assert _pm(metrics["transformer"]["all"]["aje"]) == "0.200 ± n/a"
 
 
