@@ -31,10 +31,8 @@ from mdlt.data import safe_pickle
 from mdlt.data.aistpp import AistppLayout, load_motion, validate_release
 from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.download import AistppSource, PhantomDanceSource, acquire, download_aistpp, import_phantomdance
-from mdlt.data.fetch import (
-    ChecksumError, DownloadError, FetchConfig, Manifest, Remote, SafeArchive, UnsafeArchiveError, check_archive, fetch,
-    sha256_of,
-)
+from mdlt.data.archive import SafeArchive, UnsafeArchiveError, check_archive
+from mdlt.data.fetch import ChecksumError, DownloadError, FetchConfig, Manifest, Remote, fetch, sha256_of
 
 FAST = FetchConfig(retries=2, backoff_s=0.01, timeout_s=5.0)
 # The sample's sequences with motion files; the split lists of the test release name only these.
@@ -604,7 +602,7 @@ def test_params_yaml_defaults_are_the_library_defaults() -> None:
 
 @pytest.mark.parametrize("kind", ["zip", "tar.gz"])
 def test_a_compression_bomb_is_refused_before_anything_is_extracted(tmp_path: Path, kind: str) -> None:
-    from mdlt.data.fetch import BOMB_MIN_BYTES
+    from mdlt.data.archive import BOMB_MIN_BYTES
 
     size = BOMB_MIN_BYTES + (1 << 20)  # zeros: they compress about 1000x
     path = tmp_path / f"bomb.{kind}"

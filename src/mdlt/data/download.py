@@ -36,9 +36,8 @@ from mdlt.config import DATASETS, read_section, section
 from mdlt.data.aistpp import (
     SPLIT_FILES, AistppLayout, check_genres, load_motion, select_pairs, validate_release,
 )
-from mdlt.data.fetch import (
-    FetchConfig, Manifest, Remote, SafeArchive, check_archive, default_download_dir, fetch, sha256_of,
-)
+from mdlt.data.archive import SafeArchive, check_archive
+from mdlt.data.fetch import FetchConfig, Manifest, Remote, default_download_dir, fetch, sha256_of
 from mdlt.data.phantomdance import PhantomDanceLayout, locate_release, read_motion_json
 from mdlt.fileio import atomic_dir
 from mdlt.data.synthetic import SynthConfig, generate
