@@ -22,7 +22,9 @@ stages:
     outs:
       - data/raw/${dataset}
   features:
-    cmd: python stages/features.py --out data/features/${dataset}.parquet --report data/features/${dataset}.report.json
+    cmd: >-
+      python stages/features.py --raw data/raw/${dataset} --out data/features/${dataset}.parquet
+      --report data/features/${dataset}.report.json
     deps:
       - stages/features.py
       - src/mdlt

@@ -19,17 +19,18 @@ LAYERS = [
     ["mdlt", "mdlt.config", "mdlt.fileio", "mdlt.workers", "mdlt.data", "mdlt.data.schema", "mdlt.data.safe_pickle",
      "mdlt.data.motion", "mdlt.robot.safety"],                                            # foundations
     ["mdlt.data.*", "mdlt.skeleton", "mdlt.audio", "mdlt.audio.*", "mdlt.robot", "mdlt.robot.*"],  # data, robot
-    ["mdlt.retarget", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics"],      # tables, folds, metrics
+    ["mdlt.retarget", "mdlt.pose_figure", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics"],  # tables
     ["mdlt.models", "mdlt.models.*"],                                                      # the two variants
     ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
     ["mdlt.train"],
     ["mdlt.evaluate"],
     ["mdlt.report", "mdlt.report.*", "mdlt.stream", "mdlt.dance"],                                          # what users see
-    ["mdlt.project", "mdlt.cli"],                                                          # the whole tree, the command
+    ["mdlt.project", "mdlt.cli", "mdlt.cli.*"],                                                          # the whole tree, the command
 ]
 # (module, imported module) pairs allowed inside functions, with the reason.
 LAZY = {
-    ("mdlt.cli", "*"): "the command imports what its subcommand needs only, so `mdlt --help` starts fast",
+    ("mdlt.cli.data", "*"): "a subcommand imports what it needs when it runs, so `mdlt --help` starts fast",
+    ("mdlt.cli.models", "*"): "the same",
     ("mdlt.data.phantomdance", "mdlt.skeleton"): "skeleton loads torch and smplx, which checking files does not need",
 }
 

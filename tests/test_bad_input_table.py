@@ -103,6 +103,11 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
 
 
 ROWS = [
+    # check-params, download (the first two stages)
+    (["check-params", "--params", "{root}/unknown-key.yaml"], "hopp"),
+    (["check-params", "--params", "{root}/missing.yaml"], "missing.yaml"),
+    (["download", "--params", "{root}/missing.yaml", "--out", "{out}/raw"], "missing.yaml"),
+    (["download", "--out", "{root}/users-folder"], "users-folder: exists and was not written by mdlt"),
     # synth
     (["synth", "--out", "{out}/set", "--pieces", "0"], "data.synthetic.pieces"),
     (["synth", "--out", "{out}/set", "--genres", "XX"], "XX"),
@@ -126,6 +131,8 @@ ROWS = [
     (["features", "{song}", "--out", "{out}/f.parquet", "--fps", "0"], "features.fps"),
     (["features", "{song}", "--out", "{out}/f.parquet", "--jobs", "-1"], "jobs"),
     (["features", "{song}", "--out", "{out}/f.parquet", "--params", "{root}/unknown-key.yaml"], "hopp"),
+    (["features", "--raw", "{root}/nowhere", "--out", "{out}/f.parquet"], "nowhere"),
+    (["features", "{song}", "--raw", "{root}", "--out", "{out}/f.parquet"], "either AUDIO files or --raw"),
     # retarget and show-pose
     (["retarget", "{root}/missing.pkl", "--out", "{out}/a.parquet"], "missing.pkl"),
     (["retarget", "{root}/text.pkl", "--out", "{out}/a.parquet"], "text.pkl"),
@@ -138,6 +145,7 @@ ROWS = [
     (["retarget", "{root}/claims-huge.pkl", "--out", "{out}/a.parquet"], "claims-huge.pkl: not a readable pickle"),
     (["retarget", "{root}/motion.txt", "--out", "{out}/a.parquet"], "motion.txt"),
     (["retarget", "{motion}", "--out", "{motion}"], "refusing to overwrite an input"),
+    (["retarget", "--raw", "{root}/nowhere", "--out", "{out}/a.parquet"], "nowhere"),
     (["show-pose", "{motion}", "--out", "{out}/pose.jpg"], "pose.jpg"),
     (["show-pose", "{root}/deep.json", "--out", "{out}/pose.png"], "deep.json"),
     # sync, folds, inspect
@@ -146,6 +154,8 @@ ROWS = [
     (["sync", "--features", "{features}", "--angles", "{angles}", "--out", "{features}"], "refusing to overwrite"),
     (["folds", "--protocol", "aistpp-all", "--pairs", "{features}", "--out", "{out}/f.json"], "not a valid pairs table"),
     (["folds", "--protocol", "aistpp-all", "--pairs", "{text_parquet}", "--out", "{out}/f.json"], "text.parquet"),
+    (["folds", "--pairs-info", "{root}/missing.json", "--out", "{out}/f.json"], "missing.json: no such file"),
+    (["folds", "--pairs-info", "{root}/deep.json", "--out", "{out}/f.json"], "deep.json: not a pairs sidecar"),
     (["inspect", "{text_parquet}"], "text.parquet"),
     (["inspect", "{root}/missing.parquet"], "missing.parquet"),
     # model-info, train, evaluate, report

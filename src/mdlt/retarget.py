@@ -48,14 +48,10 @@ from mdlt.data.dataset import Track, list_tracks, load_track_motion
 from mdlt.data.motion import Motion
 from mdlt.data.phantomdance import load_motion as load_phantomdance
 from mdlt.data.schema import ANGLE_COLUMNS
-from mdlt.fileio import atomic_path
-from mdlt.robot import RobotConfig, Ur3
-from mdlt.robot.ur3 import DH_A, DH_D
 from mdlt.skeleton import (
     BUNDLED_SKELETONS,
     COCO_FOR_SMPL,
     SMPL_JOINT_NAMES,
-    SMPL_PARENTS,
     bundled_rest_joints,
     forward_kinematics,
     load_smpl_model,
@@ -245,7 +241,7 @@ def _fill_gaps(points: np.ndarray, bad: np.ndarray) -> np.ndarray:
     return flat.reshape(points.shape)
 
 
-def _joints_and_angles(
+def joints_and_angles(
     motion: Motion, config: RetargetConfig
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, str | None]:
     """Joints (NaN gaps filled), fingertip or None, angles (N, 4), and a report of the gaps filled."""
@@ -274,7 +270,7 @@ def _joints_and_angles(
 
 def retarget_motion(motion: Motion, config: RetargetConfig = RetargetConfig()) -> np.ndarray:
     """q1..q4 (N, 4) radians of a motion at its own frame rate; filled NaN gaps are warned about."""
-    *_, angles, report = _joints_and_angles(motion, config)
+    *_, angles, report = joints_and_angles(motion, config)
     if report:
         warnings.warn(report, stacklevel=2)
     return angles
@@ -301,7 +297,7 @@ def _worker_init() -> None:
 
 def _track_table(dataset: str, config: RetargetConfig, track: Track) -> tuple[pd.DataFrame, str | None]:
     motion = load_track_motion(dataset, track, rest_joints(config))
-    *_, angles, report = _joints_and_angles(motion, config)
+    *_, angles, report = joints_and_angles(motion, config)
     return angles_table(track.track, angles, motion.frame_times()), report
 
 
@@ -355,84 +351,3 @@ def retarget_files(paths: Sequence[str | Path], config: RetargetConfig = Retarge
         motion = load_motion_file(path, config)
         tables.append(angles_table(motion.name, retarget_motion(motion, config), motion.frame_times()))
     return pd.concat(tables, ignore_index=True)
-
-
-# --- Picture -----------------------------------------------------------------------------------
-
-# The right arm's joints, shoulder to hand, highlighted in the picture.
-_RIGHT_ARM_JOINTS = (RIGHT_SHOULDER, RIGHT_ELBOW, RIGHT_WRIST, RIGHT_HAND)
-
-
-def write_pose_figure(
-    motion: Motion,
-    frames: Sequence[int],
-    out: str | Path,
-    config: RetargetConfig = RetargetConfig(),
-    robot_config: "RobotConfig | None" = None,
-) -> Path:
-    """A PNG with, per frame, the human skeleton (right arm red) above the UR3 in the retargeted pose.
-
-    Both are drawn in the robot base frame (origin at the right shoulder, z0 up the spine) from the
-    same viewpoint; the UR3 panel overlays the human arm, scaled to the UR3's link lengths, in red.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-
-    robot_config = robot_config or RobotConfig()
-    frames = [int(f) for f in frames]
-    bad = [f for f in frames if not 0 <= f < motion.n_frames]
-    if not frames or bad:
-        raise ValueError(f"{motion.name}: frames {bad or frames} outside 0..{motion.n_frames - 1}")
-    joints, hand, angles, report = _joints_and_angles(motion, config)
-    if report:
-        warnings.warn(report, stacklevel=2)
-    if hand is not None:
-        joints[:, RIGHT_HAND] = hand
-    angles = angles[frames]
-    base = base_frames(joints[frames])
-    local = np.einsum("nij,nki->nkj", base, joints[frames] - joints[frames, RIGHT_SHOULDER][:, None])
-    # The human arm over the robot: from the UR3 shoulder, each segment at the UR3 link's length.
-    lengths = (-DH_A[1], -DH_A[2], DH_D[4])
-    overlays = []
-    for pose in local:
-        points = [np.array([0.0, 0.0, DH_D[0]])]
-        for (a, b), length in zip(zip(_RIGHT_ARM_JOINTS, _RIGHT_ARM_JOINTS[1:]), lengths):
-            direction = pose[b] - pose[a]
-            points.append(points[-1] + length * direction / np.linalg.norm(direction))
-        overlays.append(np.stack([points[:-1], points[1:]], axis=1))
-    with Ur3(robot_config) as robot:
-        images = robot.render(angles, segments=overlays, robot_alpha=0.55)
-
-    render = robot_config.render
-    times = motion.frame_times()
-    fig = plt.figure(figsize=(2.8 * len(frames), 6.2))
-    low, high = local.min(axis=(0, 1)), local.max(axis=(0, 1))
-    centre, half = 0.5 * (low + high), 0.5 * (high - low).max()
-    for col, (f, pose) in enumerate(zip(frames, local)):
-        ax = fig.add_subplot(2, len(frames), col + 1, projection="3d")
-        for child, parent in enumerate(SMPL_PARENTS):
-            if parent < 0:
-                continue
-            arm = child in _RIGHT_ARM_JOINTS[1:]
-            ax.plot(*pose[[parent, child]].T, color="tab:red" if arm else "0.35", lw=3 if arm else 1.8)
-        ax.scatter(*pose[list(_RIGHT_ARM_JOINTS)].T, color="tab:red", s=12)
-        ax.set(xlim=centre[0] + (-half, half), ylim=centre[1] + (-half, half), zlim=centre[2] + (-half, half))
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_axis_off()
-        ax.view_init(elev=-render.elevation, azim=render.azimuth + 180)  # the UR3 camera's viewpoint
-        ax.set_title(f"frame {f}, t = {times[f]:.2f} s", fontsize=9)
-        ax = fig.add_subplot(2, len(frames), len(frames) + col + 1)
-        ax.imshow(images[col])
-        ax.set_axis_off()
-        q = np.degrees(angles[col])
-        ax.set_title("UR3  q1..q4 = " + ", ".join(f"{v:.0f}°" for v in q), fontsize=8)
-    fig.suptitle(f"{motion.name}: dancer (right arm red) and UR3 (the dancer's arm at UR3 link lengths in red)",
-                 fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
-    return Path(out)

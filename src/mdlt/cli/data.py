@@ -1,0 +1,321 @@
+"""Subcommands on the data: from params and raw files to the features, angles, pairs and folds tables."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mdlt.fileio import check_outputs, check_suffix
+
+def _add_check_params(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("check-params", help="check every section of params.yaml (the params stage)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"))
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
+        from mdlt.project import ProjectConfig
+
+        config = ProjectConfig.from_params(load_params(args.params))
+        print(f"{args.params}: every section checked (dataset {config.dataset}, protocol {config.protocol}, "
+              f"folds {list(config.train_folds)})")
+
+    p.set_defaults(func=run)
+
+
+def _add_download(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("download", help="bring params.yaml's data set into a raw folder (the download stage)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"))
+    p.add_argument("--out", type=Path, help="default: data/raw/<dataset>")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
+        from mdlt.data.dataset import list_tracks
+        from mdlt.data.download import download
+
+        params = load_params(args.params)
+        out = download(params, args.out or Path(f"data/raw/{params['dataset']}"))
+        print(f"{params['dataset']}: {len(list_tracks(params['dataset'], out))} pairs in {out}")
+
+    p.set_defaults(func=run)
+
+
+def _add_synth(sub: argparse._SubParsersAction) -> None:
+    from mdlt.data.synthetic import SynthConfig
+
+    p = sub.add_parser("synth", help="generate the synthetic data set (AIST++ layout)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced whole)")
+    p.add_argument("--seed", type=int, default=SynthConfig.seed)
+    p.add_argument("--genres", nargs="+", default=list(SynthConfig.genres), metavar="GG",
+                   help="AIST++ genre codes, e.g. BR HO JS")
+    p.add_argument("--pieces", type=int, default=SynthConfig.pieces, help="pieces per genre (1-6)")
+    p.add_argument("--seconds", type=float, nargs="+", default=list(SynthConfig.seconds),
+                   metavar="S", help="piece duration: S, or a range MIN MAX")
+    p.add_argument("--sample-rate", type=int, default=SynthConfig.sample_rate)
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.data.synthetic import generate
+
+        if len(args.seconds) not in (1, 2):
+            raise ValueError("--seconds takes one duration or a range MIN MAX")
+        low, high = args.seconds[0], args.seconds[-1]
+        config = SynthConfig(args.seed, tuple(args.genres), args.pieces, (low, high), args.sample_rate)
+        out = generate(args.out, config)
+        print(f"wrote {len(config.genres) * config.pieces} synthetic pieces to {out}")
+
+    p.set_defaults(func=run)
+
+
+def _add_fetch(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("fetch", help="bring AIST++ or PhantomDance into a raw data folder (the download stage)")
+    p.add_argument("dataset", choices=("aistpp", "phantomdance"))
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--root", type=Path, help="an unpacked copy of the data set (default for aistpp: download)")
+    source.add_argument("--archive", type=Path, help="phantomdance: the zip downloaded from its page")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced whole)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="mirrors, genres, download folder from its data.<dataset> section, if the file exists")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params, section
+        from mdlt.data.dataset import list_tracks
+        from mdlt.data.download import acquire
+
+        if args.archive is not None and args.dataset == "aistpp":
+            raise ValueError("--archive is for phantomdance; for aistpp use --root, or put the archives in the "
+                             "download folder (docs/data.md)")
+        params = dict(section(load_params(args.params), f"data.{args.dataset}")) if args.params.is_file() else {}
+        for key in ("root", "archive", "download_dir", "manifest"):  # relative to the project, as in `dvc repro`
+            if params.get(key) and not Path(params[key]).expanduser().is_absolute():
+                params[key] = args.params.parent / params[key]
+        if args.root is not None or args.archive is not None:
+            params["root"] = args.root
+            if args.dataset == "phantomdance":
+                params["archive"] = args.archive
+        out = acquire(args.dataset, params, args.out)
+        print(f"{args.dataset}: {len(list_tracks(args.dataset, out))} pairs in {out}")
+
+    p.set_defaults(func=run)
+
+
+def _add_features(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("features", help="the 438 audio features of audio files or of a data set (the features stage)")
+    p.add_argument("audio", nargs="*", type=Path, metavar="AUDIO",
+                   help="audio files librosa can read (wav, flac, ogg, mp3; any rate and channels)")
+    p.add_argument("--raw", type=Path, help="instead of AUDIO: every track of this raw folder of params.yaml's "
+                                            "data set (the features stage)")
+    p.add_argument("--out", required=True, type=Path, help="output parquet file (track = file name stem)")
+    p.add_argument("--report", type=Path, help="also a JSON report: frames per piece, pieces skipped")
+    p.add_argument("--fps", type=float, default=None,
+                   help="feature frames per second (default: params.yaml features.fps of its data set, else 60)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="recipe from its features section, if the file exists (default: params.yaml)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (0: all cores; default: params.yaml features.jobs, else 0)")
+    p.add_argument("--skip-bad", action="store_true", help="leave unreadable or bad files out with a warning")
+
+    def run(args: argparse.Namespace) -> None:
+        import dataclasses
+
+        from mdlt.audio import CHUNK_SECONDS, FeatureConfig, write_features
+        from mdlt.config import load_params, section
+        from mdlt.data.dataset import list_tracks
+
+        if bool(args.audio) == (args.raw is not None):
+            raise ValueError("give either AUDIO files or --raw FOLDER (a data set's raw folder)")
+        config, features, dataset = FeatureConfig(), {}, "synthetic"
+        if args.params.is_file():
+            params = load_params(args.params)
+            dataset, features = params["dataset"], section(params, "features")
+            config = FeatureConfig.from_params(features, dataset)
+        elif args.raw is not None:
+            raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
+        changes = {"skip_bad": True} if args.skip_bad else {}
+        if args.fps is not None:
+            changes["fps"] = args.fps
+        config = dataclasses.replace(config, **changes)
+        tracks = ([(t.track, t.audio_path) for t in list_tracks(dataset, args.raw)] if args.raw is not None
+                  else [(path.stem, path) for path in args.audio])
+        jobs = args.jobs if args.jobs is not None else features.get("jobs", 0)
+        table = write_features(tracks, config, args.out, args.report, jobs=jobs,
+                               chunk_seconds=features.get("chunk_seconds", CHUNK_SECONDS))
+        skipped = len(table.attrs["skipped"])
+        print(f"wrote {len(table)} frames of {table['track'].nunique()} pieces at {config.fps:g} fps to {args.out}"
+              + (f" ({skipped} bad files skipped)" if skipped else ""))
+
+    p.set_defaults(func=run)
+
+
+def _retarget_params(path: Path) -> dict:
+    """params.yaml as a dict if it exists (else {}), with retarget.smpl_model_dir relative to it."""
+    from mdlt.config import load_params
+
+    if not path.is_file():
+        return {}
+    params = load_params(path)
+    retarget = dict(params.get("retarget") or {})
+    if retarget.get("smpl_model_dir") and not Path(retarget["smpl_model_dir"]).expanduser().is_absolute():
+        retarget["smpl_model_dir"] = str(path.parent / retarget["smpl_model_dir"])
+    return {**params, "retarget": retarget}
+
+
+def _add_retarget(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("retarget", help="UR3 arm angles q1..q4 of dance motions or of a data set (the retarget stage)")
+    p.add_argument("motions", nargs="*", type=Path, metavar="MOTION",
+                   help="AIST++ motion pickles (annotations/motions/<seq>.pkl; timestamps from the "
+                        "sibling keypoints2d/ folder when present) or PhantomDance motion .json files")
+    p.add_argument("--raw", type=Path, help="instead of MOTION: every track of this raw folder of params.yaml's "
+                                            "data set (the retarget stage; tracks are music ids)")
+    p.add_argument("--out", required=True, type=Path, help="output parquet file (track = file name stem)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="settings from its retarget section, if the file exists (default: params.yaml)")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.data.schema import write_table
+        from mdlt.retarget import RetargetConfig, retarget_dataset, retarget_files
+
+        if bool(args.motions) == (args.raw is not None):
+            raise ValueError("give either MOTION files or --raw FOLDER (a data set's raw folder)")
+        params = _retarget_params(args.params)
+        config = RetargetConfig.from_params(params)
+        if args.raw is not None:
+            if "dataset" not in params:
+                raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
+            check_outputs({"--raw": args.raw}, {"--out": args.out})
+            table = retarget_dataset(params["dataset"], args.raw, config)
+        else:
+            check_outputs({f"the motion {m}": m for m in args.motions}, {"--out": args.out})
+            table = retarget_files(args.motions, config)
+        write_table(table, args.out, "angles")
+        print(f"wrote {len(table)} frames of {table['track'].nunique()} tracks to {args.out}")
+
+    p.set_defaults(func=run)
+
+
+def _add_show_pose(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("show-pose", help="PNG of a dance's skeleton beside the UR3 in the retargeted pose")
+    p.add_argument("motion", type=Path, metavar="MOTION", help="an AIST++ motion pickle or PhantomDance .json")
+    p.add_argument("--frames", type=int, nargs="+", default=None, metavar="F",
+                   help="motion frame indices to show (default: 5 spread over the motion)")
+    p.add_argument("--out", required=True, type=Path, help="output PNG file")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="retarget and robot sections, if the file exists (default: params.yaml)")
+
+    def run(args: argparse.Namespace) -> None:
+        import numpy as np
+
+        from mdlt.pose_figure import write_pose_figure
+        from mdlt.retarget import RetargetConfig, load_motion_file
+        from mdlt.robot import RobotConfig
+
+        check_suffix(args.out, (".png",), "the figure")  # it is written as PNG whatever the name says
+        params = _retarget_params(args.params)
+        config = RetargetConfig.from_params(params)
+        motion = load_motion_file(args.motion, config)
+        frames = args.frames or np.linspace(0, motion.n_frames - 1, 5).round().astype(int).tolist()
+        write_pose_figure(motion, frames, args.out, config, RobotConfig.from_params(params))
+        print(f"wrote {args.out} ({motion.name}, frames {', '.join(map(str, frames))})")
+
+    p.set_defaults(func=run)
+
+
+def _add_sync(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sync", help="pair a features table with an angles table (nearest timestamp)")
+    p.add_argument("--features", required=True, type=Path, help="features parquet")
+    p.add_argument("--angles", required=True, type=Path, help="angles parquet")
+    p.add_argument("--dataset", choices=("synthetic", "aistpp", "phantomdance"), default=None,
+                   help="decides the genre column and, for aistpp, maps sequence names to music ids "
+                        "(default: params.yaml's dataset)")
+    p.add_argument("--fps", type=float, help="feature frame rate, recorded in the sidecar "
+                                             "(default: params.yaml's features.fps of the data set)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="where the defaults come from")
+    p.add_argument("--out", required=True, type=Path, help="pairs parquet")
+    p.add_argument("--sidecar", type=Path, help="JSON summary (default: OUT with .json)")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
+        from mdlt.sync import write_pairs
+
+        if args.dataset is None or args.fps is None:
+            if not args.params.is_file():
+                raise FileNotFoundError(f"{args.params}: no params file to take --dataset and --fps from; "
+                                        "give both, e.g. --dataset aistpp --fps 60")
+            params = load_params(args.params)
+            dataset = args.dataset or params["dataset"]
+            fps = args.fps if args.fps is not None else float(params["features"]["fps"][dataset])
+        else:
+            dataset, fps = args.dataset, args.fps
+        pairs = write_pairs(args.features, args.angles, dataset, fps, args.out,
+                            args.sidecar or args.out.with_suffix(".json"))
+        print(f"wrote {len(pairs)} frames of {pairs['track'].nunique()} tracks to {args.out}")
+
+    p.set_defaults(func=run)
+
+
+def _add_folds(sub: argparse._SubParsersAction) -> None:
+    from mdlt.folds import PROTOCOLS
+
+    p = sub.add_parser("folds", help="write the cross-validation folds of a protocol over some tracks (the folds stage)")
+    p.add_argument("--protocol", choices=PROTOCOLS, help="default: params.yaml's protocol")
+    tracks = p.add_mutually_exclusive_group(required=True)
+    tracks.add_argument("--pairs", type=Path, help="a pairs parquet (its tracks are used)")
+    tracks.add_argument("--pairs-info", type=Path, help="or the sync stage's JSON sidecar of one")
+    p.add_argument("--n-folds", type=int, help="phantomdance protocol: number of folds")
+    p.add_argument("--select-per-genre", type=int,
+                   help="AIST++ protocols: selection pieces per genre (0: no selection set)")
+    p.add_argument("--phantomdance-select", type=int, help="phantomdance protocol: selection ids per fold (0: none)")
+    p.add_argument("--select-seed", type=int, help="seed of the draw of the selection pieces")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="protocol and the folds section's defaults, if the file exists (default: params.yaml)")
+    p.add_argument("--out", required=True, type=Path)
+
+    def run(args: argparse.Namespace) -> None:
+        import dataclasses
+        import json
+
+        from mdlt.config import load_params
+        from mdlt.data.schema import read_table
+        from mdlt.folds import FoldsConfig, write_folds
+
+        source = args.pairs or args.pairs_info
+        check_outputs({"the pairs": source}, {"--out": args.out})
+        params = load_params(args.params) if args.params.is_file() else {}
+        protocol = args.protocol or params.get("protocol")
+        if protocol is None:
+            raise ValueError(f"give --protocol ({', '.join(PROTOCOLS)}): {args.params} does not name one")
+        config = FoldsConfig.from_params(params.get("folds") or {})
+        overrides = {"phantomdance_folds": args.n_folds, "select_per_genre": args.select_per_genre,
+                     "phantomdance_select": args.phantomdance_select, "select_seed": args.select_seed}
+        config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
+        if args.pairs is not None:
+            tracks = sorted(set(read_table(args.pairs, "pairs")["track"]))
+        else:
+            if not args.pairs_info.is_file():
+                raise FileNotFoundError(f"{args.pairs_info}: no such file (the sync stage's JSON sidecar)")
+            try:
+                tracks = sorted(json.loads(args.pairs_info.read_text())["per_track"])
+            except (ValueError, KeyError, TypeError, RecursionError) as err:
+                raise ValueError(f"{args.pairs_info}: not a pairs sidecar with per_track ({err})") from err
+        folds = write_folds(tracks, protocol, args.out, config)
+        print(f"wrote {len(folds)} folds of {protocol} to {args.out}")
+
+    p.set_defaults(func=run)
+
+
+def _add_inspect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inspect", help="summarise a features/angles/pairs table or a folds file")
+    p.add_argument("path", type=Path)
+    p.add_argument("--track", help="only this track")
+    p.add_argument("--plot", type=Path, metavar="OUT.png", help="draw one track (default: the first)")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.inspection import plot_track, summarise
+
+        print(summarise(args.path, args.track))
+        if args.plot:
+            print(f"plot: {plot_track(args.path, args.plot, args.track)}")
+
+    p.set_defaults(func=run)
+
+
+COMMANDS = (_add_check_params, _add_download, _add_synth, _add_fetch, _add_features, _add_retarget, _add_show_pose,
+            _add_sync, _add_folds, _add_inspect)

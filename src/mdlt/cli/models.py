@@ -1,0 +1,151 @@
+"""Subcommands on the models: training, evaluation, the report, and making a trained model dance."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+def _add_model_info(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("model-info", help="parameter counts of the model configurations in params.yaml")
+    p.add_argument("--variant", choices=("transformer", "mamba"), help="only this variant (default: both)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="read its model.<variant> sections")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params, section
+        from mdlt.models import build_model, config_from_params, count_parameters
+
+        params = load_params(args.params)
+        for variant in [args.variant] if args.variant else ["transformer", "mamba"]:
+            config = config_from_params(variant, section(params, f"model.{variant}"))
+            model = build_model(variant, config)
+            print(f"{variant}: {count_parameters(model):,} parameters  ({config})")
+
+    p.set_defaults(func=run)
+
+
+def _train_line(summary: dict, out: Path) -> str:
+    """One line on a finished training run (`mdlt.train.train_fold`'s summary)."""
+    chosen = (f"best select AJE {summary['best_select_aje']:.4f} rad at step {summary['best_step']}"
+              if summary["selection"] == "select" else f"no selection set: the last checkpoint (step {summary['best_step']})")
+    return f"{summary['variant']} {summary['fold']}: step {summary['step']}, {chosen} -> {out}/best.pt"
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train one variant on one cross-validation fold (the train stage)")
+    p.add_argument("--pairs", required=True, type=Path, help="the pairs parquet")
+    p.add_argument("--folds", required=True, type=Path, help="a folds JSON file (the folds stage)")
+    p.add_argument("--fold", required=True, type=int, help="index of the fold in the folds file")
+    p.add_argument("--variant", required=True, choices=("transformer", "mamba"))
+    p.add_argument("--out", required=True, type=Path, help="model folder: best.pt, last.pt, run.json, live/ "
+                   "(a matching earlier run there is continued)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="model, features and train sections")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
+        from mdlt.train import train_from_params
+
+        summary = train_from_params(load_params(args.params), args.pairs, args.folds, args.fold, args.variant, args.out)
+        print(_train_line(summary, args.out))
+
+    p.set_defaults(func=run)
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="score a checkpoint and the three baselines on held-out tracks (SPEC §6)")
+    p.add_argument("--model", required=True, type=Path, help="a checkpoint (best.pt)")
+    p.add_argument("--pairs", required=True, type=Path, help="the pairs parquet holding the tracks and the "
+                   "checkpoint's training tracks")
+    p.add_argument("--tracks", nargs="+", metavar="TRACK",
+                   help="tracks to evaluate (default: a fold's test tracks with --folds/--fold, else every pairs "
+                        "track the checkpoint neither trained nor was selected on)")
+    p.add_argument("--folds", type=Path, help="a folds file: with --fold, score that fold's test tracks")
+    p.add_argument("--fold", type=int, help="index of the checkpoint's fold in --folds")
+    p.add_argument("--generation", nargs="+", choices=("crossfade", "sliding"),
+                   help="MDLT-T's generation mode(s), each scored from the same checkpoint; the first is the "
+                        "headline (default: params.yaml evaluate.generation)")
+    p.add_argument("--select-pieces", action="store_true",
+                   help="allow scoring the checkpoint's own selection tracks (for tuning decisions, not results)")
+    p.add_argument("--out", type=Path, help="write the full result as JSON")
+    p.add_argument("--angles", type=Path, help="write the generated angles (angles parquet)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="evaluate and robot sections, if the file exists (default: params.yaml)")
+
+    def run(args: argparse.Namespace) -> None:
+        import dataclasses
+
+        from mdlt.config import load_params
+        from mdlt.evaluate import EvalConfig, evaluate_files, format_table
+        from mdlt.robot import RobotConfig
+
+        params = load_params(args.params) if args.params.is_file() else {}
+        config = EvalConfig.from_params(params.get("evaluate") or {})
+        if args.generation:
+            config = dataclasses.replace(config, generation=tuple(args.generation))
+        result = evaluate_files(args.model, args.pairs, tracks=args.tracks, folds_path=args.folds, fold=args.fold,
+                                config=config, robot_config=RobotConfig.from_params(params), out=args.out,
+                                angles_out=args.angles, allow_select=args.select_pieces)
+        print(f"{result['variant']} checkpoint at step {result['step']}, {len(result['tracks'])} track(s):")
+        print(format_table(result))
+
+    p.set_defaults(func=run)
+
+
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="the evaluation report (metrics.json, index.md/html, media) from evaluations")
+    p.add_argument("--evals", type=Path, default=Path("data/eval"), help="folder of <variant>-<fold>.json/.parquet")
+    p.add_argument("--models", type=Path, default=Path("data/models"), help="folder of <variant>-<fold>/live/")
+    p.add_argument("--pairs", type=Path, help="the pairs parquet (default: data/pairs/<dataset>.parquet)")
+    p.add_argument("--audio", type=Path, help="the music folder (default: data/raw/<dataset>/audio)")
+    p.add_argument("--out", type=Path, default=Path("reports"))
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="dataset, protocol, train.folds, report")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.config import load_params
+        from mdlt.report import report_from_params, summary_text
+
+        params = load_params(args.params)
+        dataset = params["dataset"]
+        metrics = report_from_params(params, args.evals, args.models, args.pairs or Path(f"data/pairs/{dataset}.parquet"),
+                                     args.audio or Path(f"data/raw/{dataset}/audio"), args.out)
+        print(summary_text(metrics, args.out))
+
+    p.set_defaults(func=run)
+
+
+def _add_dance(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dance", help="a song to a safe UR3 trajectory (CSV/parquet), video and URScript")
+    p.add_argument("song", type=Path, metavar="SONG", help="any audio file librosa reads (any length, rate, channels)")
+    p.add_argument("--model", required=True, type=Path, help="a trained checkpoint (best.pt)")
+    p.add_argument("--out", required=True, type=Path, help="trajectory file: .csv or .parquet")
+    p.add_argument("--video", type=Path, help="also render the simulated UR3 dancing, with the music (.mp4)")
+    p.add_argument("--urscript", type=Path, help="also write a URScript program (servoj per frame)")
+    p.add_argument("--variant", choices=("transformer", "mamba"), help="refuse a checkpoint of the other variant")
+    p.add_argument("--stream", action="store_true", help="generate live from audio read in chunks; report latency")
+    p.add_argument("--device", help="auto, cpu or cuda (default: params.yaml dance.device)")
+    p.add_argument("--generation", choices=("crossfade", "sliding"),
+                   help="MDLT-T's generation (default: params.yaml dance.generation)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="dance and robot sections, if the file exists (default: params.yaml)")
+
+    def run(args: argparse.Namespace) -> None:
+        import dataclasses
+
+        from mdlt.config import load_params
+        from mdlt.dance import DanceConfig, run_dance
+        from mdlt.robot import RobotConfig
+
+        params = load_params(args.params) if args.params.is_file() else {}
+        config = DanceConfig.from_params(params)
+        if args.device:
+            config = dataclasses.replace(config, device=args.device)
+        if args.generation:
+            config = dataclasses.replace(config, generation=args.generation)
+        result = run_dance(args.song, args.model, args.out, config, RobotConfig.from_params(params),
+                           video=args.video, urscript=args.urscript, variant=args.variant, stream=args.stream)
+        print(result.summary())
+        print("wrote " + ", ".join(str(p) for p in (args.out, args.video, args.urscript) if p is not None))
+
+    p.set_defaults(func=run)
+
+
+COMMANDS = (_add_model_info, _add_train, _add_evaluate, _add_report, _add_dance)
