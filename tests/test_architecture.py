@@ -22,7 +22,7 @@ LAYERS = [
     ["mdlt.retarget", "mdlt.pose_figure", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics"],  # tables
     ["mdlt.models", "mdlt.models.*"],                                                      # the two variants
     ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
-    ["mdlt.train"],
+    ["mdlt.train", "mdlt.train.*"],
     ["mdlt.evaluate"],
     ["mdlt.report", "mdlt.report.*", "mdlt.stream", "mdlt.dance"],                                          # what users see
     ["mdlt.project", "mdlt.cli", "mdlt.cli.*"],                                                          # the whole tree, the command

@@ -1,0 +1,236 @@
+"""The training loop of one variant on one fold: prepare, resume or start, step, validate, checkpoint."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from mdlt.audio import FeatureConfig, Normaliser
+from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from mdlt.config import section
+from mdlt.fileio import atomic_path
+from mdlt.generate import generate, torch_threads
+from mdlt.metrics import aje, fid_paper, mean_pose
+from mdlt.models import build_model, config_from_params, resolve_device
+from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
+from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
+from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
+from mdlt.train.resume import code_fingerprint, fresh_folder, rng_state, set_rng_state, truncate_live
+
+
+def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1,
+             generation: str | None = None) -> dict[str, dict[str, float]]:
+    """Free-running generation of every piece of `tracks` in one batch: AJE and paper FID per piece
+    (rad, rad²), by track name."""
+    pieces = [tracks.piece(i) for i in range(len(tracks.names))]
+    with torch_threads(threads or os.cpu_count() or 1):
+        generated = generate(model, [audio for audio, _ in pieces], device=device, progress=False,
+                             generation=generation)
+    return {name: {"aje": aje(g, true), "fid": fid_paper(g, true)}
+            for name, g, (_, true) in zip(tracks.names, generated, pieces)}
+
+
+def mean_scores(scores: dict[str, dict[str, float]], tracks: list[str]) -> dict[str, float]:
+    """Mean AJE and paper FID of `validate`'s per-piece `scores` over `tracks`."""
+    return {key: float(np.mean([scores[t][key] for t in tracks])) for key in ("aje", "fid")}
+
+
+@dataclass
+class FoldData:
+    """A fold's pieces, normalised with the normaliser fitted on its training pieces."""
+
+    chosen: dict                # the fold: name, train, select and test tracks
+    normaliser: Normaliser
+    train_set: TrackSet
+    validation_set: TrackSet    # the select pieces, then the test pieces
+    tempogram: torch.Tensor     # (438,) bool, the tempogram's columns
+
+
+def load_fold_data(pairs_path: str | Path, folds_path: str | Path, fold: int, variant: str, model_config: Any,
+                   feature_config: FeatureConfig) -> FoldData:
+    """The fold's tables as tensors; ValueError if the model's input layout does not fit the features."""
+    table, chosen = load_fold(pairs_path, folds_path, fold)
+    columns = feature_config.columns
+    tempogram = torch.tensor([c.startswith("tempo_") for c in columns])
+    # The model scales its last tempogram_dim inputs as the tempogram (models/embedding.py).
+    if not torch.equal(tempogram, torch.arange(model_config.audio_dim)
+                       >= model_config.audio_dim - model_config.tempogram_dim):
+        raise ValueError(f"model.{variant}: audio_dim {model_config.audio_dim} and tempogram_dim "
+                         f"{model_config.tempogram_dim} do not match the features ({len(columns)} columns, "
+                         f"the last {int(tempogram.sum())} the tempogram)")
+    normaliser = Normaliser.fit_tracks(table, chosen["train"], columns)
+    train_set = TrackSet.from_table(table, chosen["train"], normaliser, columns)
+    # Selection and test pieces are generated in one batch: a step of the batch costs about 1.25 times
+    # one of either alone (measured), against twice for two runs.
+    validation_set = TrackSet.from_table(table, chosen["select"] + chosen["test"], normaliser, columns)
+    return FoldData(chosen, normaliser, train_set, validation_set, tempogram)
+
+
+@dataclass
+class Progress:
+    """Where a run stands: what a resumed run takes over from last.pt."""
+
+    step: int = 0
+    smoothed: float | None = None  # the smoothed training loss
+    best: float = math.inf         # the best select AJE so far
+    metrics: dict = field(default_factory=dict)  # the latest select AJE and FID
+    paper: dict = field(default_factory=lambda: {"aje": math.inf, "step": None})  # lowest test AJE over training
+    resumed: int | None = None     # the step the run continued from
+
+    @classmethod
+    def from_checkpoint(cls, last: Checkpoint) -> "Progress":
+        return cls(last.step, last.metrics.get("train_loss_ema"), last.metrics.get("best_aje", math.inf),
+                   {k: last.metrics[k] for k in ("aje", "fid") if k in last.metrics},
+                   {"aje": last.metrics.get("paper_aje", math.inf), "step": last.metrics.get("paper_step")},
+                   last.step)
+
+
+def resume_or_start(out: Path, run: dict, variant: str, model: nn.Module, optimiser: torch.optim.Optimizer,
+                    generator: torch.Generator, steps: int) -> Progress:
+    """Continue from `out`/last.pt when run.json there is `run` (module docstring), else start afresh."""
+    last_path = out / "last.pt"
+    previous = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else None
+    last = load_checkpoint(last_path, variant) if previous == run and last_path.is_file() else None
+    if last is not None and last.step <= steps:
+        model.load_state_dict(last.state_dict)
+        optimiser.load_state_dict(last.optimizer)
+        set_rng_state(last.rng, generator)
+        truncate_live(out / "live", last.step)
+        return Progress.from_checkpoint(last)
+    fresh_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "run.json") as tmp:
+        tmp.write_text(json.dumps(run, indent=1) + "\n")
+    return Progress()
+
+
+def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldData, config: TrainConfig,
+               context: int, generator: torch.Generator, device: torch.device) -> float:
+    """One optimisation step on a batch of training windows; the batch's loss."""
+    batch: Windows = sample_windows(data.train_set, config.batch_size, context, generator)
+    if config.tempogram_dropout:
+        drop_tempogram(batch, data.tempogram, config.tempogram_dropout, generator)
+    batch = batch.to(device)
+    if config.pose_offset:
+        offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
+        batch.prev = batch.prev + offset * batch.valid[..., None]
+    prev = rollout_inputs(model, batch, config.rollout_passes)
+    loss = window_loss(model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
+                       config.velocity_weight)
+    optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    optimiser.step()
+    return loss.item()
+
+
+def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, variant: str, out: str | Path,
+               model_config: Any, feature_config: FeatureConfig, config: TrainConfig = TrainConfig(),
+               progress: bool = True) -> dict[str, Any]:
+    """Train `variant` on fold `fold`, writing `out`/best.pt, last.pt, run.json, live/; returns a summary.
+
+    Continues from `out`/last.pt when the folder holds a matching earlier run (module docstring).
+    """
+    from dvclive import Live
+
+    out = Path(out)
+    data = load_fold_data(pairs_path, folds_path, fold, variant, model_config, feature_config)
+    chosen = data.chosen
+    device = resolve_device(config.device)
+    torch.set_num_threads(config.threads or os.cpu_count() or 1)
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    model = build_model(variant, model_config)
+    if config.start_at_pose:
+        start_at_pose(model, mean_pose([data.train_set.poses.numpy()]))  # all training frames, back to back
+    model = model.to(device).train()
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)  # one kernel for all tensors
+    run = {"variant": variant, "model_config": dataclasses.asdict(model_config),
+           "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in RESUMABLE_CHANGES},
+           "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],
+           "test_tracks": chosen["test"], "normaliser": data.normaliser.to_dict(),
+           "features": dataclasses.asdict(feature_config), "code": code_fingerprint()}
+    selection = "select" if chosen["select"] else "last"
+    state = resume_or_start(out, run, variant, model, optimiser, generator, config.steps)
+
+    def checkpoint(path: Path, extra: dict[str, float]) -> None:
+        save_checkpoint(Checkpoint(
+            variant=variant, model_config=run["model_config"],
+            state_dict={k: v.detach().cpu() for k, v in model.state_dict().items()},
+            normaliser=run["normaliser"], features=run["features"], train_tracks=list(chosen["train"]),
+            select_tracks=list(chosen["select"]), selection=selection, step=state.step,
+            optimizer=optimiser.state_dict(), rng=rng_state(generator), metrics={**state.metrics, **extra},
+        ), path)
+
+    # save_dvc_exp=False: outside `dvc exp run`, dvclive would otherwise commit an experiment to git.
+    live = Live(str(out / "live"), dvcyaml=False, save_dvc_exp=False, resume=state.resumed is not None, report=None)
+    bar = tqdm(total=config.steps, initial=state.step, desc=f"train {variant} {chosen['name']}", unit="step",
+               disable=not progress, dynamic_ncols=True)
+    try:
+        while state.step < config.steps:
+            value = train_step(model, optimiser, data, config, model_config.context, generator, device)
+            state.step += 1
+            state.smoothed = value if state.smoothed is None else (
+                config.loss_smoothing * state.smoothed + (1 - config.loss_smoothing) * value)
+            bar.update(1)
+            if state.step % config.log_every == 0:
+                live.step = state.step
+                live.log_metric("train/loss", state.smoothed)
+                bar.set_postfix(loss=f"{state.smoothed:.4f}",
+                                **({"select_aje": f"{state.metrics['aje']:.3f}"} if state.metrics else {}))
+            if state.step % config.eval_every == 0 or state.step == config.steps:
+                validation_round(model, data, config, device, state, live)
+                if not chosen["select"] or state.metrics["aje"] < state.best:
+                    state.best = state.metrics.get("aje", math.nan)
+                    checkpoint(out / "best.pt", {"train_loss_ema": state.smoothed})
+                checkpoint(out / "last.pt", {"train_loss_ema": state.smoothed, "best_aje": state.best,
+                                             "paper_aje": state.paper["aje"], "paper_step": state.paper["step"]})
+    finally:
+        bar.close()
+        live.end()
+    return write_summary(out, variant, chosen["name"], selection, state)
+
+
+def validation_round(model: nn.Module, data: FoldData, config: TrainConfig, device: torch.device, state: Progress,
+                     live: Any) -> None:
+    """Generate the select and test pieces; log the select scores and the paper's test figure into `state`."""
+    scores = validate(model, data.validation_set, device, config.val_threads, config.val_generation)
+    test = mean_scores(scores, data.chosen["test"])
+    if test["aje"] < state.paper["aje"]:
+        state.paper = {"aje": test["aje"], "step": state.step}
+    live.step = state.step
+    live.log_metric("test/aje", test["aje"])  # the paper's selection figure only (module docstring)
+    if data.chosen["select"]:
+        state.metrics = mean_scores(scores, data.chosen["select"])
+        live.log_metric("select/aje", state.metrics["aje"])
+        live.log_metric("select/fid", state.metrics["fid"])
+    live.make_summary()
+
+
+def write_summary(out: Path, variant: str, fold_name: str, selection: str, state: Progress) -> dict[str, Any]:
+    """`out`/summary.json: the run's end, its best.pt and the paper's figure."""
+    best = load_checkpoint(out / "best.pt", variant)
+    summary = {"variant": variant, "fold": fold_name, "step": state.step, "resumed_from": state.resumed,
+               "selection": selection, "best_step": best.step, "best_select_aje": best.metrics.get("aje"),
+               "paper_aje": state.paper["aje"], "paper_step": state.paper["step"]}
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def train_from_params(params: dict[str, Any], pairs_path: str | Path, folds_path: str | Path, fold: int,
+                      variant: str, out: str | Path, progress: bool = True) -> dict[str, Any]:
+    """`train_fold` with the model, feature and training settings of a params.yaml mapping."""
+    return train_fold(pairs_path, folds_path, fold, variant, out,
+                      config_from_params(variant, section(params, f"model.{variant}")),
+                      FeatureConfig.from_params(section(params, "features"), params["dataset"]),
+                      TrainConfig.from_params(section(params, "train")), progress)

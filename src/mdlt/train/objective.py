@@ -1,0 +1,46 @@
+"""What a training step optimises: the start pose, the rollout of the pose input, the window loss."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from mdlt.train.data import Windows
+
+
+def start_at_pose(model: nn.Module, pose: np.ndarray) -> None:
+    """Make `model`'s output layer start at `pose` (4,) rad: output weights / 10, bias atanh(pose / π)."""
+    bias = torch.atanh(torch.as_tensor(pose, dtype=torch.float32).clamp(-3.0, 3.0) / math.pi)
+    with torch.no_grad():
+        model.head.weight.mul_(0.1)
+        model.head.bias.copy_(bias.to(model.head.bias.device))
+
+
+def rollout_inputs(model: nn.Module, batch: Windows, passes: int) -> torch.Tensor:
+    """The pose input (B, K, 4) after `passes - 1` parallel rollout passes (module docstring); 1 = batch.prev."""
+    prev = batch.prev
+    if passes == 1:
+        return prev
+    with torch.no_grad():
+        run = model.conditioned(batch.audio, batch.valid, batch.start)  # MDLT-T: the encoder once for all passes
+        for _ in range(passes - 1):
+            own = run(prev)                                                            # (B, K, 4)
+            prev = torch.cat([prev[:, :1], own[:, :-1]], dim=1) * batch.valid[..., None]
+    return prev
+
+
+def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                velocity_weight: float = 0.0) -> torch.Tensor:
+    """Mean squared error over the real frames and the 4 joints (targets already wrapped; see module),
+    plus `velocity_weight` times that of the frame-to-frame changes over pairs of real frames."""
+    joints = predicted.shape[-1]
+    loss = ((predicted - target).square().sum(-1) * valid).sum() / (valid.sum() * joints)
+    if velocity_weight:
+        pairs = valid[:, 1:] & valid[:, :-1]                                                  # (B, K-1)
+        true_change = torch.remainder(target.diff(dim=1) + math.pi, 2 * math.pi) - math.pi  # across ±π too
+        error = ((predicted.diff(dim=1) - true_change).square().sum(-1) * pairs).sum()
+        loss = loss + velocity_weight * error / (pairs.sum().clamp(min=1) * joints)
+    return loss
