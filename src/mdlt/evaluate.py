@@ -168,16 +168,11 @@ def summarise(per_track: dict[str, dict[str, float]], angles: dict[str, np.ndarr
     return {name: summary[name] for name in (*SUMMARY_METRICS, "clips")}
 
 
-def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], config: EvalConfig = EvalConfig(),
-             robot_config=None, progress: bool = True, allow_select: bool = False) -> tuple[dict[str, Any], pd.DataFrame]:
-    """Generate `tracks` with the checkpoint's model, score it and the baselines on them.
-
-    Returns the result (JSON-ready: per-track and summary metrics per method) and the generated angles
-    (of `model`) as an angles table. The checkpoint's normaliser is applied to every method's audio; its
-    training tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines. `tracks`
-    must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
-    """
-    robot_config = robot_config or RobotConfig()
+def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
+                 allow_select: bool = False) -> tuple[list[str], list[str], list[str]]:
+    """The evaluation tracks (sorted, unique), the checkpoint's training tracks and the selection tracks
+    among the evaluation ones; ValueError if a track is missing or is a training (or, unless
+    `allow_select`, a selection) track of the checkpoint."""
     tracks = sorted(dict.fromkeys(tracks))
     train_tracks = list(checkpoint.train_tracks)
     present = set(pairs["track"].unique())
@@ -192,6 +187,47 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     if selected and not allow_select:
         raise ValueError(f"evaluate: tracks {selected} are the selection tracks the checkpoint was chosen on; "
                          "a result needs other tracks (--select-pieces scores them for tuning only)")
+    return tracks, train_tracks, selected
+
+
+def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
+                 tracks: list[str], train_tracks: list[str], fps: float, config: EvalConfig, progress: bool
+                 ) -> tuple[dict[str, list[np.ndarray]], tuple]:
+    """Every method's angles of `tracks`: the model in each generation mode (smoothed, and the headline
+    mode unsmoothed), the baselines and the ground truth; and the modes, the headline first."""
+    model = checkpoint.build_model("cpu")
+    modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
+    with torch_threads(config.threads):
+        runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
+                               generation=mode) for mode in modes}
+    sigma = config.smoothing_s * fps
+    smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
+    train_angles = [true[t] for t in train_tracks]
+    lengths = [len(true[t]) for t in tracks]
+    methods = {
+        "model": smoothed[modes[0]],
+        **{f"model_{mode}": smoothed[mode] for mode in modes[1:]},
+        **({"model_unsmoothed": runs[modes[0]]} if sigma else {}),  # the same generation before smoothing
+        "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
+        "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
+        "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
+                                               [norm[t] for t in tracks], config.nn_window),
+        "ground_truth": [true[t] for t in tracks],
+    }
+    return methods, modes
+
+
+def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], config: EvalConfig = EvalConfig(),
+             robot_config=None, progress: bool = True, allow_select: bool = False) -> tuple[dict[str, Any], pd.DataFrame]:
+    """Generate `tracks` with the checkpoint's model, score it and the baselines on them.
+
+    Returns the result (JSON-ready: per-track and summary metrics per method) and the generated angles
+    (of `model`) as an angles table. The checkpoint's normaliser is applied to every method's audio; its
+    training tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines. `tracks`
+    must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
+    """
+    robot_config = robot_config or RobotConfig()
+    tracks, train_tracks, selected = check_tracks(checkpoint, pairs, tracks, allow_select)
     feature_config = checkpoint.feature_recipe()
     fps = float(feature_config.fps)
     columns = list(feature_config.columns)
@@ -201,27 +237,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: np.flatnonzero(rows[t]["beat"].to_numpy() > 0.5) for t in tracks}
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
-
-    model = checkpoint.build_model("cpu")
-    modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
-    with torch_threads(config.threads):
-        runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
-                               generation=mode) for mode in modes}
-    sigma = config.smoothing_s * fps
-    smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
-    generated = smoothed[modes[0]]
-    train_angles = [true[t] for t in train_tracks]
-    lengths = [len(true[t]) for t in tracks]
-    methods = {
-        "model": generated,
-        **{f"model_{mode}": smoothed[mode] for mode in modes[1:]},
-        **({"model_unsmoothed": runs[modes[0]]} if sigma else {}),  # the same generation before smoothing
-        "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
-        "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
-        "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
-                                               [norm[t] for t in tracks], config.nn_window),
-        "ground_truth": [true[t] for t in tracks],
-    }
+    methods, modes = trajectories(checkpoint, norm, true, tracks, train_tracks, fps, config, progress)
     genres = sorted({genre_of[t] for t in tracks} - {None})
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     result: dict[str, Any] = {
@@ -229,13 +245,13 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
         "config": dataclasses.asdict(config), "generation": modes[0], "train_tracks": train_tracks,
         "select_tracks": list(checkpoint.select_tracks), "selection": checkpoint.selection,
         "scored": "select" if selected else "test",
-        "tracks": [{"track": t, "genre": genre_of[t], "frames": n} for t, n in zip(tracks, lengths)],
+        "tracks": [{"track": t, "genre": genre_of[t], "frames": len(true[t])} for t in tracks],
         "methods": {},
     }
     with Ur3(robot_config) as robot:
         bar = tqdm(total=len(methods) * len(tracks), desc="scoring", unit="track", disable=not progress, leave=False)
-        for method, trajectories in methods.items():
-            angles = {t: np.asarray(q, np.float64) for t, q in zip(tracks, trajectories)}
+        for method, paths in methods.items():
+            angles = {t: np.asarray(q, np.float64) for t, q in zip(tracks, paths)}
             per_track = {}
             for t in tracks:
                 per_track[t] = score_track(angles[t], true[t], music_beats[t], fps, config, robot)
@@ -248,7 +264,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
             }
         bar.close()
     table = pd.concat([rows[t][["track", "frame", "t"]] for t in tracks], ignore_index=True)
-    table[list(ANGLE_COLUMNS)] = np.concatenate(generated).astype(np.float32)
+    table[list(ANGLE_COLUMNS)] = np.concatenate(methods["model"]).astype(np.float32)
     return result, table
 
 

@@ -20,6 +20,30 @@ from mdlt.skeleton import SMPL_PARENTS
 _RIGHT_ARM_JOINTS = (RIGHT_SHOULDER, RIGHT_ELBOW, RIGHT_WRIST, RIGHT_HAND)
 
 
+def _arm_at_ur3_lengths(pose: np.ndarray) -> np.ndarray:
+    """The human arm (24, 3 joints in the base frame) drawn over the robot: (3, 2, 3) segments from the
+    UR3 shoulder, each in the human segment's direction at the UR3 link's length."""
+    lengths = (-DH_A[1], -DH_A[2], DH_D[4])
+    points = [np.array([0.0, 0.0, DH_D[0]])]
+    for (a, b), length in zip(zip(_RIGHT_ARM_JOINTS, _RIGHT_ARM_JOINTS[1:]), lengths):
+        direction = pose[b] - pose[a]
+        points.append(points[-1] + length * direction / np.linalg.norm(direction))
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def _draw_skeleton(ax, pose: np.ndarray, centre: np.ndarray, half: float) -> None:
+    """The SMPL skeleton (24, 3) on a 3-D axis, the right arm red, in a cube of side 2·half around centre."""
+    for child, parent in enumerate(SMPL_PARENTS):
+        if parent < 0:
+            continue
+        arm = child in _RIGHT_ARM_JOINTS[1:]
+        ax.plot(*pose[[parent, child]].T, color="tab:red" if arm else "0.35", lw=3 if arm else 1.8)
+    ax.scatter(*pose[list(_RIGHT_ARM_JOINTS)].T, color="tab:red", s=12)
+    ax.set(xlim=centre[0] + (-half, half), ylim=centre[1] + (-half, half), zlim=centre[2] + (-half, half))
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_axis_off()
+
+
 def write_pose_figure(
     motion: Motion,
     frames: Sequence[int],
@@ -37,7 +61,6 @@ def write_pose_figure(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-
     robot_config = robot_config or RobotConfig()
     frames = [int(f) for f in frames]
     bad = [f for f in frames if not 0 <= f < motion.n_frames]
@@ -51,17 +74,8 @@ def write_pose_figure(
     angles = angles[frames]
     base = base_frames(joints[frames])
     local = np.einsum("nij,nki->nkj", base, joints[frames] - joints[frames, RIGHT_SHOULDER][:, None])
-    # The human arm over the robot: from the UR3 shoulder, each segment at the UR3 link's length.
-    lengths = (-DH_A[1], -DH_A[2], DH_D[4])
-    overlays = []
-    for pose in local:
-        points = [np.array([0.0, 0.0, DH_D[0]])]
-        for (a, b), length in zip(zip(_RIGHT_ARM_JOINTS, _RIGHT_ARM_JOINTS[1:]), lengths):
-            direction = pose[b] - pose[a]
-            points.append(points[-1] + length * direction / np.linalg.norm(direction))
-        overlays.append(np.stack([points[:-1], points[1:]], axis=1))
     with Ur3(robot_config) as robot:
-        images = robot.render(angles, segments=overlays, robot_alpha=0.55)
+        images = robot.render(angles, segments=[_arm_at_ur3_lengths(pose) for pose in local], robot_alpha=0.55)
 
     render = robot_config.render
     times = motion.frame_times()
@@ -70,15 +84,7 @@ def write_pose_figure(
     centre, half = 0.5 * (low + high), 0.5 * (high - low).max()
     for col, (f, pose) in enumerate(zip(frames, local)):
         ax = fig.add_subplot(2, len(frames), col + 1, projection="3d")
-        for child, parent in enumerate(SMPL_PARENTS):
-            if parent < 0:
-                continue
-            arm = child in _RIGHT_ARM_JOINTS[1:]
-            ax.plot(*pose[[parent, child]].T, color="tab:red" if arm else "0.35", lw=3 if arm else 1.8)
-        ax.scatter(*pose[list(_RIGHT_ARM_JOINTS)].T, color="tab:red", s=12)
-        ax.set(xlim=centre[0] + (-half, half), ylim=centre[1] + (-half, half), zlim=centre[2] + (-half, half))
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_axis_off()
+        _draw_skeleton(ax, pose, centre, half)
         ax.view_init(elev=-render.elevation, azim=render.azimuth + 180)  # the UR3 camera's viewpoint
         ax.set_title(f"frame {f}, t = {times[f]:.2f} s", fontsize=9)
         ax = fig.add_subplot(2, len(frames), len(frames) + col + 1)

@@ -183,11 +183,8 @@ def _standing(metrics: dict[str, Any], variants: list[str]) -> tuple[tuple, list
     return (header, rows), sentences
 
 
-def report_blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir, angles_png, beats_png,
-            curves_png, video, models_dir, fold_results) -> list[tuple]:
-    def rel(path: Path) -> str:  # media links relative to the page, so the folder moves as a whole
-        return Path(path).relative_to(out_dir).as_posix()
-
+def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
+    """What the data set is, how the folds were chosen and scored, and each fold's pieces."""
     blocks: list[tuple] = []
     if dataset == "synthetic":
         blocks.append(("p", "**The data set is synthetic** (SPEC §2.3): generated music and a generated dance "
@@ -206,6 +203,12 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
     blocks.append(("ul", [f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
                           f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
                           for r in fold_results]))
+    return blocks
+
+
+def _results(metrics, variants, dataset) -> list[tuple]:
+    """The AJE bar, the paper's table, every metric and method, the standing against the baselines."""
+    blocks: list[tuple] = []
     blocks.append(("h", 2, "The AJE bar"))
     blocks.append(("ul", bar_lines(metrics)))
     blocks.append(("h", 2, "Results in the paper's layout"))
@@ -227,6 +230,15 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
     blocks.append(("p", "The still mean pose scores 0 on the feasibility metrics (it never moves), so it is the "
                         "best baseline there by construction; compare those with the ground truth's row, the "
                         "dance the robot is meant to perform."))
+    return blocks
+
+
+def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir) -> list[tuple]:
+    """The learning curves, the angle and beat plots, the UR3 video."""
+    def rel(path: Path) -> str:  # media links relative to the page, so the folder moves as a whole
+        return Path(path).relative_to(out_dir).as_posix()
+
+    blocks: list[tuple] = []
     blocks.append(("h", 2, "Learning curves"))
     blocks.append(("p", "`select/*`: the selection pieces, which choose best.pt; `test/aje`: the test pieces, "
                         "logged for the paper's selection figure only."))
@@ -245,6 +257,12 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
                         f"held out, before the safety filter); right: the true dance. The first "
                         f"{config.video_seconds:g} s, rendered headless in MuJoCo with the music."))
     blocks.append(("video", rel(video), f"UR3 video ({rel(video)})"))
+    return blocks
+
+
+def _glossary(settings) -> list[tuple]:
+    """What each metric and baseline is."""
+    blocks: list[tuple] = []
     blocks.append(("h", 2, "Metrics"))
     blocks.append(("ul", [
         "AJE: RMS over frames and joints of the wrapped angle difference, radians (the paper's).",
@@ -262,3 +280,12 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
         f"{settings.get('nn_window', 'n/a')} frames (same normaliser).",
     ]))
     return blocks
+
+
+def report_blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir, angles_png, beats_png,
+                  curves_png, video, models_dir, fold_results) -> list[tuple]:
+    """The whole page, in order."""
+    return [*_introduction(dataset, protocol, folds, first, fold_results),
+            *_results(metrics, variants, dataset),
+            *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir),
+            *_glossary(first.get("config", {}))]
