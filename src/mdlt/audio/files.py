@@ -77,7 +77,8 @@ def check_finite(features: np.ndarray, what: str) -> np.ndarray:
     return features
 
 
-def read_blocks(path: str | Path, config: FeatureConfig, block_seconds: float) -> Iterator[tuple[np.ndarray, float, bool]]:
+def read_blocks(path: str | Path, config: FeatureConfig,
+                block_seconds: float) -> Iterator[tuple[np.ndarray, float, bool]]:
     """Mono float32 blocks of the file at `config.sample_rate`, `block_seconds` of the file at a time.
 
     Yields (samples, seconds of the file read so far, is_last). Errors name the file: a missing, empty,

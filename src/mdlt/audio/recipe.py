@@ -140,7 +140,8 @@ def check_chunk_seconds(chunk_seconds: float, where: str = "features.chunk_secon
     """`chunk_seconds` as a float; ValueError naming `where` unless it is a number of at least 10 s."""
     if (isinstance(chunk_seconds, bool) or not isinstance(chunk_seconds, (int, float))
             or not math.isfinite(chunk_seconds) or chunk_seconds < MIN_CHUNK_SECONDS):
-        raise ValueError(f"{where} must be a number of seconds of at least {MIN_CHUNK_SECONDS:g}, got {chunk_seconds!r}")
+        raise ValueError(f"{where} must be a number of seconds of at least {MIN_CHUNK_SECONDS:g}, "
+                         f"got {chunk_seconds!r}")
     return float(chunk_seconds)
 
 

@@ -69,8 +69,8 @@ def _extract_all(
     if workers > 1:
         _compile_in_parent(config)
     with tqdm(total=len(tracks), desc="features", unit="piece", disable=not progress) as bar:
-        for i, (features, error) in parallel_map(_features_or_error, [(path, config, chunk_seconds) for _, path in tracks],
-                                                 workers):
+        arguments = [(path, config, chunk_seconds) for _, path in tracks]
+        for i, (features, error) in parallel_map(_features_or_error, arguments, workers):
             name, path = tracks[i]
             collect(name, Path(path), features, error)
             bar.update()
@@ -96,9 +96,9 @@ def features_table(
     """One row per frame of every piece: `track`, `frame`, `t` (s), then the raw feature columns.
 
     `tracks` are (track name, audio path) pairs; rows follow their order. Pieces run in `jobs`
-    processes (None or 0: all cores), each in chunks of `chunk_seconds`. With `config.skip_bad`, bad pieces are left out with a
-    SkippedAudioWarning and listed in `table.attrs["skipped"]` (track, audio_path, error);
-    without it the first bad piece raises. ValueError if no piece is left.
+    processes (None or 0: all cores), each in chunks of `chunk_seconds`. With `config.skip_bad`, bad
+    pieces are left out with a SkippedAudioWarning and listed in `table.attrs["skipped"]` (track,
+    audio_path, error); without it the first bad piece raises. ValueError if no piece is left.
     """
     names = [name for name, _ in tracks]
     if not names:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from mdlt.fileio import check_outputs, check_suffix
 
+
 def _add_check_params(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check-params", help="check every section of params.yaml (the params stage)")
     p.add_argument("--params", type=Path, default=Path("params.yaml"))
@@ -66,7 +67,7 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_fetch(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("fetch", help="bring AIST++ or PhantomDance into a raw data folder (the download stage)")
+    p = sub.add_parser("fetch", help="bring AIST++ or PhantomDance into a raw data folder (as the download stage does)")
     p.add_argument("dataset", choices=("aistpp", "phantomdance"))
     source = p.add_mutually_exclusive_group()
     source.add_argument("--root", type=Path, help="an unpacked copy of the data set (default for aistpp: download)")
@@ -254,7 +255,7 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
 def _add_folds(sub: argparse._SubParsersAction) -> None:
     from mdlt.folds import PROTOCOLS
 
-    p = sub.add_parser("folds", help="write the cross-validation folds of a protocol over some tracks (the folds stage)")
+    p = sub.add_parser("folds", help="the cross-validation folds of a protocol over some tracks (the folds stage)")
     p.add_argument("--protocol", choices=PROTOCOLS, help="default: params.yaml's protocol")
     tracks = p.add_mutually_exclusive_group(required=True)
     tracks.add_argument("--pairs", type=Path, help="a pairs parquet (its tracks are used)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+
 def _add_model_info(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("model-info", help="parameter counts of the model configurations in params.yaml")
     p.add_argument("--variant", choices=("transformer", "mamba"), help="only this variant (default: both)")

@@ -10,6 +10,7 @@ import numpy as np
 from mdlt.fileio import atomic_path
 from mdlt.metrics import arm_speed, motion_beats
 
+
 def _dvclive_series(models_dir: Path) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
     """metric name → run name → (steps, values) from every `<run>/live/plots/metrics/**/*.tsv`."""
     import csv

@@ -11,6 +11,7 @@ from typing import Any
 from mdlt.evaluate import BASELINES, SUMMARY_METRICS
 from mdlt.report.aggregate import DIRECTION, METHOD_NAMES, METRIC_NAMES, PAPER, VARIANT_NAMES
 
+
 def _fmt(value: float | None, digits: int = 3) -> str:
     if value is None or not math.isfinite(value):
         return "n/a"
