@@ -224,7 +224,6 @@ def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, co
     if urscript is not None:
         write_urscript(result.joints, result.fps, urscript, config.urscript)
     if video is not None:
-        check_suffix(video, (".mp4",), "the video file")
         write_video([result.joints], result.fps, song, video, config.video.fps, robot=robot,
                     quality=config.video.quality, audio_rate=config.video.audio_rate, progress=progress)
     return result

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from mdlt.audio import BadAudioError, FeatureConfig, Normaliser, check_finite, features_from_signal, read_blocks
+from mdlt.audio import FeatureConfig, Normaliser, check_finite, features_from_signal, read_blocks
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -142,7 +142,5 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
             compute += spent
             clock = start_clock + spent
             bar.update(len(rows))
-    if not poses:
-        raise BadAudioError(f"{path}: contains no audio samples")
     return StreamResult(np.stack(poses), np.concatenate(raw), np.asarray(latency), compute,
                         samples / features.sample_rate)

@@ -6,7 +6,7 @@
     normaliser.py   per-column min–max scaling, fitted on training pieces only
 """
 
-from mdlt.audio.files import BadAudioError, check_audio_file, check_finite, check_not_silent, load_audio, read_blocks
+from mdlt.audio.files import BadAudioError, check_finite, load_audio, read_blocks
 from mdlt.audio.normaliser import Normaliser
 from mdlt.audio.recipe import CHUNK_SECONDS, FeatureConfig, check_chunk_seconds, features_from_signal, margin_frames
 from mdlt.audio.table import SkippedAudioWarning, extract_features, features_table, write_features
@@ -14,6 +14,6 @@ from mdlt.data.schema import FEATURE_COLUMNS
 
 __all__ = [
     "CHUNK_SECONDS", "FEATURE_COLUMNS", "BadAudioError", "FeatureConfig", "Normaliser", "SkippedAudioWarning",
-    "check_audio_file", "check_chunk_seconds", "check_finite", "check_not_silent", "extract_features",
+    "check_chunk_seconds", "check_finite", "extract_features",
     "features_from_signal", "features_table", "load_audio", "margin_frames", "read_blocks", "write_features",
 ]

@@ -126,6 +126,9 @@ def read_blocks(path: str | Path, config: FeatureConfig,
             if last:
                 if read == 0:
                     raise BadAudioError(f"{path}: contains no audio samples")
+                if read / rate < config.min_seconds:  # a header may claim more than the file holds
+                    raise BadAudioError(f"{path}: {read / rate:.3f} s long, shorter than features.min_seconds = "
+                                        f"{config.min_seconds} s")
                 check_not_silent(path, peak, config)
             if resampler is not None:
                 mono = resampler.resample_chunk(mono, last=last)

@@ -123,7 +123,7 @@ def _add_features(sub: argparse._SubParsersAction) -> None:
 
         if bool(args.audio) == (args.raw is not None):
             raise ValueError("give either AUDIO files or --raw FOLDER (a data set's raw folder)")
-        config, features, dataset = FeatureConfig(), {}, "synthetic"
+        config, features, dataset = FeatureConfig(), {}, None
         if args.params.is_file():
             params = load_params(args.params)
             dataset, features = params["dataset"], section(params, "features")
