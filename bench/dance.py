@@ -40,13 +40,13 @@ import torch
 
 from mdlt.audio import FeatureConfig, Normaliser, extract_features, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, save_checkpoint
-from mdlt.config import load_params
 from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint, run_dance
 from mdlt.data.dataset import list_tracks
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.data.synthetic import MusicPlan, genre_style, render_music
 from mdlt.metrics import aje
-from mdlt.models import build_model, config_from_params
+from mdlt.models import build_model
+from mdlt.project import ProjectConfig
 from mdlt.robot import RobotConfig
 from mdlt.robot.safety import Limits, limit_trajectory
 
@@ -68,7 +68,7 @@ def make_song(path: Path, minutes: float) -> Path:
 
 def make_checkpoint(path: Path, song: Path) -> Path:
     torch.manual_seed(0)
-    config = config_from_params("mamba", load_params("params.yaml")["model"]["mamba"])  # the shipped size
+    config = ProjectConfig.load("params.yaml").models["mamba"]  # the shipped size
     recipe = FeatureConfig()
     normaliser = Normaliser.fit(features_from_signal(load_audio(song, recipe)[: 60 * recipe.sample_rate], recipe))
     save_checkpoint(Checkpoint("mamba", dataclasses.asdict(config), build_model("mamba", config).state_dict(),
@@ -94,8 +94,8 @@ def live_and_offline(song: Path, model, normaliser, recipe: FeatureConfig, confi
 
 def validation(args: argparse.Namespace) -> int:
     """Live against offline against the true poses on the test tracks of a trained model's fold."""
-    params = load_params("params.yaml")
-    dataset = args.dataset or params["dataset"]
+    project = ProjectConfig.load("params.yaml")
+    dataset = args.dataset or project.dataset
     raw, pairs_path = args.raw or Path(f"data/raw/{dataset}"), args.pairs or Path(f"data/pairs/{dataset}.parquet")
     run = json.loads((args.validation / "run.json").read_text())
     ckpt = args.validation / "best.pt"
@@ -111,7 +111,7 @@ def validation(args: argparse.Namespace) -> int:
         raise SystemExit(f"test tracks {missing} are not in {raw} and {pairs_path}")
     if not set(recipe.columns) <= set(pairs.columns):
         raise SystemExit(f"{pairs_path}: its feature columns are not those of the checkpoint's recipe")
-    config = DanceConfig.from_params(params)
+    config = project.dance
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
     limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
     print(f"model {ckpt} ({checkpoint.variant}, step {checkpoint.step}, fold {run.get('fold')}); "
@@ -178,7 +178,7 @@ def main() -> int:
         tmp = Path(tmp)
         song = make_song(tmp / "song.wav", args.minutes)
         ckpt = args.model or make_checkpoint(tmp / "model.pt", song)
-        config = DanceConfig.from_params(load_params("params.yaml"))
+        config = ProjectConfig.load("params.yaml").dance
         if config.threads > 0:  # as `mdlt dance` does (dance.threads): small per-frame steps
             torch.set_num_threads(config.threads)
         result = run_dance(song, ckpt, tmp / "dance.parquet", config, progress=False)

@@ -30,8 +30,8 @@ import torch
 from torch import nn
 
 import mdlt.models.scan as scan
-from mdlt.config import load_params
-from mdlt.models import MambaConfig, TransformerConfig, build_model, config_from_params
+from mdlt.models import MambaConfig, TransformerConfig, build_model
+from mdlt.project import ProjectConfig
 from mdlt.train import TrackSet, TrainConfig, rollout_inputs, sample_windows, window_loss
 
 BATCH = 16
@@ -202,8 +202,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     tracks = synthetic_tracks()
-    params = load_params()
-    default_train = TrainConfig.from_params(params["train"])
+    project = ProjectConfig.load()
+    default_train = project.train
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
     print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}; median of interleaved rounds")
     for device in devices:
@@ -227,7 +227,7 @@ def main() -> None:
             print(f"[{device}] MDLT-M: mamba_ssm kernel {kernel_time[0] * 1000:.0f} ms vs PyTorch scan "
                   f"{times[0] * 1000:.0f} ms  ->  {times[0] / kernel_time[0]:.2f}x")
         for variant in ("transformer", "mamba"):
-            config = config_from_params(variant, params["model"][variant])
+            config = project.models[variant]
             paper = PAPER_T if variant == "transformer" else PAPER_M
             compare(f"{variant} default step (params.yaml: rollout {default_train.rollout_passes}, "
                     f"K {config.context}) / paper step",

@@ -15,14 +15,14 @@ instead of training them again: the same settings, the same seed.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
-from mdlt.config import load_params, section
-from mdlt.evaluate import EvalConfig, evaluate_files
+from mdlt.evaluate import evaluate_files
 from mdlt.folds import fold_sets
-from mdlt.robot import RobotConfig
-from mdlt.train import train_from_params
+from mdlt.project import ProjectConfig, load_params
+from mdlt.train import train_fold
 
 # One switch back to the paper's value per arm (params.yaml keys and values).
 ARMS = {
@@ -62,12 +62,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, help="train.threads for the runs (1: two sweeps side by side)")
     args = parser.parse_args()
     params = load_params()
+    project = ProjectConfig.from_params(params)
     if args.threads is not None:
         params["train"]["threads"] = args.threads
     select = fold_sets(args.folds, args.fold)["select"]
     if not select:
         raise SystemExit(f"{args.folds}: fold {args.fold} has no selection pieces")
-    eval_config = EvalConfig.from_params({**section(params, "evaluate"), "generation": ["crossfade"]})
+    eval_config = dataclasses.replace(project.evaluate, generation=("crossfade",))
     rows = []
     for arm in args.arms:
         arm_params = with_overrides(params, ARMS[arm])
@@ -76,9 +77,10 @@ def main() -> None:
             if arm == "default" and args.reuse_default:
                 run = args.reuse_default / f"{variant}-{args.fold}"
             else:
-                train_from_params(arm_params, args.pairs, args.folds, args.fold, variant, run)
+                arm = ProjectConfig.from_params(arm_params)
+                train_fold(args.pairs, args.folds, args.fold, variant, run, arm.models[variant], arm.features, arm.train)
             result = evaluate_files(run / "best.pt", args.pairs, tracks=select, config=eval_config,
-                                    robot_config=RobotConfig.from_params(params), allow_select=True,
+                                    robot_config=project.robot, allow_select=True,
                                     progress=False)
             scores = result["methods"]["model"]["all"]
             rows.append({"arm": arm, "variant": variant, "fold": args.fold, "best_step": result["step"],

@@ -21,10 +21,10 @@ import numpy as np
 import soundfile as sf
 
 from mdlt.checkpoint import load_checkpoint
-from mdlt.config import load_params
 from mdlt.dance import DanceConfig, dance
 from mdlt.data.dataset import list_tracks
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.project import ProjectConfig
 from mdlt.robot import RobotConfig
 
 RATE = 44100
@@ -166,8 +166,8 @@ def main() -> None:
     parser.add_argument("--raw", type=Path, default=Path("data/raw/synthetic"))
     parser.add_argument("--out", type=Path, default=Path("data/experiments/other_music"))
     args = parser.parse_args()
-    params = load_params()
-    config, robot = DanceConfig.from_params(params), RobotConfig.from_params(params)
+    project = ProjectConfig.load()
+    config, robot = project.dance, project.robot
     clips = make_clips(args.out)
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}

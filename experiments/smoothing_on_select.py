@@ -10,16 +10,17 @@ crossfade), smooths the angles with `mdlt.generate.smooth` at several σ and sco
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import numpy as np
 import pandas as pd
 
 from mdlt.checkpoint import load_checkpoint
-from mdlt.config import load_params, section
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.evaluate import EvalConfig, evaluate, score_track, summarise
+from mdlt.evaluate import evaluate, score_track, summarise
 from mdlt.generate import smooth
-from mdlt.robot import RobotConfig, Ur3
+from mdlt.project import ProjectConfig
+from mdlt.robot import Ur3
 
 SHOWN = ("aje", "over_acceleration", "jerk", "bas", "fid_k", "div_k")
 
@@ -35,9 +36,9 @@ def main() -> None:
     parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0, 1, 2, 3, 5, 8], help="frames")
     args = parser.parse_args()
-    params = load_params()
-    config = EvalConfig.from_params({**section(params, "evaluate"), "generation": ["crossfade"], "smoothing_s": 0.0})
-    robot_config = RobotConfig.from_params(section(params, "robot"))
+    project = ProjectConfig.load()
+    config = dataclasses.replace(project.evaluate, generation=("crossfade",), smoothing_s=0.0)
+    robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")
     rows = []

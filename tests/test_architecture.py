@@ -8,6 +8,7 @@ so that an arrow against the flow or a cycle cannot hide in a function body.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -85,3 +86,16 @@ def test_the_rule_can_fail() -> None:
         assert top == {"mdlt.models"} and nested == {"mdlt.evaluate"}
     finally:
         probe.unlink()
+
+
+def test_params_yaml_is_read_in_one_module() -> None:
+    """Only mdlt.project reads params.yaml; the commands hand each library function its section's dataclass."""
+    for path in MODULES:
+        top, nested = imports(path)
+        if "mdlt.project" in top | nested:
+            assert module_name(path).startswith("mdlt.cli"), f"{module_name(path)} imports mdlt.project"
+    yaml_readers = {module_name(p) for p in MODULES if re.search(r"^\s*import yaml", p.read_text(), re.M)}
+    assert yaml_readers == {"mdlt.project"}
+    # The typed reader: params.yaml's sections (project) and a checkpoint's stored model config (models).
+    section_readers = {module_name(p) for p in MODULES if "read_section(" in p.read_text()}
+    assert section_readers == {"mdlt.config", "mdlt.project", "mdlt.models"}

@@ -19,7 +19,7 @@ import yaml
 from scipy.signal import butter, sosfiltfilt
 
 from mdlt.audio import FEATURE_COLUMNS, FeatureConfig, extract_features, features_from_signal, load_audio
-from mdlt.config import load_params, section
+from mdlt.project import ProjectConfig, load_params
 from mdlt.data.aistpp import music_tempo
 from mdlt.data.schema import read_table
 
@@ -61,19 +61,17 @@ def test_columns_are_the_438_of_the_spec_in_order() -> None:
     assert FEATURE_COLUMNS[54] == "tempo_000" and FEATURE_COLUMNS[-1] == "tempo_383"
 
 
-def test_config_from_params_yaml_matches_the_defaults_and_picks_fps_per_dataset() -> None:
-    features = section(load_params(ROOT / "params.yaml"), "features")
-    assert FeatureConfig.from_params(features, "synthetic") == FeatureConfig()
-    assert FeatureConfig.from_params(features, "aistpp").sample_rate == 30720
-    phantom = FeatureConfig.from_params(features, "phantomdance")
-    assert (phantom.fps, phantom.sample_rate) == (30.0, 15360)
-    with pytest.raises(ValueError, match="per data set"):
-        FeatureConfig.from_params(features)
-    assert FeatureConfig.from_params({"fps": 25}).fps == 25.0
+def test_the_features_section_gives_a_recipe_per_dataset() -> None:
+    recipes = ProjectConfig.load(ROOT / "params.yaml").recipes
+    assert recipes["synthetic"] == FeatureConfig() and recipes["aistpp"].sample_rate == 30720
+    assert (recipes["phantomdance"].fps, recipes["phantomdance"].sample_rate) == (30.0, 15360)
+    assert ProjectConfig.from_params({"features": {"fps": 25}}).recipes["phantomdance"].fps == 25.0
+    with pytest.raises(ValueError, match="features.fps has no entry for data set 'aistpp'"):
+        ProjectConfig.from_params({"dataset": "aistpp", "features": {"fps": {"synthetic": 60}}})
     with pytest.raises(ValueError, match=r"features: unknown key\(s\) n_mfc"):
-        FeatureConfig.from_params({"n_mfc": 13})
+        ProjectConfig.from_params({"features": {"n_mfc": 13}})
     with pytest.raises(ValueError, match="features.hop must be an integer"):
-        FeatureConfig.from_params({"hop": 256.5})
+        ProjectConfig.from_params({"features": {"hop": 256.5}})
     with pytest.raises(ValueError, match="features.delta_width must be odd"):
         FeatureConfig(delta_width=4)
     with pytest.raises(ValueError, match="fps × hop is a whole sample rate"):

@@ -23,7 +23,7 @@ import torch
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, save_checkpoint
 from mdlt.cli import main
-from mdlt.models import build_model, config_from_params
+from mdlt.models import build_model, read_model_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,7 +61,7 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     assert main(["retarget", str(motion), "--out", str(root / "angles.parquet")]) == 0
     files.update(features=root / "features.parquet", angles=root / "angles.parquet")
     recipe = FeatureConfig()
-    config = config_from_params("mamba", {"d_model": 16, "layers": 1})
+    config = read_model_config("mamba", {"d_model": 16, "layers": 1})
     normaliser = Normaliser(np.zeros(438), np.ones(438))
     files["model"] = save_checkpoint(Checkpoint("mamba", dataclasses.asdict(config), build_model("mamba", config).state_dict(),
                                                 normaliser.to_dict(), dataclasses.asdict(recipe)), root / "best.pt")

@@ -11,10 +11,8 @@ import pytest
 import yaml
 
 from mdlt.cli import main
-from mdlt.data.synthetic import SynthConfig
-from mdlt.models import config_from_params
+from mdlt.models import read_model_config
 from mdlt.project import ProjectConfig
-from mdlt.train import TrainConfig
 
 
 @pytest.mark.parametrize(("variant", "key", "value"), [
@@ -23,13 +21,13 @@ from mdlt.train import TrainConfig
 ])
 def test_model_sizes_must_be_positive_integers(variant: str, key: str, value: object) -> None:
     with pytest.raises(ValueError, match=rf"model\.{variant}\.{key}"):
-        config_from_params(variant, {key: value})
+        read_model_config(variant, {key: value})
 
 
 @pytest.mark.parametrize(("key", "value"), [("seed", 1.5), ("seed", -1), ("steps", True), ("batch_size", 16.0)])
 def test_train_counts_must_be_integers(key: str, value: object) -> None:
     with pytest.raises(ValueError, match=rf"train\.{key}"):
-        TrainConfig.from_params({key: value})
+        ProjectConfig.from_params({"train": {key: value}})
 
 
 @pytest.mark.parametrize(("values", "message"), [
@@ -38,7 +36,7 @@ def test_train_counts_must_be_integers(key: str, value: object) -> None:
 ])
 def test_synthetic_section_is_checked(values: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        SynthConfig.from_params(values)
+        ProjectConfig.from_params({"data": {"synthetic": values}})
 
 
 def test_model_info_gives_one_line_for_a_negative_width(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -63,11 +61,28 @@ def committed_params() -> dict:
     return yaml.safe_load((REPO / "params.yaml").read_text())
 
 
-def test_the_committed_params_read_as_one_tree() -> None:
+def test_the_committed_params_read_as_one_tree_whose_defaults_they_are() -> None:
     config = ProjectConfig.from_params(committed_params())
     assert config.dataset == "synthetic" and config.train_folds == (0, 1, 2)
     assert config.features.fps == 60.0 and config.models["mamba"].context == 120
     assert config.robot.render.lookat == (0.0, 0.0, 0.15)  # a YAML list, read as the tuple it is
+    # The dataclasses' defaults (the library's, and a command's without a params file) are params.yaml's.
+    assert config == ProjectConfig() == ProjectConfig.from_params({})
+
+
+def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Path) -> None:
+    params = committed_params()
+    params["data"]["aistpp"]["root"] = "copies/aistpp"
+    params["retarget"]["smpl_model_dir"] = "models/smpl"
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    config = ProjectConfig.load(tmp_path / "params.yaml")
+    assert config.sources["aistpp"].root == tmp_path / "copies" / "aistpp"
+    assert config.sources["aistpp"].manifest == tmp_path / "manifests" / "downloads.json"
+    assert config.retarget.smpl_model_dir == str(tmp_path / "models" / "smpl")
+    assert ProjectConfig.load(REPO / "params.yaml").sources["aistpp"].manifest == REPO / "manifests" / "downloads.json"
+    assert ProjectConfig.load(tmp_path / "absent.yaml", required=False) == ProjectConfig()
+    with pytest.raises(FileNotFoundError, match="absent.yaml: no such parameters file"):
+        ProjectConfig.load(tmp_path / "absent.yaml")
 
 
 # One bad key or value in every section, including those no stage about to run reads.
@@ -108,7 +123,7 @@ def test_every_section_names_a_bad_key(where: str, key: str, value: object, mess
 
 
 def test_yaml_reads_1e_4_as_a_string_and_a_float_field_takes_it() -> None:
-    assert TrainConfig.from_params(yaml.safe_load("lr: 1e-4")).lr == pytest.approx(1e-4)
+    assert ProjectConfig.from_params(yaml.safe_load("train:\n  lr: 1e-4")).train.lr == pytest.approx(1e-4)
 
 
 def test_the_params_stage_gives_one_line_for_a_typo(tmp_path: Path) -> None:

@@ -14,12 +14,13 @@ import torch
 from mdlt import metrics
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, save_checkpoint
+from mdlt.project import ProjectConfig
 from mdlt.cli import main as cli_main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, read_table, write_table
 from mdlt.evaluate import EvalConfig, evaluate_files, mean_pose, nearest_neighbour, random_dance
 from mdlt.folds import write_folds
 from mdlt.generate import generate
-from mdlt.models import build_model, config_from_params
+from mdlt.models import build_model, read_model_config
 
 FPS = 60
 TINY_TRANSFORMER = {"d_model": 16, "encoder_layers": 1, "decoder_layers": 1, "heads": 2, "feedforward": 32,
@@ -57,7 +58,7 @@ def _pairs(seed: int = 0) -> pd.DataFrame:
 def _checkpoint(pairs: pd.DataFrame, train_tracks: list[str], select_tracks: list[str]) -> Checkpoint:
     """An untrained tiny MDLT-T with the normaliser fitted on the training tracks only."""
     torch.manual_seed(0)
-    model = build_model("transformer", config_from_params("transformer", TINY_TRANSFORMER))
+    model = build_model("transformer", read_model_config("transformer", TINY_TRANSFORMER))
     normaliser = Normaliser.fit_tracks(pairs, train_tracks)
     return Checkpoint("transformer", dict(TINY_TRANSFORMER), model.state_dict(), normaliser.to_dict(),
                       dataclasses.asdict(FeatureConfig(fps=FPS)), sorted(train_tracks), sorted(select_tracks),
@@ -87,8 +88,8 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def evaluated(files: dict[str, Path]) -> dict:
     out, angles = files["root"] / "eval.json", files["root"] / "eval.parquet"
-    evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out,
-                   angles_out=angles, progress=False)
+    evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out,  # unsmoothed: the
+                   angles_out=angles, config=EvalConfig(smoothing_s=0.0), progress=False)  # smoothing has its test
     return {"result": json.loads(out.read_text()), "angles": read_table(angles, "angles")}
 
 
@@ -192,10 +193,10 @@ def test_dishonest_evaluations_are_refused(files: dict[str, Path]) -> None:
     with pytest.raises(ValueError, match="not in the pairs table"):
         evaluate_files(files["model"], files["pairs"], tracks=["mJS1"], progress=False)
     with pytest.raises(ValueError, match=r"evaluate: unknown key\(s\)"):
-        EvalConfig.from_params({"seeds": 1})
+        ProjectConfig.from_params({"evaluate": {"seeds": 1}})
     for bad in (["smooth"], [], ["sliding", "sliding"]):
         with pytest.raises(ValueError, match="evaluate.generation"):
-            EvalConfig.from_params({"generation": bad})
+            ProjectConfig.from_params({"evaluate": {"generation": bad}})
 
 
 def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], capsys: pytest.CaptureFixture) -> None:

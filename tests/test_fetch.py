@@ -33,6 +33,7 @@ from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.download import AistppSource, PhantomDanceSource, acquire, download_aistpp, import_phantomdance
 from mdlt.data.archive import SafeArchive, UnsafeArchiveError, check_archive
 from mdlt.data.fetch import ChecksumError, DownloadError, FetchConfig, Manifest, Remote, fetch, sha256_of
+from mdlt.project import ProjectConfig
 
 FAST = FetchConfig(retries=2, backoff_s=0.01, timeout_s=5.0)
 # The sample's sequences with motion files; the split lists of the test release name only these.
@@ -67,6 +68,11 @@ def release(aistpp_sample: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
         t = np.arange(int(2.0 * sr)) / sr
         sf.write(root / "audio" / f"{music_id}.wav", 0.3 * np.sin(2 * np.pi * (220 + 110 * k) * t), sr, subtype="PCM_16")
     return root
+
+
+def source(dataset: str, values: dict):
+    """The `data.<dataset>` section `values` as `mdlt.project` reads it from params.yaml."""
+    return ProjectConfig.from_params({"data": {dataset: values}}).sources[dataset]
 
 
 def _zip(path: Path, files: dict[str, bytes]) -> Path:
@@ -333,7 +339,7 @@ def test_no_server_fails_within_seconds_saying_what_to_download_and_where(tmp_pa
     }
     start = time.monotonic()
     with pytest.raises(DownloadError) as caught:
-        acquire("aistpp", params, tmp_path / "raw" / "aistpp", progress=False)
+        acquire(source("aistpp", params), tmp_path / "raw" / "aistpp", progress=False)
     assert time.monotonic() - start < 5.0
     message = str(caught.value)
     assert f"http://127.0.0.1:{port}/fullset.zip: cannot connect" in message
@@ -416,20 +422,20 @@ def test_safe_archive_extracts_files_under_a_stripped_prefix(tmp_path: Path) -> 
 
 
 def test_local_aistpp_root_is_checked_and_trimmed(release: Path, tmp_path: Path) -> None:
-    out = acquire("aistpp", {"root": str(release)}, tmp_path / "raw", progress=False)
+    out = acquire(source("aistpp", {"root": str(release)}), tmp_path / "raw", progress=False)
     pairs = AistppLayout(out).pairs()
     assert {p.music_id: p.sequence for p in pairs} == SELECTED
     motions = sorted(p.name for p in (out / "annotations" / "motions").iterdir())
     assert motions == sorted(f"{s}.pkl" for s in SELECTED.values())
     for pair in pairs:
         k2d = release / "annotations" / "keypoints2d" / f"{pair.sequence}.pkl"
-        source = load_motion(release / "annotations" / "motions" / f"{pair.sequence}.pkl", k2d if k2d.is_file() else None)
+        original = load_motion(release / "annotations" / "motions" / f"{pair.sequence}.pkl", k2d if k2d.is_file() else None)
         copied = load_motion(pair.motion_path, pair.keypoints2d_path)
-        np.testing.assert_array_equal(copied.poses, source.poses)
-        if source.timestamps is None:
+        np.testing.assert_array_equal(copied.poses, original.poses)
+        if original.timestamps is None:
             assert pair.keypoints2d_path is None  # mJS4's sequence has no keypoints2d in the sample
         else:
-            np.testing.assert_array_equal(copied.timestamps, source.timestamps)
+            np.testing.assert_array_equal(copied.timestamps, original.timestamps)
             # Only the timestamps are kept: kilobytes instead of a megabyte per sequence.
             assert set(safe_pickle.load(pair.keypoints2d_path)) == {"timestamps"}
             assert pair.keypoints2d_path.stat().st_size < 10_000
@@ -443,11 +449,11 @@ def test_local_aistpp_root_is_checked_and_trimmed(release: Path, tmp_path: Path)
 
 
 def test_local_root_restricted_to_genres(release: Path, tmp_path: Path) -> None:
-    out = acquire("aistpp", {"root": str(release), "genres": ["JS"]}, tmp_path / "raw", progress=False)
+    out = acquire(source("aistpp", {"root": str(release), "genres": ["JS"]}), tmp_path / "raw", progress=False)
     assert [t.track for t in list_tracks("aistpp", out)] == ["mJS2", "mJS4"]
     assert "gBR" not in (out / "annotations" / "splits" / "crossmodal_train.txt").read_text()
     with pytest.raises(ValueError, match=r"genres \['XX'\]"):
-        acquire("aistpp", {"root": str(release), "genres": ["XX"]}, tmp_path / "raw2", progress=False)
+        acquire(source("aistpp", {"root": str(release), "genres": ["XX"]}), tmp_path / "raw2", progress=False)
 
 
 def _broken_copy(release: Path, tmp_path: Path) -> Path:
@@ -461,7 +467,7 @@ def test_a_partial_copy_is_used_as_it_is_and_what_is_dropped_is_listed(release: 
     (root / "annotations" / "motions" / "gJS_sBM_cAll_d03_mJS2_ch07.pkl").unlink()  # mJS2's only dance
     (root / "audio" / "mJS4.wav").unlink()
     (root / "annotations" / "motions" / "gBR_sBM_cAll_d04_mBR2_ch08.pkl").unlink()  # mBR2 has another dance
-    out = acquire("aistpp", {"root": str(root)}, tmp_path / "raw", progress=False)
+    out = acquire(source("aistpp", {"root": str(root)}), tmp_path / "raw", progress=False)
     summary = json.loads((out / "aistpp.json").read_text())
     assert [p["music_id"] for p in summary["pairs"]] == ["mBR2"]
     assert summary["dropped"] == {
@@ -491,7 +497,7 @@ def test_a_copy_without_any_pair_names_what_is_missing(release: Path, tmp_path: 
     shutil.rmtree(root / "audio")
     (root / "audio").mkdir()
     with pytest.raises(FileNotFoundError) as caught:
-        acquire("aistpp", {"root": str(root)}, tmp_path / "raw", progress=False)
+        acquire(source("aistpp", {"root": str(root)}), tmp_path / "raw", progress=False)
     message = str(caught.value)
     assert "has no complete pair (motion and music) of the 3 music pieces" in message
     assert "mBR2: no music file (audio/mBR2.wav or .mp3)" in message
@@ -502,9 +508,9 @@ def test_local_root_missing_ignore_list_or_annotations(release: Path, tmp_path: 
     root = _broken_copy(release, tmp_path)
     (root / "annotations" / "ignore_list.txt").unlink()
     with pytest.raises(FileNotFoundError, match=r"ignore_list\.txt: missing"):
-        acquire("aistpp", {"root": str(root)}, tmp_path / "raw", progress=False)
+        acquire(source("aistpp", {"root": str(root)}), tmp_path / "raw", progress=False)
     with pytest.raises(FileNotFoundError, match=r"annotations: missing; not an AIST\+\+ folder"):
-        acquire("aistpp", {"root": str(tmp_path / "nowhere")}, tmp_path / "raw", progress=False)
+        acquire(source("aistpp", {"root": str(tmp_path / "nowhere")}), tmp_path / "raw", progress=False)
 
 
 def test_local_root_truncated_pickle_is_named_and_nothing_written(release: Path, tmp_path: Path) -> None:
@@ -516,7 +522,7 @@ def test_local_root_truncated_pickle_is_named_and_nothing_written(release: Path,
     (out / "earlier.txt").write_text("an earlier, complete output")
     (out / ".mdlt-output").write_text("")  # written by mdlt earlier, so it may be replaced
     with pytest.raises(ValueError, match=r"gJS_sBM_cAll_d03_mJS2_ch07\.pkl: not a readable pickle"):
-        acquire("aistpp", {"root": str(root)}, out, progress=False)
+        acquire(source("aistpp", {"root": str(root)}), out, progress=False)
     assert [p.name for p in (tmp_path / "raw").iterdir()] == ["aistpp"]  # the temporary folder is gone
     assert (out / "earlier.txt").exists()  # and the earlier output untouched
 
@@ -525,7 +531,7 @@ def test_local_root_corrupt_music_is_named(release: Path, tmp_path: Path) -> Non
     root = _broken_copy(release, tmp_path)
     (root / "audio" / "mJS4.wav").write_bytes(b"RIFF....not audio")
     with pytest.raises(ValueError, match=r"mJS4\.wav: not a readable audio file"):
-        acquire("aistpp", {"root": str(root)}, tmp_path / "raw", progress=False)
+        acquire(source("aistpp", {"root": str(root)}), tmp_path / "raw", progress=False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -563,9 +569,9 @@ def test_phantomdance_from_archive_and_from_root(tmp_path: Path) -> None:
 def test_phantomdance_without_data_says_how_to_get_it(tmp_path: Path) -> None:
     out = tmp_path / "raw"
     with pytest.raises(FileNotFoundError, match=r"distributed through file-hosting links.*data\.phantomdance\.archive"):
-        acquire("phantomdance", {"root": None, "archive": None}, out, progress=False)
+        acquire(source("phantomdance", {"root": None, "archive": None}), out, progress=False)
     with pytest.raises(ValueError, match=r"set root or archive, not both"):
-        acquire("phantomdance", {"root": str(tmp_path), "archive": str(tmp_path / "x.zip")}, out, progress=False)
+        acquire(source("phantomdance", {"root": str(tmp_path), "archive": str(tmp_path / "x.zip")}), out, progress=False)
 
 
 def test_phantomdance_archive_with_a_bad_motion_names_it(tmp_path: Path) -> None:
@@ -590,14 +596,13 @@ def test_cli_fetch_does_what_the_stage_does(release: Path, tmp_path: Path, capsy
     assert main(["fetch", "aistpp", "--archive", str(archive), "--out", str(tmp_path / "r")]) == 2
 
 
-def test_params_yaml_defaults_are_the_library_defaults() -> None:
-    from mdlt.config import load_params, section
-
-    params = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
-    assert AistppSource.from_params(section(params, "data.aistpp")) == AistppSource()
-    assert PhantomDanceSource.from_params(section(params, "data.phantomdance")) == PhantomDanceSource()
+def test_the_aistpp_section_keeps_its_remotes_apart() -> None:
     with pytest.raises(ValueError, match=r"data\.aistpp: unknown key\(s\) mirrors"):
-        AistppSource.from_params({"mirrors": []})
+        ProjectConfig.from_params({"data": {"aistpp": {"mirrors": []}}})
+    music = ProjectConfig.from_params({"data": {"aistpp": {"music": {"mirrors": ["https://example.org/wav.zip"]},
+                                                           "retries": 1}}}).sources["aistpp"]
+    assert music.music.file == AistppSource().music.file and music.music.mirrors == ("https://example.org/wav.zip",)
+    assert music.fetch.retries == 1
 
 
 @pytest.mark.parametrize("kind", ["zip", "tar.gz"])

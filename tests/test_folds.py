@@ -10,6 +10,7 @@ import pytest
 
 from mdlt.data.aistpp import GENRES
 from mdlt.folds import FoldsConfig, make_folds, read_folds, write_folds
+from mdlt.project import ProjectConfig
 
 AISTPP = [f"m{g}{i}" for g in GENRES for i in range(6)]
 
@@ -102,7 +103,7 @@ def test_bad_inputs() -> None:
     with pytest.raises(ValueError, match="unknown AIST"):
         make_folds(["0001", "0002"], "aistpp-all")
     with pytest.raises(ValueError, match="folds: unknown key"):
-        FoldsConfig.from_params({"select": 1})
+        ProjectConfig.from_params({"folds": {"select": 1}})
     with pytest.raises(ValueError, match="folds.select_per_genre must be an integer"):
         FoldsConfig(select_per_genre=-1)
 
@@ -123,9 +124,3 @@ def test_folds_file_round_trip_and_checks(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="before the selection sets"):
         read_folds(path)
 
-
-def test_params_yaml_folds_section_is_the_default() -> None:
-    import yaml
-
-    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
-    assert FoldsConfig.from_params(params["folds"]) == FoldsConfig()

@@ -116,7 +116,8 @@ def test_batched_generation_over_different_lengths_equals_each_alone(variant: st
     batched = generate(model, pieces, device="auto", progress=False)
     assert [len(p) for p in batched] == [13, 40, 3, 27]
     for piece, together in zip(pieces, batched):
-        np.testing.assert_allclose(together, generate(model, [piece], device="cpu", progress=False)[0], atol=1e-5)
+        alone = generate(model, [piece], device="cpu", progress=False)[0]
+        np.testing.assert_allclose(together, alone, rtol=1e-4, atol=1e-5)  # float32 sums in another order
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])

@@ -13,7 +13,7 @@ import torch
 import mdlt.models.scan as scan
 from mdlt.cli import main
 from mdlt.models import (MambaConfig, MDLTMamba, MDLTTransformer, TransformerConfig, build_model,
-                         config_from_params, count_parameters)
+                         read_model_config, count_parameters)
 from mdlt.models.dropout import Dropout
 from mdlt.models.scan import _LinearRecurrence, chunked_scan, reference_scan, selective_scan
 from mdlt.models.transformer import window_positions
@@ -67,10 +67,10 @@ def test_paper_parameter_counts_printed_by_model_info(capsys: pytest.CaptureFixt
     assert {v: count_parameters(build_model(v, c)) for v, c in (("transformer", SMALL_T), ("mamba", SMALL_M))} == small
 
 
-def test_config_from_params_names_unknown_keys() -> None:
-    assert config_from_params("mamba", {"layers": 3}).layers == 3
+def test_read_model_config_names_unknown_keys() -> None:
+    assert read_model_config("mamba", {"layers": 3}).layers == 3
     with pytest.raises(ValueError, match="model.mamba: unknown key.*n_layers"):
-        config_from_params("mamba", {"n_layers": 3})
+        read_model_config("mamba", {"n_layers": 3})
     with pytest.raises(ValueError, match="heads"):
         TransformerConfig(d_model=30, heads=8)
 
@@ -78,7 +78,7 @@ def test_config_from_params_names_unknown_keys() -> None:
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_audio_gains_scale_each_feature_group_about_the_middle_and_keep_the_parameters(variant: str) -> None:
     small = {"transformer": SMALL_T, "mamba": SMALL_M}[variant]
-    plain = build_model(variant, small)
+    plain = build_model(variant, dataclasses.replace(small, frame_gain=1.0, tempogram_gain=1.0))
     gained = build_model(variant, dataclasses.replace(small, frame_gain=4.0, tempogram_gain=0.25))
     gained.load_state_dict(plain.state_dict())          # the same parameters: gains are not weights
     audio = torch.rand(2, 5, 438) * 0.8 + 0.1
@@ -88,9 +88,9 @@ def test_audio_gains_scale_each_feature_group_about_the_middle_and_keep_the_para
     torch.testing.assert_close(gained.audio_embed(audio), plain.audio_embed(expected), rtol=0, atol=1e-6)
     assert not torch.allclose(gained.audio_embed(audio), plain.audio_embed(audio), atol=1e-3)
     with pytest.raises(ValueError, match=f"model.{variant}.tempogram_gain must be a positive"):
-        config_from_params(variant, {"tempogram_gain": 0})
+        read_model_config(variant, {"tempogram_gain": 0})
     with pytest.raises(ValueError, match=f"model.{variant}.tempogram_dim must be in 0..438"):
-        config_from_params(variant, {"tempogram_dim": 500})
+        read_model_config(variant, {"tempogram_dim": 500})
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])

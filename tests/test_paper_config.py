@@ -12,13 +12,10 @@ import pandas as pd
 import yaml
 
 from mdlt.audio import FeatureConfig
-from mdlt.config import section
-from mdlt.dance import DanceConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
-from mdlt.evaluate import EvalConfig
-from mdlt.folds import FoldsConfig, read_folds, write_folds
-from mdlt.models import config_from_params
-from mdlt.train import TrainConfig, train_fold
+from mdlt.folds import read_folds, write_folds
+from mdlt.project import ProjectConfig
+from mdlt.train import train_fold
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,33 +60,32 @@ def test_the_paper_command_is_written_once_and_the_same_in_readme_and_docs() -> 
 
 
 def test_every_switch_of_the_paper_command_has_the_papers_value() -> None:
-    params = paper_params()
-    train = TrainConfig.from_params(section(params, "train"))
+    paper = ProjectConfig.from_params(paper_params())
     for key, value in PAPER_TRAIN.items():
-        assert getattr(train, key) == value, f"train.{key}"
-    assert params["train"]["folds"] == [0, 1, 2, 3, 4, 5]
-    transformer = config_from_params("transformer", section(params, "model.transformer"))
+        assert getattr(paper.train, key) == value, f"train.{key}"
+    assert paper.train_folds == (0, 1, 2, 3, 4, 5)
     for key, value in PAPER_TRANSFORMER.items():
-        assert getattr(transformer, key) == value, f"model.transformer.{key}"
-    mamba = config_from_params("mamba", section(params, "model.mamba"))
+        assert getattr(paper.models["transformer"], key) == value, f"model.transformer.{key}"
     for key, value in PAPER_MAMBA.items():
-        assert getattr(mamba, key) == value, f"model.mamba.{key}"
+        assert getattr(paper.models["mamba"], key) == value, f"model.mamba.{key}"
     # All of the training side trains (no selection set): the paper's figure is its own selection rule.
-    assert FoldsConfig.from_params(section(params, "folds")).select_per_genre == 0
-    evaluation, dance = EvalConfig.from_params(section(params, "evaluate")), DanceConfig.from_params(params)
-    assert (evaluation.generation, evaluation.smoothing_s) == (("sliding",), 0.0)
-    assert (dance.generation, dance.smoothing_s) == ("sliding", 0.0)
+    assert paper.folds.select_per_genre == 0
+    assert (paper.evaluate.generation, paper.evaluate.smoothing_s) == (("sliding",), 0.0)
+    assert (paper.dance.generation, paper.dance.smoothing_s) == ("sliding", 0.0)
 
 
 def test_the_default_is_not_the_paper() -> None:
     """The default keeps the project's switches on (every key the command sets exists: `paper_params`)."""
-    default = yaml.safe_load((ROOT / "params.yaml").read_text())
-    train = TrainConfig.from_params(section(default, "train"))
+    train = ProjectConfig.load(ROOT / "params.yaml").train
     assert [getattr(train, k) for k in ("rollout_passes", "start_at_pose", "velocity_weight")] != [1, False, 0.0]
 
 
 def test_a_two_step_run_of_the_paper_configuration(tmp_path: Path) -> None:
     params = paper_params()
+    params["train"].update(steps=2, eval_every=1, threads=1)
+    params["model"]["transformer"].update(encoder_layers=1, decoder_layers=1, feedforward=64, max_positions=128)
+    params["model"]["mamba"].update(layers=1)
+    paper = ProjectConfig.from_params(params)
     tracks = [f"m{g}{i}" for g in ("BR", "HO") for i in range(3)]
     rng = np.random.default_rng(0)
     parts = []
@@ -103,14 +99,10 @@ def test_a_two_step_run_of_the_paper_configuration(tmp_path: Path) -> None:
         part.insert(0, "track", track)
         parts.append(part)
     write_table(pd.concat(parts, ignore_index=True), tmp_path / "pairs.parquet", "pairs")
-    write_folds(tracks, "aistpp-all", tmp_path / "folds.json", FoldsConfig.from_params(section(params, "folds")))
+    write_folds(tracks, "aistpp-all", tmp_path / "folds.json", paper.folds)
     assert read_folds(tmp_path / "folds.json")[0]["select"] == []
-    train = TrainConfig.from_params({**section(params, "train"), "steps": 2, "eval_every": 1, "threads": 1})
-    small = {"transformer": {"encoder_layers": 1, "decoder_layers": 1, "feedforward": 64, "max_positions": 128},
-             "mamba": {"layers": 1}}
     for variant in ("transformer", "mamba"):
-        model = config_from_params(variant, {**section(params, f"model.{variant}"), **small[variant]})
         summary = train_fold(tmp_path / "pairs.parquet", tmp_path / "folds.json", 0, variant, tmp_path / variant,
-                             model, FeatureConfig(), train, progress=False)
+                             paper.models[variant], FeatureConfig(), paper.train, progress=False)
         assert summary["step"] == 2 and summary["selection"] == "last" and summary["paper_step"] in (1, 2)
         assert np.isfinite(summary["paper_aje"])

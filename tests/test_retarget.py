@@ -14,7 +14,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from mdlt.cli import main
-from mdlt.config import load_params
+from mdlt.project import ProjectConfig
 from mdlt.data.aistpp import load_motion
 from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.motion import Motion
@@ -432,11 +432,9 @@ def test_smpl_model_path_uses_smplx_joints_and_the_fingertip(tmp_path: Path, sam
 # --- Configuration, the stage and the command line -----------------------------------------------
 
 
-def test_config_defaults_match_params_yaml() -> None:
-    params = load_params(ROOT / "params.yaml")
-    assert RetargetConfig.from_params(params) == RetargetConfig()
+def test_config_checks_its_values() -> None:
     with pytest.raises(ValueError, match=r"retarget: unknown key\(s\) max_gap"):
-        RetargetConfig.from_params({"retarget": {"max_gap": 3}})
+        ProjectConfig.from_params({"retarget": {"max_gap": 3}})
     with pytest.raises(ValueError, match="max_nan_gap_s"):
         RetargetConfig(max_nan_gap_s=-1)
 

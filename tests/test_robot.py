@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from mdlt.config import load_params
+from mdlt.project import ProjectConfig
 from mdlt.robot import JOINT_NAMES, RobotConfig, Ur3, dh_forward
 from mdlt.robot.ur3 import DH_A, DH_D, UR3_XML, build_mjcf
 
@@ -41,10 +41,9 @@ def test_committed_mjcf_is_the_generated_one() -> None:
     assert UR3_XML.read_text() == build_mjcf(RobotConfig())
 
 
-def test_config_defaults_match_params_yaml() -> None:
-    assert RobotConfig.from_params(load_params(ROOT / "params.yaml")) == RobotConfig()
+def test_config_checks_its_values() -> None:
     with pytest.raises(ValueError, match=r"robot: unknown key\(s\) speed"):
-        RobotConfig.from_params({"robot": {"speed": 1}})
+        ProjectConfig.from_params({"robot": {"speed": 1}})
     with pytest.raises(ValueError, match="velocity_limits_deg_s must be 6 positive numbers"):
         RobotConfig(velocity_limits_deg_s=(180, 180, 180))
 

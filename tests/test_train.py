@@ -15,6 +15,7 @@ import torch
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
+from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
@@ -22,9 +23,10 @@ from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram,
                         sample_windows, start_at_pose, train_fold, window_loss)
 
 K = 8
+# Tiny models with the paper's audio gains (1, 1): these tests are on the training loop, not on the gains.
 SMALL = {"transformer": TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
-                                          dropout=0.1, context=K, max_positions=256),
-         "mamba": MambaConfig(d_model=16, layers=1, dropout=0.1, context=16)}
+                                          dropout=0.1, context=K, max_positions=256, frame_gain=1.0, tempogram_gain=1.0),
+         "mamba": MambaConfig(d_model=16, layers=1, dropout=0.1, context=16, frame_gain=1.0, tempogram_gain=1.0)}
 FAST = TrainConfig(steps=30, eval_every=15, batch_size=8, lr=1e-3, threads=1, log_every=5)
 TRACKS = [f"m{genre}{i}" for genre in ("BR", "HO") for i in range(3)]
 
@@ -283,7 +285,7 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
         train_fold(pairs, folds, 0, "mamba", tmp_path / "m", dataclasses.replace(SMALL["mamba"], tempogram_dim=300),
                    FeatureConfig(), FAST)
     with pytest.raises(ValueError, match="train: unknown key.*batchsize"):
-        TrainConfig.from_params({"batchsize": 4, "folds": [0]})
+        ProjectConfig.from_params({"train": {"batchsize": 4, "folds": [0]}})
     with pytest.raises(ValueError, match="train.steps must be a positive integer"):
         TrainConfig(steps=0)
     with pytest.raises(ValueError, match="train.pose_offset must be >= 0"):
@@ -314,11 +316,6 @@ def project_params() -> dict:
     import yaml
 
     return yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
-
-
-def test_train_config_defaults_are_params_yaml() -> None:
-    """`TrainConfig()` (the library's and `mdlt train`'s default) is the pipeline's `train:` section."""
-    assert TrainConfig.from_params(project_params()["train"]) == TrainConfig()
 
 
 def yaml_params(tmp_path: Path) -> Path:

@@ -30,7 +30,7 @@ from torch import nn
 
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.fileio import atomic_path
-from mdlt.models import build_model, config_from_params
+from mdlt.models import build_model, read_model_config
 
 FORMAT_VERSION = 1
 # Fields newer files have and older files of the same format lack (they take the defaults).
@@ -56,7 +56,7 @@ class Checkpoint:
 
     def build_model(self, device: str | torch.device = "cpu") -> nn.Module:
         """The model with these weights, in eval mode, on `device`."""
-        model = build_model(self.variant, config_from_params(self.variant, self.model_config))
+        model = build_model(self.variant, read_model_config(self.variant, self.model_config))
         model.load_state_dict(self.state_dict)
         return model.to(device).eval()
 

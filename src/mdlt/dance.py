@@ -20,14 +20,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from mdlt.audio import FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
-from mdlt.config import read_section
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
 from mdlt.generate import generate, set_generation, smooth, torch_threads
@@ -66,7 +64,7 @@ class DanceConfig:
     generation: str = "crossfade"  # MDLT-T: crossfade or sliding (the paper's); an inference setting
     threads: int = 1  # torch CPU threads while generating (frame-by-frame steps are small); 0 = torch's default
     limit_fraction: float = 1.0  # the safety filter keeps within this fraction of the robot limits
-    smoothing_s: float = 0.0  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
+    smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
@@ -76,12 +74,6 @@ class DanceConfig:
             raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0 and "
                              f"0 <= dance.smoothing_s < inf, got {self}")
         check_generation(self.generation, 2, "params.yaml: dance.generation")
-
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> "DanceConfig":
-        """From the whole params dict (its `dance:` section, which may be absent); unknown keys and wrong
-        types are errors."""
-        return read_section(cls, params.get("dance"), "dance")
 
 
 @dataclass

@@ -35,7 +35,6 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt import metrics
-from mdlt.config import read_section
 from mdlt.metrics import mean_pose
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
@@ -62,7 +61,7 @@ class EvalConfig:
     clip_seconds: float = 2.0   # clip length for the kinetic features of FID_k and Div_k
     bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment score
     beat_smoothing: float = 5.0  # frames; Gaussian σ applied to the angular speed before finding motion beats
-    smoothing_s: float = 0.0    # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
+    smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
@@ -77,11 +76,6 @@ class EvalConfig:
                 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
                              f"threads >= 0, 0 <= smoothing_s < inf; got {self}")
-
-    @classmethod
-    def from_params(cls, section: dict[str, Any]) -> "EvalConfig":
-        """From params.yaml `evaluate:`; unknown keys and wrong types are errors."""
-        return read_section(cls, section, "evaluate")
 
 
 # --- Baselines -----------------------------------------------------------------------------------

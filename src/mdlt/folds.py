@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 
-from mdlt.config import read_section
 from mdlt.data.aistpp import check_music_id
 from mdlt.fileio import atomic_path
 
@@ -51,11 +50,6 @@ class FoldsConfig:
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise ValueError(f"params.yaml: folds.{key} must be an integer >= 0, got {value!r}")
-
-    @classmethod
-    def from_params(cls, values: dict) -> "FoldsConfig":
-        """From the `folds` mapping; ValueError names unknown keys and wrong types."""
-        return read_section(cls, values, "folds")
 
 
 def _by_genre(tracks: list[str]) -> dict[str, dict[int, str]]:

@@ -1,24 +1,31 @@
-"""The whole of params.yaml as one typed, frozen tree of the modules' config dataclasses.
+"""params.yaml, the one source of configuration, read once into a typed, frozen tree.
 
-Each module reads its own section (`config.read_section`); `ProjectConfig.from_params` reads them all
-at once, so that a wrong key or value anywhere in the file is an error before any work, even in a
-section no stage that is about to run reads. The `params` stage of dvc.yaml runs it on every change of
-params.yaml: without it, a misspelt key in a cached stage's section would be silently ignored.
+This is the only module that reads params: `ProjectConfig.load` reads the file and checks every
+section at once, so that a wrong key or value anywhere in it is an error before any work, even in a
+section no stage that is about to run reads (the `params` stage of dvc.yaml runs it on every change of
+params.yaml: without it, a misspelt key in a cached stage's section would be silently ignored). The
+commands build the tree once and hand each library function its own section's dataclass; those
+dataclasses hold the defaults, which match params.yaml (tests/test_bad_params.py checks both).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import yaml
+
 from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_chunk_seconds
-from mdlt.config import DATASETS, section
+from mdlt.config import DATASETS, read_section
 from mdlt.dance import DanceConfig
-from mdlt.data.download import AistppSource, PhantomDanceSource
+from mdlt.data.download import AistppSource, DataSource, PhantomDanceSource
+from mdlt.data.fetch import FetchConfig
 from mdlt.data.synthetic import SynthConfig
 from mdlt.evaluate import EvalConfig
 from mdlt.folds import PROTOCOLS, FoldsConfig
-from mdlt.models import VARIANTS, MambaConfig, TransformerConfig, config_from_params
+from mdlt.models import VARIANTS, MambaConfig, TransformerConfig, read_model_config
 from mdlt.report import ReportConfig
 from mdlt.retarget import RetargetConfig
 from mdlt.robot import RobotConfig
@@ -27,75 +34,171 @@ from mdlt.workers import resolve_jobs
 
 SECTIONS = ("dataset", "protocol", "data", "features", "retarget", "robot", "folds", "model", "train",
             "dance", "evaluate", "report")
+SOURCES: dict[str, type] = {"synthetic": SynthConfig, "aistpp": AistppSource, "phantomdance": PhantomDanceSource}
+FEATURE_RUN_KEYS = ("jobs", "chunk_seconds")  # keys of `features:` that say how the recipe runs, not what it computes
+DEFAULT_FPS = {"synthetic": 60.0, "aistpp": 60.0, "phantomdance": 30.0}  # features.fps (PhantomDance: the paper's)
+
+
+def load_params(path: str | Path = "params.yaml") -> dict[str, Any]:
+    """The parameters file as a dict; FileNotFoundError/ValueError name the file and the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such parameters file")
+    try:
+        params = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path}: not valid YAML: {err}") from err
+    if not isinstance(params, dict):
+        raise ValueError(f"{path}: expected a mapping at the top level")
+    dataset = params.get("dataset")
+    if dataset not in DATASETS:
+        raise ValueError(f"{path}: dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
+    return params
 
 
 @dataclass(frozen=True)
 class ProjectConfig:
-    """Every section of params.yaml, typed (defaults: the dataclasses', which match params.yaml)."""
+    """Every section of params.yaml, typed; the defaults are params.yaml's."""
 
-    dataset: str                                  # the data set the pipeline runs on
-    protocol: str                                 # the cross-validation protocol (folds.py)
-    data: SynthConfig | AistppSource | PhantomDanceSource  # where `dataset` comes from
-    features: FeatureConfig                       # the feature recipe at `dataset`'s fps
-    feature_jobs: int                             # features.jobs: worker processes (0 = all cores)
-    feature_chunk_seconds: float                  # features.chunk_seconds: longer pieces go in chunks
-    retarget: RetargetConfig
-    robot: RobotConfig
-    folds: FoldsConfig
-    models: dict[str, TransformerConfig | MambaConfig]  # by variant
-    train: TrainConfig
-    train_folds: tuple[int, ...]                  # train.folds: the folds the pipeline trains
-    dance: DanceConfig
-    evaluate: EvalConfig
-    report: ReportConfig
+    dataset: str = "synthetic"                    # the data set the pipeline runs on
+    protocol: str = "aistpp-all"                  # the cross-validation protocol (folds.py)
+    sources: dict[str, DataSource] = field(       # data.<dataset>: where each data set comes from
+        default_factory=lambda: {name: source() for name, source in SOURCES.items()})
+    recipes: dict[str, FeatureConfig] = field(    # features: the recipe at each data set's fps
+        default_factory=lambda: {name: FeatureConfig(fps=fps) for name, fps in DEFAULT_FPS.items()})
+    feature_jobs: int = 0                         # features.jobs: worker processes (0 = all cores)
+    feature_chunk_seconds: float = CHUNK_SECONDS  # features.chunk_seconds: longer pieces go in chunks
+    retarget: RetargetConfig = RetargetConfig()
+    robot: RobotConfig = RobotConfig()
+    folds: FoldsConfig = FoldsConfig()
+    models: dict[str, TransformerConfig | MambaConfig] = field(  # model.<variant>
+        default_factory=lambda: {variant: config_cls() for variant, (config_cls, _) in VARIANTS.items()})
+    train: TrainConfig = TrainConfig()
+    train_folds: tuple[int, ...] = (0, 1, 2)      # train.folds: the folds the pipeline trains
+    dance: DanceConfig = DanceConfig()
+    evaluate: EvalConfig = EvalConfig()
+    report: ReportConfig = ReportConfig()
+
+    @property
+    def data(self) -> DataSource:
+        """The chosen data set's source."""
+        return self.sources[self.dataset]
+
+    @property
+    def features(self) -> FeatureConfig:
+        """The feature recipe at the chosen data set's fps."""
+        return self.recipes[self.dataset]
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> "ProjectConfig":
-        """Read and check all of `params` (load_params' dict); ValueError names the first bad key."""
-        unknown = sorted(set(params) - set(SECTIONS), key=str)
-        if unknown:
-            raise ValueError(f"params.yaml: unknown top-level key(s) {', '.join(map(str, unknown))}; "
-                             f"known: {', '.join(SECTIONS)}")
-        if params.get("protocol") not in PROTOCOLS:
-            raise ValueError(f"params.yaml: protocol must be one of {', '.join(PROTOCOLS)}, "
-                             f"got {params.get('protocol')!r}")
-        sources = {"synthetic": SynthConfig.from_params, "aistpp": AistppSource.from_params,
-                   "phantomdance": PhantomDanceSource.from_params}
-        data = section(params, "data")
-        unknown = sorted(set(data) - set(DATASETS), key=str)
-        if unknown:
-            raise ValueError(f"params.yaml: data: unknown data set(s) {', '.join(map(str, unknown))}; "
-                             f"known: {', '.join(DATASETS)}")
-        read_sources = {name: sources[name](data.get(name) or {}) for name in DATASETS}  # all, for typos
-        features = section(params, "features")
-        if isinstance(features.get("fps"), dict):
-            unknown = sorted(set(features["fps"]) - set(DATASETS), key=str)
-            if unknown:
-                raise ValueError(f"params.yaml: features.fps: unknown data set(s) {', '.join(map(str, unknown))}; "
-                                 f"known: {', '.join(DATASETS)}")
-            for name in features["fps"]:  # every data set's recipe, not only the chosen one's
-                FeatureConfig.from_params(features, name)
-        resolve_jobs(features.get("jobs"), "params.yaml: features.jobs")  # checks it
-        chunk_seconds = check_chunk_seconds(features.get("chunk_seconds", CHUNK_SECONDS),
-                                            "params.yaml: features.chunk_seconds")
-        models = section(params, "model")
-        unknown = sorted(set(models) - set(VARIANTS), key=str)
-        if unknown:
-            raise ValueError(f"params.yaml: model: unknown variant(s) {', '.join(map(str, unknown))}; "
-                             f"known: {', '.join(VARIANTS)}")
-        train = section(params, "train")
-        train_folds = train.get("folds")
+        """Read and check all of `params` (load_params' dict; a missing section takes the defaults);
+        ValueError names the first bad key."""
+        _check_keys(params, SECTIONS, "unknown top-level key(s)")
+        dataset, protocol = params.get("dataset", cls.dataset), params.get("protocol", cls.protocol)
+        if dataset not in DATASETS:
+            raise ValueError(f"params.yaml: dataset must be one of {', '.join(DATASETS)}, got {dataset!r}")
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"params.yaml: protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+        data = _mapping(params, "data")
+        _check_keys(data, DATASETS, "data: unknown data set(s)")
+        features = _mapping(params, "features")
+        models = _mapping(params, "model")
+        _check_keys(models, VARIANTS, "model: unknown variant(s)")
+        train = _mapping(params, "train")
+        train_folds = train.get("folds", list(cls.train_folds))
         if (not isinstance(train_folds, list) or not train_folds
                 or not all(isinstance(f, int) and not isinstance(f, bool) and f >= 0 for f in train_folds)):
             raise ValueError(f"params.yaml: train.folds must be a non-empty list of fold numbers, got {train_folds!r}")
+        feature_jobs = features.get("jobs", 0)
+        resolve_jobs(feature_jobs, "params.yaml: features.jobs")  # checks it
         return cls(
-            dataset=params["dataset"], protocol=params["protocol"], data=read_sources[params["dataset"]],
-            features=FeatureConfig.from_params(features, params["dataset"]),
-            feature_jobs=features.get("jobs", 0), feature_chunk_seconds=chunk_seconds,
-            retarget=RetargetConfig.from_params(params), robot=RobotConfig.from_params(params),
-            folds=FoldsConfig.from_params(params.get("folds") or {}),
-            models={variant: config_from_params(variant, models.get(variant) or {}) for variant in VARIANTS},
-            train=TrainConfig.from_params(train), train_folds=tuple(train_folds),
-            dance=DanceConfig.from_params(params), evaluate=EvalConfig.from_params(params.get("evaluate") or {}),
-            report=ReportConfig.from_params(params.get("report") or {}),
+            dataset=dataset, protocol=protocol,
+            sources={name: _source(name, data.get(name)) for name in DATASETS},  # all of them, for typos
+            recipes=_recipes(features, dataset), feature_jobs=feature_jobs,
+            feature_chunk_seconds=check_chunk_seconds(features.get("chunk_seconds", CHUNK_SECONDS),
+                                                      "params.yaml: features.chunk_seconds"),
+            retarget=read_section(RetargetConfig, params.get("retarget"), "retarget"),
+            robot=read_section(RobotConfig, params.get("robot"), "robot"),
+            folds=read_section(FoldsConfig, params.get("folds"), "folds"),
+            models={variant: read_model_config(variant, models.get(variant)) for variant in VARIANTS},
+            train=read_section(TrainConfig, train, "train", ignore=("folds",)), train_folds=tuple(train_folds),
+            dance=read_section(DanceConfig, params.get("dance"), "dance"),
+            evaluate=read_section(EvalConfig, params.get("evaluate"), "evaluate"),
+            report=read_section(ReportConfig, params.get("report"), "report"),
         )
+
+    @classmethod
+    def load(cls, path: str | Path = "params.yaml", required: bool = True) -> "ProjectConfig":
+        """The tree of the parameters file at `path`; without the file, the defaults unless `required`.
+
+        Relative paths in it (data sources, the SMPL folder) are relative to the file's folder, as they
+        are for `dvc repro`, wherever the command runs.
+        """
+        path = Path(path)
+        if not required and not path.is_file():
+            return cls()
+        config = cls.from_params(load_params(path))
+        base = path.parent
+
+        def rebased(value: Any) -> Any:
+            return value if value is None or Path(value).is_absolute() else base / value
+
+        sources = {name: dataclasses.replace(source, **{
+            f.name: rebased(getattr(source, f.name)) for f in dataclasses.fields(source)
+            if f.name in ("root", "archive", "download_dir", "manifest")}) for name, source in config.sources.items()}
+        smpl = config.retarget.smpl_model_dir
+        retarget = dataclasses.replace(config.retarget, smpl_model_dir=None if smpl is None else str(rebased(smpl)))
+        return dataclasses.replace(config, sources=sources, retarget=retarget)
+
+
+def _mapping(params: dict[str, Any], key: str) -> dict[str, Any]:
+    """params[key] as a mapping ({} when absent)."""
+    value = params.get(key)
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ValueError(f"params.yaml: {key} must be a mapping, got {value!r}")
+    return value
+
+
+def _check_keys(values: dict[str, Any], known: Any, what: str) -> None:
+    unknown = sorted(set(values) - set(known), key=str)
+    if unknown:
+        raise ValueError(f"params.yaml: {what} {', '.join(map(str, unknown))}; known: {', '.join(known)}")
+
+
+def _source(dataset: str, values: Any) -> DataSource:
+    """`data.<dataset>`: its dataclass, read with the section's own conventions."""
+    where = f"data.{dataset}"
+    if values is not None and not isinstance(values, dict):
+        raise ValueError(f"params.yaml: {where} must be a mapping, got {values!r}")
+    values = dict(values or {})
+    if dataset == "synthetic":  # one number for `seconds` is the same minimum and maximum
+        if isinstance(values.get("seconds"), (int, float)) and not isinstance(values["seconds"], bool):
+            values["seconds"] = [values["seconds"]] * 2
+    if dataset == "aistpp":  # the retry settings sit beside the rest; a remote gives `file`, `mirrors` or both
+        if "fetch" in values:
+            raise ValueError("params.yaml: data.aistpp: unknown key(s) fetch; the retry settings (retries, "
+                             "backoff_s, timeout_s) sit in data.aistpp itself")
+        values["fetch"] = {f.name: values.pop(f.name) for f in dataclasses.fields(FetchConfig) if f.name in values}
+        for name in ("annotations", "music"):
+            given = values.get(name) or {}
+            default = dataclasses.asdict(getattr(AistppSource, name))
+            values[name] = {**default, **given} if isinstance(given, dict) else given
+    return read_section(SOURCES[dataset], values, where)
+
+
+def _recipes(features: dict[str, Any], dataset: str) -> dict[str, FeatureConfig]:
+    """`features:` as the recipe of every data set: `fps` is one number or a mapping data set -> fps
+    (where the mapping leaves a data set out, its default; the chosen one must be there)."""
+    values = {key: value for key, value in features.items() if key not in FEATURE_RUN_KEYS}
+    fps = values.pop("fps", None)
+    if isinstance(fps, dict):
+        _check_keys(fps, DATASETS, "features.fps: unknown data set(s)")
+        if dataset not in fps:
+            raise ValueError(f"params.yaml: features.fps has no entry for data set {dataset!r} (has {sorted(fps)})")
+        by_dataset = {**DEFAULT_FPS, **fps}
+    else:
+        by_dataset = {name: default if fps is None else fps for name, default in DEFAULT_FPS.items()}
+    return {name: read_section(FeatureConfig, {**values, "fps": by_dataset[name]}, "features", ignore=FEATURE_RUN_KEYS)
+            for name in DATASETS}

@@ -36,13 +36,12 @@ import functools
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from mdlt.config import read_section
 from mdlt.data.aistpp import load_motion as load_aistpp
 from mdlt.data.dataset import Track, list_tracks, load_track_motion
 from mdlt.data.motion import Motion
@@ -87,11 +86,6 @@ class RetargetConfig:
             raise ValueError(f"retarget.smpl_gender must be neutral, male or female, got {self.smpl_gender!r}")
         if self.jobs < 0:
             raise ValueError(f"retarget.jobs must be >= 0 (0 = all cores), got {self.jobs}")
-
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> "RetargetConfig":
-        """From the whole params dict (its `retarget:` section); unknown keys and wrong types are errors."""
-        return read_section(cls, params.get("retarget"), "retarget")
 
 
 # --- Geometry ----------------------------------------------------------------------------------

@@ -30,11 +30,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
-from mdlt.config import read_section
 from mdlt.data.schema import feature_columns
 
 __all__ = ["CHUNK_SECONDS", "FeatureConfig", "features_from_signal", "margin_frames"]
@@ -47,7 +46,6 @@ MAX_FPS = 1000
 MAX_SAMPLE_RATE = 384_000
 # librosa's soxr resamplers, by the name `features.resample` gives them and soxr's own.
 SOXR_QUALITIES = {"soxr_vhq": "VHQ", "soxr_hq": "HQ", "soxr_mq": "MQ", "soxr_lq": "LQ", "soxr_qq": "QQ"}
-RUN_KEYS = ("jobs", "chunk_seconds")  # keys of params.yaml: features that are not part of the recipe
 CHUNK_SECONDS = 60.0  # params.yaml: features.chunk_seconds, the default of library callers
 MIN_CHUNK_SECONDS = 10.0  # shorter chunks would spend more on their 2-s margins than on their own frames
 _CHROMA_BINS_PER_OCTAVE = 36  # librosa.feature.chroma_cqt's default, which the recipe keeps
@@ -59,7 +57,7 @@ _PIPTRACK_HOP = 512  # librosa.estimate_tuning's piptrack frames: n_fft 2048, ho
 class FeatureConfig:
     """The feature recipe (`params.yaml: features`); the defaults are those of params.yaml.
 
-    `fps` is one number here; params.yaml gives it per data set (see `from_params`).
+    `fps` is one number here; params.yaml gives it per data set (`mdlt.project`).
     """
 
     fps: float = 60.0  # feature frames per second; the audio is resampled to fps × hop Hz
@@ -114,26 +112,6 @@ class FeatureConfig:
     def columns(self) -> tuple[str, ...]:
         """The feature column names of this recipe, in order (438 with the defaults)."""
         return feature_columns(self.n_mfcc, self.tempogram_win)
-
-    @classmethod
-    def from_params(cls, section: dict[str, Any], dataset: str | None = None) -> "FeatureConfig":
-        """The config of `params.yaml: features`.
-
-        `features.fps` may be one number or a mapping data set → fps; a mapping needs `dataset`.
-        The keys `jobs` and `chunk_seconds` say how the recipe is run, not what it computes, and are
-        ignored here.
-        """
-        values = {key: value for key, value in section.items() if key not in RUN_KEYS}
-        fps = values.get("fps", cls.fps)
-        if isinstance(fps, dict):
-            if dataset is None:
-                raise ValueError("params.yaml: features.fps is given per data set, so the data set must be named")
-            if dataset not in fps:
-                raise ValueError(f"params.yaml: features.fps has no entry for data set {dataset!r} (has {sorted(fps)})")
-            values["fps"] = fps[dataset]
-        return read_section(cls, values, "features", ignore=RUN_KEYS)
-
-
 
 
 def check_chunk_seconds(chunk_seconds: float, where: str = "features.chunk_seconds") -> float:

@@ -13,10 +13,9 @@ def _add_check_params(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=Path("params.yaml"))
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params
         from mdlt.project import ProjectConfig
 
-        config = ProjectConfig.from_params(load_params(args.params))
+        config = ProjectConfig.load(args.params)
         print(f"{args.params}: every section checked (dataset {config.dataset}, protocol {config.protocol}, "
               f"folds {list(config.train_folds)})")
 
@@ -29,13 +28,13 @@ def _add_download(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, help="default: data/raw/<dataset>")
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params
         from mdlt.data.dataset import list_tracks
-        from mdlt.data.download import download
+        from mdlt.data.download import acquire
+        from mdlt.project import ProjectConfig
 
-        params = load_params(args.params)
-        out = download(params, args.out or Path(f"data/raw/{params['dataset']}"))
-        print(f"{params['dataset']}: {len(list_tracks(params['dataset'], out))} pairs in {out}")
+        config = ProjectConfig.load(args.params)
+        out = acquire(config.data, args.out or Path(f"data/raw/{config.dataset}"))
+        print(f"{config.dataset}: {len(list_tracks(config.dataset, out))} pairs in {out}")
 
     p.set_defaults(func=run)
 
@@ -77,22 +76,20 @@ def _add_fetch(sub: argparse._SubParsersAction) -> None:
                    help="mirrors, genres, download folder from its data.<dataset> section, if the file exists")
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params, section
+        import dataclasses
+
         from mdlt.data.dataset import list_tracks
         from mdlt.data.download import acquire
+        from mdlt.project import ProjectConfig
 
         if args.archive is not None and args.dataset == "aistpp":
             raise ValueError("--archive is for phantomdance; for aistpp use --root, or put the archives in the "
                              "download folder (docs/data.md)")
-        params = dict(section(load_params(args.params), f"data.{args.dataset}")) if args.params.is_file() else {}
-        for key in ("root", "archive", "download_dir", "manifest"):  # relative to the project, as in `dvc repro`
-            if params.get(key) and not Path(params[key]).expanduser().is_absolute():
-                params[key] = args.params.parent / params[key]
-        if args.root is not None or args.archive is not None:
-            params["root"] = args.root
-            if args.dataset == "phantomdance":
-                params["archive"] = args.archive
-        out = acquire(args.dataset, params, args.out)
+        source = ProjectConfig.load(args.params, required=False).sources[args.dataset]
+        if args.root is not None or args.archive is not None:  # instead of the params file's
+            given = {"root": args.root, **({"archive": args.archive} if args.dataset == "phantomdance" else {})}
+            source = dataclasses.replace(source, **given)
+        out = acquire(source, args.out)
         print(f"{args.dataset}: {len(list_tracks(args.dataset, out))} pairs in {out}")
 
     p.set_defaults(func=run)
@@ -117,46 +114,30 @@ def _add_features(sub: argparse._SubParsersAction) -> None:
     def run(args: argparse.Namespace) -> None:
         import dataclasses
 
-        from mdlt.audio import CHUNK_SECONDS, FeatureConfig, write_features
-        from mdlt.config import load_params, section
+        from mdlt.audio import write_features
         from mdlt.data.dataset import list_tracks
+        from mdlt.project import ProjectConfig
 
         if bool(args.audio) == (args.raw is not None):
             raise ValueError("give either AUDIO files or --raw FOLDER (a data set's raw folder)")
-        config, features, dataset = FeatureConfig(), {}, None
-        if args.params.is_file():
-            params = load_params(args.params)
-            dataset, features = params["dataset"], section(params, "features")
-            config = FeatureConfig.from_params(features, dataset)
-        elif args.raw is not None:
+        if args.raw is not None and not args.params.is_file():
             raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
+        project = ProjectConfig.load(args.params, required=False)
+        config = project.features
         changes = {"skip_bad": True} if args.skip_bad else {}
         if args.fps is not None:
             changes["fps"] = args.fps
         config = dataclasses.replace(config, **changes)
-        tracks = ([(t.track, t.audio_path) for t in list_tracks(dataset, args.raw)] if args.raw is not None
+        tracks = ([(t.track, t.audio_path) for t in list_tracks(project.dataset, args.raw)] if args.raw is not None
                   else [(path.stem, path) for path in args.audio])
-        jobs = args.jobs if args.jobs is not None else features.get("jobs", 0)
-        table = write_features(tracks, config, args.out, args.report, jobs=jobs,
-                               chunk_seconds=features.get("chunk_seconds", CHUNK_SECONDS))
+        table = write_features(tracks, config, args.out, args.report,
+                               jobs=args.jobs if args.jobs is not None else project.feature_jobs,
+                               chunk_seconds=project.feature_chunk_seconds)
         skipped = len(table.attrs["skipped"])
         print(f"wrote {len(table)} frames of {table['track'].nunique()} pieces at {config.fps:g} fps to {args.out}"
               + (f" ({skipped} bad files skipped)" if skipped else ""))
 
     p.set_defaults(func=run)
-
-
-def _retarget_params(path: Path) -> dict:
-    """params.yaml as a dict if it exists (else {}), with retarget.smpl_model_dir relative to it."""
-    from mdlt.config import load_params
-
-    if not path.is_file():
-        return {}
-    params = load_params(path)
-    retarget = dict(params.get("retarget") or {})
-    if retarget.get("smpl_model_dir") and not Path(retarget["smpl_model_dir"]).expanduser().is_absolute():
-        retarget["smpl_model_dir"] = str(path.parent / retarget["smpl_model_dir"])
-    return {**params, "retarget": retarget}
 
 
 def _add_retarget(sub: argparse._SubParsersAction) -> None:
@@ -172,17 +153,18 @@ def _add_retarget(sub: argparse._SubParsersAction) -> None:
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.schema import write_table
-        from mdlt.retarget import RetargetConfig, retarget_dataset, retarget_files
+        from mdlt.project import ProjectConfig
+        from mdlt.retarget import retarget_dataset, retarget_files
 
         if bool(args.motions) == (args.raw is not None):
             raise ValueError("give either MOTION files or --raw FOLDER (a data set's raw folder)")
-        params = _retarget_params(args.params)
-        config = RetargetConfig.from_params(params)
+        if args.raw is not None and not args.params.is_file():
+            raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
+        project = ProjectConfig.load(args.params, required=False)
+        config = project.retarget
         if args.raw is not None:
-            if "dataset" not in params:
-                raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
             check_outputs({"--raw": args.raw}, {"--out": args.out})
-            table = retarget_dataset(params["dataset"], args.raw, config)
+            table = retarget_dataset(project.dataset, args.raw, config)
         else:
             check_outputs({f"the motion {m}": m for m in args.motions}, {"--out": args.out})
             table = retarget_files(args.motions, config)
@@ -205,15 +187,14 @@ def _add_show_pose(sub: argparse._SubParsersAction) -> None:
         import numpy as np
 
         from mdlt.pose_figure import write_pose_figure
-        from mdlt.retarget import RetargetConfig, load_motion_file
-        from mdlt.robot import RobotConfig
+        from mdlt.project import ProjectConfig
+        from mdlt.retarget import load_motion_file
 
         check_suffix(args.out, (".png",), "the figure")  # it is written as PNG whatever the name says
-        params = _retarget_params(args.params)
-        config = RetargetConfig.from_params(params)
-        motion = load_motion_file(args.motion, config)
+        project = ProjectConfig.load(args.params, required=False)
+        motion = load_motion_file(args.motion, project.retarget)
         frames = args.frames or np.linspace(0, motion.n_frames - 1, 5).round().astype(int).tolist()
-        write_pose_figure(motion, frames, args.out, config, RobotConfig.from_params(params))
+        write_pose_figure(motion, frames, args.out, project.retarget, project.robot)
         print(f"wrote {args.out} ({motion.name}, frames {', '.join(map(str, frames))})")
 
     p.set_defaults(func=run)
@@ -233,16 +214,16 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sidecar", type=Path, help="JSON summary (default: OUT with .json)")
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params
+        from mdlt.project import ProjectConfig
         from mdlt.sync import write_pairs
 
         if args.dataset is None or args.fps is None:
             if not args.params.is_file():
                 raise FileNotFoundError(f"{args.params}: no params file to take --dataset and --fps from; "
                                         "give both, e.g. --dataset aistpp --fps 60")
-            params = load_params(args.params)
-            dataset = args.dataset or params["dataset"]
-            fps = args.fps if args.fps is not None else float(params["features"]["fps"][dataset])
+            project = ProjectConfig.load(args.params)
+            dataset = args.dataset or project.dataset
+            fps = args.fps if args.fps is not None else project.recipes[dataset].fps
         else:
             dataset, fps = args.dataset, args.fps
         pairs = write_pairs(args.features, args.angles, dataset, fps, args.out,
@@ -273,17 +254,17 @@ def _add_folds(sub: argparse._SubParsersAction) -> None:
         import dataclasses
         import json
 
-        from mdlt.config import load_params
         from mdlt.data.schema import read_table
-        from mdlt.folds import FoldsConfig, write_folds
+        from mdlt.folds import write_folds
+        from mdlt.project import ProjectConfig
 
         source = args.pairs or args.pairs_info
         check_outputs({"the pairs": source}, {"--out": args.out})
-        params = load_params(args.params) if args.params.is_file() else {}
-        protocol = args.protocol or params.get("protocol")
-        if protocol is None:
-            raise ValueError(f"give --protocol ({', '.join(PROTOCOLS)}): {args.params} does not name one")
-        config = FoldsConfig.from_params(params.get("folds") or {})
+        if args.protocol is None and not args.params.is_file():
+            raise ValueError(f"give --protocol ({', '.join(PROTOCOLS)}): there is no {args.params} to name one")
+        project = ProjectConfig.load(args.params, required=False)
+        protocol = args.protocol or project.protocol
+        config = project.folds
         overrides = {"phantomdance_folds": args.n_folds, "select_per_genre": args.select_per_genre,
                      "phantomdance_select": args.phantomdance_select, "select_seed": args.select_seed}
         config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})

@@ -12,12 +12,12 @@ def _add_model_info(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="read its model.<variant> sections")
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params, section
-        from mdlt.models import build_model, config_from_params, count_parameters
+        from mdlt.models import build_model, count_parameters
+        from mdlt.project import ProjectConfig
 
-        params = load_params(args.params)
+        models = ProjectConfig.load(args.params).models
         for variant in [args.variant] if args.variant else ["transformer", "mamba"]:
-            config = config_from_params(variant, section(params, f"model.{variant}"))
+            config = models[variant]
             model = build_model(variant, config)
             print(f"{variant}: {count_parameters(model):,} parameters  ({config})")
 
@@ -42,10 +42,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="model, features and train sections")
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params
-        from mdlt.train import train_from_params
+        from mdlt.project import ProjectConfig
+        from mdlt.train import train_fold
 
-        summary = train_from_params(load_params(args.params), args.pairs, args.folds, args.fold, args.variant, args.out)
+        config = ProjectConfig.load(args.params)
+        summary = train_fold(args.pairs, args.folds, args.fold, args.variant, args.out, config.models[args.variant],
+                             config.features, config.train)
         print(_train_line(summary, args.out))
 
     p.set_defaults(func=run)
@@ -74,16 +76,15 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     def run(args: argparse.Namespace) -> None:
         import dataclasses
 
-        from mdlt.config import load_params
-        from mdlt.evaluate import EvalConfig, evaluate_files, format_table
-        from mdlt.robot import RobotConfig
+        from mdlt.evaluate import evaluate_files, format_table
+        from mdlt.project import ProjectConfig
 
-        params = load_params(args.params) if args.params.is_file() else {}
-        config = EvalConfig.from_params(params.get("evaluate") or {})
+        project = ProjectConfig.load(args.params, required=False)
+        config = project.evaluate
         if args.generation:
             config = dataclasses.replace(config, generation=tuple(args.generation))
         result = evaluate_files(args.model, args.pairs, tracks=args.tracks, folds_path=args.folds, fold=args.fold,
-                                config=config, robot_config=RobotConfig.from_params(params), out=args.out,
+                                config=config, robot_config=project.robot, out=args.out,
                                 angles_out=args.angles, allow_select=args.select_pieces)
         print(f"{result['variant']} checkpoint at step {result['step']}, {len(result['tracks'])} track(s):")
         print(format_table(result))
@@ -101,13 +102,13 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="dataset, protocol, train.folds, report")
 
     def run(args: argparse.Namespace) -> None:
-        from mdlt.config import load_params
-        from mdlt.report import report_from_params, summary_text
+        from mdlt.project import ProjectConfig
+        from mdlt.report import summary_text, write_report
 
-        params = load_params(args.params)
-        dataset = params["dataset"]
-        metrics = report_from_params(params, args.evals, args.models, args.pairs or Path(f"data/pairs/{dataset}.parquet"),
-                                     args.audio or Path(f"data/raw/{dataset}/audio"), args.out)
+        config = ProjectConfig.load(args.params)
+        metrics = write_report(args.evals, args.models, args.pairs or Path(f"data/pairs/{config.dataset}.parquet"),
+                               args.audio or Path(f"data/raw/{config.dataset}/audio"), args.out, config.dataset,
+                               config.protocol, list(config.train_folds), config.report, config.robot)
         print(summary_text(metrics, args.out))
 
     p.set_defaults(func=run)
@@ -131,17 +132,16 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
     def run(args: argparse.Namespace) -> None:
         import dataclasses
 
-        from mdlt.config import load_params
-        from mdlt.dance import DanceConfig, run_dance
-        from mdlt.robot import RobotConfig
+        from mdlt.dance import run_dance
+        from mdlt.project import ProjectConfig
 
-        params = load_params(args.params) if args.params.is_file() else {}
-        config = DanceConfig.from_params(params)
+        project = ProjectConfig.load(args.params, required=False)
+        config = project.dance
         if args.device:
             config = dataclasses.replace(config, device=args.device)
         if args.generation:
             config = dataclasses.replace(config, generation=args.generation)
-        result = run_dance(args.song, args.model, args.out, config, RobotConfig.from_params(params),
+        result = run_dance(args.song, args.model, args.out, config, project.robot,
                            video=args.video, urscript=args.urscript, variant=args.variant, stream=args.stream)
         print(result.summary())
         print("wrote " + ", ".join(str(p) for p in (args.out, args.video, args.urscript) if p is not None))

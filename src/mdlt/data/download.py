@@ -17,14 +17,13 @@ Every output folder is built beside its destination and moved into place only wh
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pickle
 import re
 import shutil
 import sys
 import tempfile
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,6 @@ from typing import Any
 import soundfile as sf
 from tqdm import tqdm
 
-from mdlt.config import DATASETS, read_section, section
 from mdlt.data.aistpp import (
     SPLIT_FILES, AistppLayout, check_genres, load_motion, select_pairs, validate_release,
 )
@@ -61,22 +59,8 @@ class AistppSource:
     music: Remote = Remote("aistdancedb_wav.zip", (AISTDANCEDB_MUSIC_URL,))
     fetch: FetchConfig = field(default_factory=FetchConfig)
 
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> "AistppSource":
-        """From params.yaml `data.aistpp` (the retry settings sit beside the rest); unknown keys and wrong
-        types are errors; a remote gives `file`, `mirrors` or both."""
-        values = dict(params or {})
-        if "fetch" in values:
-            raise ValueError("params.yaml: data.aistpp: unknown key(s) fetch; the retry settings (retries, "
-                             "backoff_s, timeout_s) sit in data.aistpp itself")
-        retry_keys = [f.name for f in fields(FetchConfig)]
-        values["fetch"] = {key: values.pop(key) for key in retry_keys if key in values}
-        for name in ("annotations", "music"):
-            given = values.get(name) or {}
-            values[name] = {**dataclasses.asdict(getattr(cls, name)), **given} if isinstance(given, dict) else given
-        source = read_section(cls, values, "data.aistpp")
-        check_genres(source.genres)
-        return source
+    def __post_init__(self) -> None:
+        check_genres(self.genres)
 
 
 @dataclass(frozen=True)
@@ -86,29 +70,21 @@ class PhantomDanceSource:
     root: Path | None = None  # the unpacked data set (a folder holding motion/ and music/)
     archive: Path | None = None  # or the zip downloaded from the data set's page
 
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> "PhantomDanceSource":
-        """From params.yaml `data.phantomdance`; unknown keys and wrong types are errors."""
-        return read_section(cls, params, "data.phantomdance")
+
+DataSource = SynthConfig | AistppSource | PhantomDanceSource  # params.yaml `data.<dataset>`
 
 
-def download(params: dict[str, Any], out_dir: str | Path, progress: bool = True) -> Path:
-    """Write the data set `params['dataset']` to `out_dir` in its raw layout."""
-    return acquire(params["dataset"], section(params, f"data.{params['dataset']}"), out_dir, progress)
-
-
-def acquire(dataset: str, params: dict[str, Any], out_dir: str | Path, progress: bool = True) -> Path:
-    """Write `dataset` configured by its params section (`data.<dataset>`) to `out_dir`."""
-    if dataset == "synthetic":
-        return generate(out_dir, SynthConfig.from_params(params), progress=progress)
-    if dataset == "aistpp":
-        source = AistppSource.from_params(params)
+def acquire(source: DataSource, out_dir: str | Path, progress: bool = True) -> Path:
+    """Write the data set `source` describes to `out_dir` in its raw layout (the download stage)."""
+    if isinstance(source, SynthConfig):
+        return generate(out_dir, source, progress=progress)
+    if isinstance(source, AistppSource):
         if source.root is not None:
             return import_aistpp(source.root, out_dir, source.genres, progress=progress)
         return download_aistpp(source, out_dir, progress)
-    if dataset == "phantomdance":
-        return import_phantomdance(PhantomDanceSource.from_params(params), out_dir, progress)
-    raise ValueError(f"unknown dataset {dataset!r}: expected one of {', '.join(DATASETS)}")
+    if isinstance(source, PhantomDanceSource):
+        return import_phantomdance(source, out_dir, progress)
+    raise TypeError(f"not a data source: {source!r}")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -26,7 +26,6 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from mdlt.config import read_section
 from mdlt.data.aistpp import GENRES, MOTION_FPS, PIECES_PER_GENRE, music_tempo
 from mdlt.fileio import atomic_dir
 
@@ -119,15 +118,6 @@ class SynthConfig:
                              f"(a piece is rendered whole in memory), got {self.seconds}")
         if not 8000 <= self.sample_rate <= 192_000:
             raise ValueError(f"data.synthetic.sample_rate must be 8000 to 192000 Hz, got {self.sample_rate}")
-
-    @classmethod
-    def from_params(cls, params: dict) -> "SynthConfig":
-        """From params.yaml `data.synthetic`; unknown keys and wrong types are errors. One number for
-        `seconds` is the same minimum and maximum."""
-        values = dict(params or {})
-        if isinstance(values.get("seconds"), (int, float)) and not isinstance(values["seconds"], bool):
-            values["seconds"] = [values["seconds"]] * 2
-        return read_section(cls, values, "data.synthetic")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ VARIANTS: dict[str, tuple[type, type[nn.Module]]] = {
 }
 
 __all__ = ["VARIANTS", "MambaConfig", "MDLTMamba", "MDLTTransformer", "TransformerConfig",
-           "build_model", "config_from_params", "count_parameters", "resolve_device"]
+           "build_model", "read_model_config", "count_parameters", "resolve_device"]
 
 
 def _check_variant(variant: str) -> None:
@@ -25,14 +25,15 @@ def _check_variant(variant: str) -> None:
         raise ValueError(f"unknown model variant {variant!r}; expected one of {', '.join(VARIANTS)}")
 
 
-def config_from_params(variant: str, values: dict[str, Any]) -> TransformerConfig | MambaConfig:
-    """The variant's config from a `model.<variant>` mapping; ValueError names unknown keys and wrong types."""
+def read_model_config(variant: str, values: dict[str, Any]) -> TransformerConfig | MambaConfig:
+    """The variant's config from a mapping: params.yaml's `model.<variant>` (mdlt.project) or a checkpoint's
+    stored config; ValueError names unknown keys and wrong types."""
     _check_variant(variant)
     return read_section(VARIANTS[variant][0], values, f"model.{variant}")
 
 
 def build_model(variant: str, config: TransformerConfig | MambaConfig | None = None) -> nn.Module:
-    """A freshly initialised model of the variant (the paper's configuration by default)."""
+    """A freshly initialised model of the variant (params.yaml's configuration by default)."""
     _check_variant(variant)
     config_cls, model_cls = VARIANTS[variant]
     return model_cls(config if config is not None else config_cls())

@@ -35,8 +35,8 @@ class MambaConfig:
     expand: int = 2              # inner width = expand * d_model
     dropout: float = 0.1         # on each block's output before the residual add
     context: int = 120           # K: frames per training window (generation runs the whole piece)
-    frame_gain: float = 1.0      # audio embedding input gains about 0.5, the middle of the normalised range:
-    tempogram_gain: float = 1.0  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
+    frame_gain: float = 4.0      # audio embedding input gains about 0.5, the middle of the normalised range:
+    tempogram_gain: float = 0.25  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
     audio_dim: int = 438         # audio features per frame (SPEC §3)
     tempogram_dim: int = 384     # the tempogram: the last columns of the audio features (SPEC §3)
     pose_dim: int = 4            # joint angles q1..q4 per frame

@@ -71,8 +71,8 @@ class TransformerConfig:
     position_init_std: float = 0.02  # std of the initial positional embedding (the paper: nn.Embedding's 1.0)
     causal_encoder: bool = True  # encoder self-attention causal (the paper: bidirectional, False)
     causal_cross_attention: bool = True  # decoder frame j attends to audio frames <= j (the paper: all, False)
-    frame_gain: float = 1.0      # audio embedding input gains about 0.5, the middle of the normalised range:
-    tempogram_gain: float = 1.0  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
+    frame_gain: float = 4.0      # audio embedding input gains about 0.5, the middle of the normalised range:
+    tempogram_gain: float = 0.25  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
     audio_dim: int = 438         # audio features per frame (SPEC §3)
     tempogram_dim: int = 384     # the tempogram: the last columns of the audio features (SPEC §3)
     pose_dim: int = 4            # joint angles q1..q4 per frame

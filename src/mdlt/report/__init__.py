@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.config import section
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.evaluate import EvalConfig
 from mdlt.fileio import atomic_path, check_output_folder
@@ -39,7 +38,7 @@ from mdlt.report.page import report_blocks, to_html, to_markdown, summary_text
 from mdlt.robot import RobotConfig
 from mdlt.robot.video import write_video
 
-__all__ = ["PAPER", "ReportConfig", "aggregate", "load_evaluations", "report_from_params", "summary_text",
+__all__ = ["PAPER", "ReportConfig", "aggregate", "load_evaluations", "summary_text",
            "write_report"]
 
 
@@ -92,11 +91,3 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     with atomic_path(out_dir / "index.html") as tmp:
         tmp.write_text(to_html([("h", 1, title), *blocks], title))
     return metrics
-
-
-def report_from_params(params: dict[str, Any], evals_dir: str | Path, models_dir: str | Path, pairs_path: str | Path,
-                       audio_dir: str | Path, out_dir: str | Path) -> dict[str, Any]:
-    """`write_report` with the data set, protocol, folds and settings of `params` (the stage and `mdlt report`)."""
-    return write_report(evals_dir, models_dir, pairs_path, audio_dir, out_dir, params["dataset"], params["protocol"],
-                        list(section(params, "train")["folds"]), ReportConfig.from_params(params.get("report") or {}),
-                        RobotConfig.from_params(params))

@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.config import read_section
 from mdlt.evaluate import BASELINES, SUMMARY_METRICS
 
 VARIANTS = ("transformer", "mamba")
@@ -59,11 +58,6 @@ class ReportConfig:
             raise ValueError(f"report.video_variant must be one of {', '.join(VARIANTS)}, got {self.video_variant!r}")
         if self.video_seconds <= 0 or self.video_fps <= 0 or not 0 <= self.aje_bar < 1:
             raise ValueError(f"report: need video_seconds > 0, video_fps > 0, 0 <= aje_bar < 1; got {self}")
-
-    @classmethod
-    def from_params(cls, section: dict[str, Any]) -> "ReportConfig":
-        """From params.yaml `report:`; unknown keys and wrong types are errors."""
-        return read_section(cls, section, "report")
 
 
 def load_evaluations(evals_dir: str | Path, folds: list[int], variants: tuple[str, ...] = VARIANTS) -> dict[str, list[dict]]:

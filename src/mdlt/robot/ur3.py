@@ -14,12 +14,11 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterator
 
 import mujoco
 import numpy as np
 
-from mdlt.config import read_section
 
 UR3_XML = Path(__file__).with_name("ur3.xml")
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
@@ -71,11 +70,6 @@ class RobotConfig:
         width, height = self.render.width, self.render.height
         if not (0 < width <= MAX_RENDER_SIZE[0] and 0 < height <= MAX_RENDER_SIZE[1]):
             raise ValueError(f"robot.render size {width}x{height} must be within {MAX_RENDER_SIZE}")
-
-    @classmethod
-    def from_params(cls, params: dict[str, Any]) -> "RobotConfig":
-        """From the whole params dict (its `robot:` section); unknown keys and wrong types are errors."""
-        return read_section(cls, params.get("robot"), "robot")
 
     @property
     def position_limits(self) -> np.ndarray:

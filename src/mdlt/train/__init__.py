@@ -60,9 +60,9 @@
 
 from mdlt.train.config import TrainConfig
 from mdlt.train.data import TrackSet, Windows, draw_window_ends, drop_tempogram, gather_windows, load_fold, sample_windows
-from mdlt.train.loop import mean_scores, train_fold, train_from_params, validate
+from mdlt.train.loop import mean_scores, train_fold, validate
 from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
 
 __all__ = ["TrackSet", "TrainConfig", "Windows", "draw_window_ends", "drop_tempogram", "gather_windows", "load_fold",
-           "mean_scores", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold", "train_from_params",
+           "mean_scores", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
            "validate", "window_loss"]

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
-from mdlt.config import read_section
 from mdlt.models.transformer import check_generation
 
 # Settings that may change between a run and its continuation (they do not change what it learns).
@@ -62,8 +60,3 @@ class TrainConfig:
         if not isinstance(self.start_at_pose, bool):
             raise ValueError(f"params.yaml: train.start_at_pose must be true or false, got {self.start_at_pose!r}")
         check_generation(self.val_generation, 2, "params.yaml: train.val_generation")
-
-    @classmethod
-    def from_params(cls, values: dict[str, Any]) -> "TrainConfig":
-        """From the `train` mapping (its `folds` is the pipeline's); ValueError names unknown keys and wrong types."""
-        return read_section(cls, values, "train", ignore=("folds",))

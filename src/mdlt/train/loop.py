@@ -17,11 +17,10 @@ from tqdm import tqdm
 
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from mdlt.config import section
 from mdlt.fileio import atomic_path
 from mdlt.generate import generate, torch_threads
 from mdlt.metrics import aje, fid_paper, mean_pose
-from mdlt.models import build_model, config_from_params, resolve_device
+from mdlt.models import build_model, resolve_device
 from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
 from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
@@ -225,12 +224,3 @@ def write_summary(out: Path, variant: str, fold_name: str, selection: str, state
     with atomic_path(out / "summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1) + "\n")
     return summary
-
-
-def train_from_params(params: dict[str, Any], pairs_path: str | Path, folds_path: str | Path, fold: int,
-                      variant: str, out: str | Path, progress: bool = True) -> dict[str, Any]:
-    """`train_fold` with the model, feature and training settings of a params.yaml mapping."""
-    return train_fold(pairs_path, folds_path, fold, variant, out,
-                      config_from_params(variant, section(params, f"model.{variant}")),
-                      FeatureConfig.from_params(section(params, "features"), params["dataset"]),
-                      TrainConfig.from_params(section(params, "train")), progress)
