@@ -43,7 +43,7 @@ from mdlt.checkpoint import Checkpoint, save_checkpoint
 from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint, run_dance
 from mdlt.data.dataset import list_tracks
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.data.synthetic import MusicPlan, genre_style, render_music
+from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 from mdlt.metrics import aje
 from mdlt.models import build_model
 from mdlt.project import ProjectConfig

@@ -23,7 +23,7 @@ import numpy as np
 import soundfile as sf
 
 from mdlt.audio import FeatureConfig, extract_features, features_table
-from mdlt.data.synthetic import MusicPlan, genre_style, render_music
+from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 from mdlt.workers import resolve_jobs
 
 FILE_RATE = 22050  # the synthetic data set's WAV rate: both recipes resample it

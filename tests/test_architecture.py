@@ -20,7 +20,8 @@ LAYERS = [
     ["mdlt", "mdlt.config", "mdlt.fileio", "mdlt.workers", "mdlt.data", "mdlt.data.schema", "mdlt.data.safe_pickle",
      "mdlt.data.motion", "mdlt.robot.safety"],                                            # foundations
     ["mdlt.data.*", "mdlt.skeleton", "mdlt.audio", "mdlt.audio.*", "mdlt.robot", "mdlt.robot.*"],  # data, robot
-    ["mdlt.retarget", "mdlt.pose_figure", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics"],  # tables
+    ["mdlt.retarget", "mdlt.pose_figure", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics",
+     "mdlt.baselines"],                                                                     # tables, scores
     ["mdlt.models", "mdlt.models.*"],                                                      # the two variants
     ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
     ["mdlt.train", "mdlt.train.*"],

@@ -15,7 +15,7 @@ import torch
 from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, save_checkpoint
 from mdlt.cli import main
-from mdlt.data.synthetic import MusicPlan, genre_style, render_music
+from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 from mdlt.models import MambaConfig, TransformerConfig, build_model
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, limit_excess

@@ -17,7 +17,8 @@ from mdlt.checkpoint import Checkpoint, save_checkpoint
 from mdlt.project import ProjectConfig
 from mdlt.cli import main as cli_main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, read_table, write_table
-from mdlt.evaluate import EvalConfig, evaluate_files, mean_pose, nearest_neighbour, random_dance
+from mdlt.baselines import mean_pose, nearest_neighbour, random_dance
+from mdlt.evaluate import EvalConfig, evaluate_files
 from mdlt.folds import write_folds
 from mdlt.generate import generate
 from mdlt.models import build_model, read_model_config

@@ -16,7 +16,7 @@ import soundfile as sf
 import yaml
 
 from mdlt.data.aistpp import music_tempo
-from mdlt.data.synthetic import MusicPlan, genre_style, render_music
+from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 
 ROOT = Path(__file__).resolve().parents[1]
 

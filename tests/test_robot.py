@@ -10,7 +10,8 @@ import pytest
 
 from mdlt.project import ProjectConfig
 from mdlt.robot import JOINT_NAMES, RobotConfig, Ur3, dh_forward
-from mdlt.robot.ur3 import DH_A, DH_D, UR3_XML, build_mjcf
+from mdlt.robot.mjcf import build_mjcf
+from mdlt.robot.ur3 import DH_A, DH_D, UR3_XML
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,7 +38,7 @@ def test_dh_gives_the_ur3_home_pose_by_hand() -> None:
 
 
 def test_committed_mjcf_is_the_generated_one() -> None:
-    # Regenerate with: python -c 'from mdlt.robot.ur3 import write_mjcf; write_mjcf()'
+    # Regenerate with: python -c 'from mdlt.robot.mjcf import write_mjcf; write_mjcf()'
     assert UR3_XML.read_text() == build_mjcf(RobotConfig())
 
 

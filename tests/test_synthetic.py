@@ -76,7 +76,7 @@ def test_beat_tracker_finds_the_tempo_of_the_music_id(dataset: str, request: pyt
 
 def test_every_genre_has_its_own_timbre_and_rhythm() -> None:
     """SPEC §2.3: genre-specific timbre and rhythm, for all ten genres (BR and JS once sounded alike)."""
-    from mdlt.data.synthetic import _tone, genre_style
+    from mdlt.data.synthetic_music import _tone, genre_style
 
     sr = 22050
     spectra = {}
@@ -128,7 +128,7 @@ def test_arm_amplitude_follows_loudness(default_set: Path) -> None:
     """Arm speed averaged over a bar rises and falls with the music's loudness."""
     from scipy.ndimage import uniform_filter1d
 
-    from mdlt.data.synthetic import loudness
+    from mdlt.data.synthetic_music import loudness
 
     for pair in AistppLayout(default_set).pairs():
         motion = load_motion(pair.motion_path)

@@ -10,12 +10,8 @@ Every method is scored the same way on the same tracks, with the checkpoint's ow
     model              the checkpoint, generating autoregressively from the music (`mdlt.generate`);
                        MDLT-T with each mode of `generation` from the same checkpoint: the first is
                        `model`, the others `model_<mode>` (an inference setting, no retraining)
-    mean_pose          the circular mean of every training frame, per joint, held still
-    random_dance       a stretch of a randomly chosen training dance, as long as the track (seeded)
-    nearest_neighbour  retrieval on audio: each window of `nn_window` frames of the music takes the poses
-                       under the training window (any start, any training track) whose normalised
-                       audio features are nearest (summed squared distance over the window's frames);
-                       the poses jump where windows meet, which costs it on the kinetic and feasibility metrics
+    mean_pose, random_dance, nearest_neighbour   the baselines (`mdlt.baselines`), from the
+                       checkpoint's training pieces
     ground_truth       the true dance, as a reference (its Div_k, BAS and feasibility are the targets)
 
 Per track: AJE, the paper's FID (rad²), BAS and the feasibility figures. Per summary (all tracks,
@@ -35,7 +31,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt import metrics
-from mdlt.metrics import mean_pose
+from mdlt.baselines import BASELINES, mean_pose, nearest_neighbour, random_dance
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
@@ -45,7 +41,6 @@ from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
 
 RESULT_VERSION = 1
-BASELINES = ("mean_pose", "random_dance", "nearest_neighbour")
 METHODS = ("model", *BASELINES, "ground_truth")
 TRACK_METRICS = ("aje", "fid", "bas", "over_velocity", "over_acceleration", "jerk", "tracking_rms")
 SUMMARY_METRICS = ("aje", "fid", "fid_k", "div_k", "bas", "over_velocity", "over_acceleration", "jerk", "tracking_rms")
@@ -76,56 +71,6 @@ class EvalConfig:
                 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
                              f"threads >= 0, 0 <= smoothing_s < inf; got {self}")
-
-
-# --- Baselines -----------------------------------------------------------------------------------
-
-
-def random_dance(train_angles: list[np.ndarray], lengths: list[int], rng: np.random.Generator) -> list[np.ndarray]:
-    """For each length n, a stretch of n frames of a randomly chosen training dance: a training track
-    at least n frames long, from a random start (a real, unbroken dance); only when none is that long,
-    a random track from its start, tiled (which jumps back at each repeat)."""
-    out = []
-    for n in lengths:
-        long_enough = [q for q in train_angles if len(q) >= n]
-        if long_enough:
-            q = long_enough[rng.integers(len(long_enough))]
-            start = int(rng.integers(len(q) - n + 1))
-            out.append(q[start:start + n])
-        else:
-            q = train_angles[rng.integers(len(train_angles))]
-            out.append(np.resize(q, (n, q.shape[1])))
-    return out
-
-
-def nearest_neighbour(train_features: list[np.ndarray], train_angles: list[np.ndarray],
-                      features: list[np.ndarray], window: int) -> list[np.ndarray]:
-    """Poses retrieved by audio: each consecutive `window` of a piece's normalised features takes the
-    poses under the nearest training window of the same length (summed squared feature distance)."""
-    out = []
-    for query in features:
-        # frame-to-frame squared distances to each training track, computed once per piece
-        dists = [np.maximum((query**2).sum(1)[:, None] + (tf**2).sum(1)[None, :] - 2 * query @ tf.T, 0.0)
-                 for tf in train_features]
-        pieces = []
-        for start in range(0, len(query), window):
-            n = min(window, len(query) - start)
-            best_cost, best = np.inf, None
-            for d, angles in zip(dists, train_angles):
-                starts = d.shape[1] - n + 1
-                if starts < 1:
-                    continue
-                cost = np.zeros(starts)
-                for k in range(n):  # sum along the diagonals: window frame k against training frame j + k
-                    cost += d[start + k, k:k + starts]
-                j = int(np.argmin(cost))
-                if cost[j] < best_cost:
-                    best_cost, best = cost[j], angles[j:j + n]
-            if best is None:
-                raise ValueError(f"nearest_neighbour: no training track has {n} frames")
-            pieces.append(best)
-        out.append(np.concatenate(pieces))
-    return out
 
 
 # --- Scoring -------------------------------------------------------------------------------------

@@ -196,9 +196,3 @@ def tracking_error(q: np.ndarray, fps: float, robot) -> float:
     target = np.unwrap(q, axis=0)
     tracked = robot.play(target, fps)[:, : q.shape[1]]
     return float(np.sqrt(np.mean(wrap_angle(tracked - target) ** 2)))
-
-
-def mean_pose(train_angles: list[np.ndarray]) -> np.ndarray:
-    """Circular mean per joint (J,) over every training frame (a wrapped angle has no plain mean)."""
-    frames = np.concatenate(train_angles)
-    return np.arctan2(np.sin(frames).mean(0), np.cos(frames).mean(0))

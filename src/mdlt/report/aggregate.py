@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.evaluate import BASELINES, SUMMARY_METRICS
+from mdlt.baselines import BASELINES
+from mdlt.evaluate import SUMMARY_METRICS
 
 VARIANTS = ("transformer", "mamba")
 VARIANT_NAMES = {"transformer": "MDLT-T", "mamba": "MDLT-M"}

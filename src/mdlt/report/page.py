@@ -8,7 +8,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mdlt.evaluate import BASELINES, SUMMARY_METRICS
+from mdlt.baselines import BASELINES
+from mdlt.evaluate import SUMMARY_METRICS
 from mdlt.report.aggregate import DIRECTION, METHOD_NAMES, METRIC_NAMES, PAPER, VARIANT_NAMES
 
 

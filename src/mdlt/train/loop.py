@@ -19,7 +19,8 @@ from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.fileio import atomic_path
 from mdlt.generate import generate, torch_threads
-from mdlt.metrics import aje, fid_paper, mean_pose
+from mdlt.baselines import mean_pose
+from mdlt.metrics import aje, fid_paper
 from mdlt.models import build_model, resolve_device
 from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
@@ -132,6 +133,17 @@ def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldDat
     return loss.item()
 
 
+def run_identity(variant: str, model_config: Any, feature_config: FeatureConfig, config: TrainConfig,
+                 data: FoldData) -> dict[str, Any]:
+    """What makes a run this run (run.json): a folder holding another is not continued (`resume`)."""
+    chosen = data.chosen
+    return {"variant": variant, "model_config": dataclasses.asdict(model_config),
+            "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in RESUMABLE_CHANGES},
+            "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],
+            "test_tracks": chosen["test"], "normaliser": data.normaliser.to_dict(),
+            "features": dataclasses.asdict(feature_config), "code": code_fingerprint()}
+
+
 def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, variant: str, out: str | Path,
                model_config: Any, feature_config: FeatureConfig, config: TrainConfig = TrainConfig(),
                progress: bool = True) -> dict[str, Any]:
@@ -153,11 +165,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
         start_at_pose(model, mean_pose([data.train_set.poses.numpy()]))  # all training frames, back to back
     model = model.to(device).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)  # one kernel for all tensors
-    run = {"variant": variant, "model_config": dataclasses.asdict(model_config),
-           "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in RESUMABLE_CHANGES},
-           "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],
-           "test_tracks": chosen["test"], "normaliser": data.normaliser.to_dict(),
-           "features": dataclasses.asdict(feature_config), "code": code_fingerprint()}
+    run = run_identity(variant, model_config, feature_config, config, data)
     selection = "select" if chosen["select"] else "last"
     state = resume_or_start(out, run, variant, model, optimiser, generator, config.steps)
 
