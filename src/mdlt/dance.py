@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mdlt.audio import FeatureConfig, check_finite, features_from_signal, load_audio
+from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
@@ -145,12 +145,13 @@ class Generated:
 
 
 def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
-                   stream: bool = False, progress: bool = True) -> Generated:
+                   stream: bool = False, progress: bool = True, chunk_seconds: float = CHUNK_SECONDS) -> Generated:
     """The poses `mdlt dance` generates for `song` before its safety filter, offline or live (`stream`).
 
     Offline: the whole file through `load_audio` and the recipe, normalised, then `mdlt.generate.generate`;
     live: `mdlt.stream.stream_dance` with `config.stream`. Either runs on `config.threads` torch threads
-    on `config.device`; both give 1 + samples // hop frames.
+    on `config.device`; both give 1 + samples // hop frames. Offline, a song longer than twice
+    `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks.
     """
     song = Path(song)
     with torch_threads(config.threads):
@@ -163,7 +164,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         duration = len(samples) / recipe.sample_rate
         if progress:  # one library call, no bar: say what is taking the time
             print(f"features of {song.name} ({duration:.0f} s of audio) ...", file=sys.stderr, flush=True)
-        raw = check_finite(features_from_signal(samples, recipe), str(song))
+        raw = check_finite(features_from_signal(samples, recipe, chunk_seconds), str(song))
         features_s = time.perf_counter() - begin
         begin = time.perf_counter()
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
@@ -173,7 +174,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
 
 def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = DanceConfig(),
           robot: RobotConfig = RobotConfig(), variant: str | None = None, stream: bool = False,
-          progress: bool = True) -> Dance:
+          progress: bool = True, chunk_seconds: float = CHUNK_SECONDS) -> Dance:
     """Generate the safe dance of `song` with the checkpoint (see the module docstring)."""
     song = Path(song)
     if not song.is_file():
@@ -182,8 +183,7 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
     model = checkpoint.build_model("cpu")
     set_generation(model, config.generation)
-    made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config,
-                          stream, progress)
+    made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds)
     limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
     return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,
@@ -204,14 +204,14 @@ def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
 def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, config: DanceConfig = DanceConfig(),
               robot: RobotConfig = RobotConfig(), video: str | Path | None = None,
               urscript: str | Path | None = None, variant: str | None = None, stream: bool = False,
-              progress: bool = True) -> Dance:
+              progress: bool = True, chunk_seconds: float = CHUNK_SECONDS) -> Dance:
     """`mdlt dance`: generate, then write the trajectory and the optional video and URScript."""
     check_outputs({"the song": song, "the checkpoint": checkpoint_path},
                   {"--out": out, "--video": video, "--urscript": urscript})
     check_suffix(out, TRAJECTORY_SUFFIXES, "--out")
     if video is not None:
         check_suffix(video, (".mp4",), "--video")
-    result = dance(song, checkpoint_path, config, robot, variant, stream, progress)
+    result = dance(song, checkpoint_path, config, robot, variant, stream, progress, chunk_seconds)
     write_trajectory(result.table, out)
     if urscript is not None:
         write_urscript(result.joints, result.fps, urscript, config.urscript)

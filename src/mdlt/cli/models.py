@@ -142,7 +142,8 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
         if args.generation:
             config = dataclasses.replace(config, generation=args.generation)
         result = run_dance(args.song, args.model, args.out, config, project.robot,
-                           video=args.video, urscript=args.urscript, variant=args.variant, stream=args.stream)
+                           video=args.video, urscript=args.urscript, variant=args.variant, stream=args.stream,
+                           chunk_seconds=project.feature_chunk_seconds)
         print(result.summary())
         print("wrote " + ", ".join(str(p) for p in (args.out, args.video, args.urscript) if p is not None))
 
