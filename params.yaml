@@ -128,6 +128,8 @@ dance:
   limit_fraction: 1.0       # the safety filter keeps within this fraction of the `robot:` limits (e.g. 0.5 for a first run)
   smoothing_s: 0.083        # σ (s) of a zero-phase Gaussian on the generated angles before the safety filter (0 = off,
                             # the paper); offline only, not --stream. Chosen on selection pieces: docs/pipeline.md
+  dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
+                            # limits and feeds that pose back (0 = off, the paper); offline and --stream
   urscript:
     lookahead_time: 0.1     # s, servoj smoothing horizon (UR range 0.03-0.2): longer is smoother but lags more
     gain: 300               # servoj proportional gain (UR range 100-2000): lower is softer
@@ -153,6 +155,9 @@ evaluate:
   beat_smoothing: 5.0       # frames; Gaussian σ on the mean angular speed before motion beats are found
   smoothing_s: 0.083        # σ (s) of a zero-phase Gaussian on the generated angles (0 = off, the paper); an inference
                             # setting, chosen on selection pieces (docs/pipeline.md); the report also shows them unsmoothed
+  dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
+                            # limits and feeds that pose back (0 = off, the paper); an inference setting, chosen on
+                            # selection pieces (docs/pipeline.md)
   device: auto              # generation device: auto (cuda if available), cpu, cuda
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
 

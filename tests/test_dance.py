@@ -148,7 +148,7 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    config = DanceConfig(device="cpu", smoothing_s=0.0)  # the raw poses: what `generate` gives
+    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0)  # the raw poses `generate` gives
     model.generation = config.generation  # as `dance` sets it (an inference setting)
     offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
     live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)

@@ -90,7 +90,8 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def evaluated(files: dict[str, Path]) -> dict:
     out, angles = files["root"] / "eval.json", files["root"] / "eval.parquet"
     evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out,  # unsmoothed: the
-                   angles_out=angles, config=EvalConfig(smoothing_s=0.0), progress=False)  # smoothing has its test
+                   angles_out=angles, config=EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0),  # raw: smoothing
+                   progress=False)                                                   # and dynamics have their tests
     return {"result": json.loads(out.read_text()), "angles": read_table(angles, "angles")}
 
 
@@ -214,8 +215,18 @@ def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], cap
     assert cli_main(["evaluate", "--model", str(files["root"] / "none.pt"), "--pairs", str(files["pairs"])]) == 2
 
 
+def test_generation_within_the_arm_dynamics_is_scored_feasible(files: dict[str, Path], evaluated: dict) -> None:
+    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.8)
+    result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
+                            progress=False)
+    raw, kept = evaluated["result"]["methods"]["model"]["all"], result["methods"]["model"]["all"]
+    assert raw["over_acceleration"] > 0.05  # the untrained model's own poses are far from feasible
+    assert kept["over_velocity"] == 0 and kept["over_acceleration"] == 0
+    assert kept["jerk"] < 0.5 * raw["jerk"] and kept["aje"] != pytest.approx(raw["aje"])
+
+
 def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, Path], evaluated: dict) -> None:
-    config = EvalConfig(smoothing_s=0.05)
+    config = EvalConfig(smoothing_s=0.05, dynamics_fraction=0.0)
     result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
                             progress=False)
     methods = result["methods"]

@@ -177,3 +177,36 @@ def test_smoothing_is_zero_phase_and_keeps_angles_on_the_circle() -> None:
     assert smooth(noisy, 0.0) is noisy
     with pytest.raises(ValueError, match="smoothing"):
         smooth(noisy, -1.0)
+
+
+def test_generation_within_dynamics_keeps_every_frame_reachable_and_feeds_it_back() -> None:
+    from mdlt.generate import within_dynamics
+    from mdlt.robot import RobotConfig
+    from mdlt.robot.safety import Limits
+
+    # One step: inside the limits a pose is kept as it is; beyond them it is the nearest reachable one.
+    last, last_step = torch.zeros(1, 2), torch.tensor([[0.01, 0.0]])
+    max_step, max_change = torch.tensor([0.05, 0.05]), torch.tensor([0.002, 0.002])
+    inside = torch.tensor([[0.011, 0.001]])
+    torch.testing.assert_close(within_dynamics(inside, last, last_step, max_step, max_change), inside, rtol=0, atol=0)
+    np.testing.assert_allclose(within_dynamics(torch.tensor([[1.0, -1.0]]), last, last_step, max_step, max_change),
+                               [[0.012, -0.002]])
+    fps = 60.0
+    limits = Limits.from_robot(RobotConfig(), joints=4, fraction=0.8)
+    for variant in ("transformer", "mamba"):
+        model = _model(variant)
+        pieces = [_features(n, seed) for seed, n in enumerate([90, 40])]
+        free = generate(model, pieces, device="cpu", progress=False)
+        kept = generate(model, pieces, device="cpu", progress=False, dynamics=limits.per_frame(fps))
+        def steps(q: np.ndarray, order: int) -> np.ndarray:  # from rest at the first frame
+            z = np.concatenate([q[:1], q]).astype(np.float64)
+            return np.abs(np.diff(z, n=order, axis=0)) * fps**order
+
+        assert (steps(free[0], 2) > limits.acceleration).any()  # the untrained model's poses are not feasible
+        for q in kept:  # float32 poses: 1e-7 rad of rounding is 1e-3 of the limits in a second difference at 60 fps
+            assert (steps(q, 1) <= limits.velocity * 1.001).all()
+            assert (steps(q, 2) <= limits.acceleration * 1.001).all()
+        # What is fed back is the kept pose: teacher-forcing with it reproduces the run.
+        (alone,) = generate(model, pieces[:1], device="cpu", progress=False, dynamics=limits.per_frame(fps))
+        np.testing.assert_allclose(generate(model, pieces[:1], device="cpu", progress=False, teacher_poses=[alone],
+                                            dynamics=limits.per_frame(fps))[0], alone, atol=1e-5)

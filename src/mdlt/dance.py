@@ -65,14 +65,17 @@ class DanceConfig:
     threads: int = 1  # torch CPU threads while generating (frame-by-frame steps are small); 0 = torch's default
     limit_fraction: float = 1.0  # the safety filter keeps within this fraction of the robot limits
     smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
+    dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
+                                    # acceleration limits, feeding that pose back (offline and --stream); 0 = off
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
 
     def __post_init__(self) -> None:
-        if not 0 < self.limit_fraction <= 1 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf"):
-            raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0 and "
-                             f"0 <= dance.smoothing_s < inf, got {self}")
+        if (not 0 < self.limit_fraction <= 1 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")
+                or not 0 <= self.dynamics_fraction <= 1):
+            raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0, "
+                             f"0 <= dance.smoothing_s < inf and 0 <= dance.dynamics_fraction <= 1, got {self}")
         check_generation(self.generation, 2, "params.yaml: dance.generation")
 
 
@@ -145,19 +148,23 @@ class Generated:
 
 
 def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
-                   stream: bool = False, progress: bool = True, chunk_seconds: float = CHUNK_SECONDS) -> Generated:
+                   stream: bool = False, progress: bool = True, chunk_seconds: float = CHUNK_SECONDS,
+                   robot: RobotConfig = RobotConfig()) -> Generated:
     """The poses `mdlt dance` generates for `song` before its safety filter, offline or live (`stream`).
 
     Offline: the whole file through `load_audio` and the recipe, normalised, then `mdlt.generate.generate`;
     live: `mdlt.stream.stream_dance` with `config.stream`. Either runs on `config.threads` torch threads
     on `config.device`; both give 1 + samples // hop frames. Offline, a song longer than twice
-    `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks.
+    `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks. Both keep
+    `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating.
     """
     song = Path(song)
+    dynamics = (Limits.from_robot(robot, joints=4, fraction=config.dynamics_fraction).per_frame(recipe.fps)
+                if config.dynamics_fraction else None)
     with torch_threads(config.threads):
         begin = time.perf_counter()
         if stream:
-            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress)
+            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, dynamics)
             return Generated(result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0,
                              result.latency_s)
         samples = load_audio(song, recipe)
@@ -167,7 +174,8 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         raw = check_finite(features_from_signal(samples, recipe, chunk_seconds), str(song))
         features_s = time.perf_counter() - begin
         begin = time.perf_counter()
-        poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
+        poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
+                         dynamics=dynamics)[0]
         poses = smooth(poses, config.smoothing_s * recipe.fps)  # offline only: it needs the frames ahead
         return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
 
@@ -183,7 +191,8 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
     model = checkpoint.build_model("cpu")
     set_generation(model, config.generation)
-    made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds)
+    made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds,
+                          robot)
     limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
     return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,

@@ -39,6 +39,7 @@ from mdlt.folds import fold_sets
 from mdlt.generate import generate, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
+from mdlt.robot.safety import Limits
 
 RESULT_VERSION = 1
 METHODS = ("model", *BASELINES, "ground_truth")
@@ -57,6 +58,8 @@ class EvalConfig:
     bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment score
     beat_smoothing: float = 5.0  # frames; Gaussian σ applied to the angular speed before finding motion beats
     smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
+    dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
+                                    # acceleration limits, feeding that pose back (mdlt.generate); 0 = off
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
@@ -68,9 +71,9 @@ class EvalConfig:
         for mode in generation:
             check_generation(mode, 2, "params.yaml: evaluate.generation")
         if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
-                or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")):
+                or self.threads < 0 or not 0 <= self.smoothing_s < float("inf") or not 0 <= self.dynamics_fraction <= 1):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
-                             f"threads >= 0, 0 <= smoothing_s < inf; got {self}")
+                             f"threads >= 0, 0 <= smoothing_s < inf, 0 <= dynamics_fraction <= 1; got {self}")
 
 
 # --- Scoring -------------------------------------------------------------------------------------
@@ -130,15 +133,17 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
 
 
 def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
-                 tracks: list[str], train_tracks: list[str], fps: float, config: EvalConfig, progress: bool
-                 ) -> tuple[dict[str, list[np.ndarray]], tuple]:
+                 tracks: list[str], train_tracks: list[str], fps: float, config: EvalConfig, robot_config: RobotConfig,
+                 progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
     """Every method's angles of `tracks`: the model in each generation mode (smoothed, and the headline
     mode unsmoothed), the baselines and the ground truth; and the modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
+    dynamics = (Limits.from_robot(robot_config, joints=4, fraction=config.dynamics_fraction).per_frame(fps)
+                if config.dynamics_fraction else None)
     with torch_threads(config.threads):
         runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
-                               generation=mode) for mode in modes}
+                               generation=mode, dynamics=dynamics) for mode in modes}
     sigma = config.smoothing_s * fps
     smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
     train_angles = [true[t] for t in train_tracks]
@@ -176,7 +181,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: np.flatnonzero(rows[t]["beat"].to_numpy() > 0.5) for t in tracks}
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
-    methods, modes = trajectories(checkpoint, norm, true, tracks, train_tracks, fps, config, progress)
+    methods, modes = trajectories(checkpoint, norm, true, tracks, train_tracks, fps, config, robot_config, progress)
     genres = sorted({genre_of[t] for t in tracks} - {None})
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     result: dict[str, Any] = {

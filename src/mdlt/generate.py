@@ -97,15 +97,27 @@ def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
     return np.angle(np.exp(1j * smoothed)).astype(poses.dtype)
 
 
+def within_dynamics(pose: torch.Tensor, last: torch.Tensor, last_step: torch.Tensor, max_step: torch.Tensor,
+                    max_change: torch.Tensor) -> torch.Tensor:
+    """The pose (B, J) nearest `pose` that the arm reaches from `last` (B, J), which it reached by the
+    step `last_step`, within a step of `max_step` (J,) and a change of step of `max_change` (J,) per
+    joint: the velocity and acceleration limits times dt and dt²."""
+    step = torch.minimum(torch.maximum(pose - last, last_step - max_change), last_step + max_change)
+    return last + torch.minimum(torch.maximum(step, -max_step), max_step)
+
+
 @torch.no_grad()
 def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | torch.device = "auto",
              teacher_poses: Sequence[np.ndarray] | None = None, progress: bool = True,
-             generation: str | None = None) -> list[np.ndarray]:
+             generation: str | None = None, dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
     """Joint angles (T_i, 4) in radians for each piece's normalised audio features (T_i, 438).
 
     teacher_poses: if given, the true poses (T_i, 4) are fed back instead of the model's own outputs
     (teacher forcing: the outputs then equal a training-time forward of the same frames).
     generation: MDLT-T's mode for this call (None: the model's own `generation`).
+    dynamics: (largest step, largest change of step) per joint (J,), the velocity and acceleration
+    limits times dt and dt²: each generated frame after the first is moved to the nearest pose within
+    them from rest (`within_dynamics`), and that pose is what is fed back (None: the model's poses).
     The model runs in eval mode on `device` (`auto` = cuda if available) and is put back as it was.
     """
     if len(features) == 0:
@@ -136,10 +148,16 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
     model.to(device).eval()
     try:
         state = model.initial_state(batch, device)
+        if dynamics is not None:
+            max_step, max_change = (torch.as_tensor(np.asarray(d), dtype=poses.dtype, device=device) for d in dynamics)
+            steps = torch.zeros(batch, config.pose_dim, device=device)  # the last frame's step (from rest)
         for t in tqdm(range(t_max), desc=f"generating {batch} piece(s)", unit="frame",
                       disable=not progress, leave=False):
             n = int(running[t])
             pose, state = model.step(audio[:n, t], prev[:n, t], first_rows(state, n))  # (n, 4)
+            if dynamics is not None and t > 0:
+                pose = within_dynamics(pose, poses[:n, t - 1], steps[:n], max_step, max_change)
+                steps[:n] = pose - poses[:n, t - 1]
             poses[:n, t] = pose
             if teacher is None and t + 1 < t_max:
                 prev[:n, t + 1] = pose

@@ -37,6 +37,7 @@ import torch
 from torch import nn
 
 from mdlt.audio import FeatureConfig, Normaliser, check_finite, features_from_signal, read_blocks
+from mdlt.generate import within_dynamics
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -55,7 +56,8 @@ class StreamConfig:
 class IncrementalGenerator:
     """One piece, one frame at a time: exactly the per-frame step `mdlt.generate.generate` takes."""
 
-    def __init__(self, model: nn.Module, device: str | torch.device = "auto") -> None:
+    def __init__(self, model: nn.Module, device: str | torch.device = "auto",
+                 dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         if not isinstance(model, (MDLTTransformer, MDLTMamba)):
             raise ValueError(f"expected an MDLT model, got {type(model).__name__}")
         self.device = resolve_device(device)
@@ -63,12 +65,20 @@ class IncrementalGenerator:
         config = model.config
         self.prev = torch.zeros(1, config.pose_dim, device=self.device)  # the zero pose before frame 0
         self.state = model.initial_state(1, self.device)
+        self.frames = 0
+        self.dynamics = None if dynamics is None else tuple(torch.as_tensor(np.asarray(d), dtype=torch.float32,
+                                                                             device=self.device) for d in dynamics)
+        self.last_step = torch.zeros(1, config.pose_dim, device=self.device)
 
     @torch.no_grad()
     def step(self, features: np.ndarray) -> np.ndarray:
         """The pose (4,) of the next frame from its normalised features (438,)."""
         audio = torch.as_tensor(np.asarray(features, np.float32), device=self.device)[None]
         pose, self.state = self.model.step(audio, self.prev, self.state)
+        if self.dynamics is not None and self.frames > 0:
+            pose = within_dynamics(pose, self.prev, self.last_step, *self.dynamics)
+            self.last_step = pose - self.prev
+        self.frames += 1
         self.prev = pose
         return pose[0].cpu().numpy()
 
@@ -114,12 +124,12 @@ class StreamResult:
 
 def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, features: FeatureConfig,
                  config: StreamConfig = StreamConfig(), device: str | torch.device = "auto",
-                 progress: bool = True) -> StreamResult:
+                 progress: bool = True, dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> StreamResult:
     """Generate while reading `path` chunk by chunk (see the module docstring)."""
     from tqdm import tqdm
 
     extractor = StreamingFeatures(features, config.context_s)
-    generator = IncrementalGenerator(model, device)
+    generator = IncrementalGenerator(model, device, dynamics)
     poses, latency, raw = [], [], []
     clock = 0.0  # simulated live time at which the processing of the previous chunk ended
     compute = 0.0

@@ -137,13 +137,16 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
     sources = []
     for v in variants:
         smoothing = (metrics.get("smoothing_s") or {}).get(v)
+        dynamics = (metrics.get("dynamics_fraction") or {}).get(v)
+        kept = f"within {100 * dynamics:g} % of the arm's limits" if dynamics else ""
         setting = [metrics["generation"][v]] if v == "transformer" else []
+        setting += [kept] if kept else []
         if smoothing:
             setting.append(f"smoothed σ {smoothing:g} s")
         sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         for key in (k for k in metrics if k.startswith(v + "_")):
-            setting = key.removeprefix(v + "_")
-            if smoothing and setting != "unsmoothed":
+            setting = key.removeprefix(v + "_") + (f", {kept}" if kept else "")
+            if smoothing and not setting.startswith("unsmoothed"):
                 setting += f", smoothed σ {smoothing:g} s"
             sources.append((f"{VARIANT_NAMES[v]} ({setting}, same checkpoints)", metrics[key]))
     sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]

@@ -78,6 +78,10 @@ class Limits:
     def scaled(self, factor: float) -> "Limits":
         return Limits(self.position * factor, self.velocity * factor, self.acceleration * factor)
 
+    def per_frame(self, fps: float) -> tuple[np.ndarray, np.ndarray]:
+        """The largest step and the largest change of step per frame (J,): velocity / fps, acceleration / fps²."""
+        return self.velocity / fps, self.acceleration / fps**2
+
 
 @dataclass(frozen=True)
 class SafetyReport:

@@ -1,0 +1,80 @@
+"""Choose `evaluate.dynamics_fraction` / `dance.dynamics_fraction` on selection pieces only (docs/pipeline.md).
+
+Generates each fold's `select` pieces with the pipeline's best.pt of each variant (MDLT-T crossfade),
+without and with the UR3's velocity and acceleration limits (times a fraction) kept inside the
+generation loop (`mdlt.generate.within_dynamics`: each frame is moved to the nearest reachable pose,
+which is fed back), smooths them at the default σ and scores every version as `evaluate` does. The
+`test` pieces are not touched.
+
+    python experiments/dynamics_on_select.py [--models data/models] [--folds 0 1 2] [--fractions 0 1 0.8 0.6]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pandas as pd
+
+from mdlt.checkpoint import load_checkpoint
+from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.evaluate import score_track, summarise
+from mdlt.generate import generate, smooth, torch_threads
+from mdlt.project import ProjectConfig
+from mdlt.robot import Ur3
+from mdlt.robot.safety import Limits
+
+SHOWN = ("aje", "over_acceleration", "jerk", "bas", "fid_k", "div_k")
+
+
+def by_track(table: pd.DataFrame, columns: list[str]) -> dict[str, np.ndarray]:
+    return {str(t): rows.sort_values("frame")[columns].to_numpy(np.float64) for t, rows in table.groupby("track")}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--models", default="data/models")
+    parser.add_argument("--pairs", default="data/pairs/synthetic.parquet")
+    parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--fractions", type=float, nargs="+", default=[0.0, 1.0, 0.8, 0.6],
+                        help="of the UR3 limits kept while generating; 0 = off")
+    args = parser.parse_args()
+    project = ProjectConfig.load()
+    config, robot_config = project.evaluate, project.robot
+    wrists = (robot_config.wrist_2, robot_config.wrist_3)
+    pairs = read_table(args.pairs, "pairs")
+    rows = []
+    with Ur3(robot_config) as robot:
+        for variant in ("transformer", "mamba"):
+            for fold in args.folds:
+                checkpoint = load_checkpoint(f"{args.models}/{variant}-{fold}/best.pt")
+                recipe, normaliser = checkpoint.feature_recipe(), checkpoint.build_normaliser()
+                model, fps = checkpoint.build_model("cpu"), recipe.fps
+                tracks = sorted(checkpoint.select_tracks)
+                mine = pairs[pairs["track"].isin(tracks)]
+                true = by_track(mine, list(ANGLE_COLUMNS))
+                beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
+                features = [normaliser.transform(by_track(mine, list(recipe.columns))[t]) for t in tracks]
+                for fraction in args.fractions:
+                    dynamics = None
+                    if fraction:
+                        limits = Limits.from_robot(robot_config, joints=4, fraction=fraction)
+                        dynamics = (limits.velocity / fps, limits.acceleration / fps**2)
+                    with torch_threads(config.threads):
+                        made = generate(model, features, device="cpu", progress=False, generation="crossfade",
+                                        dynamics=dynamics)
+                    for sigma in (0.0, config.smoothing_s * fps):
+                        angles = {t: smooth(q.astype(np.float64), sigma) for t, q in zip(tracks, made)}
+                        per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
+                        summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                        rows.append({"variant": variant, "fold": fold, "fraction": fraction, "sigma": sigma,
+                                     **{name: summary[name] for name in SHOWN}})
+                print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
+    table = pd.DataFrame(rows)
+    print(table.to_string(index=False))
+    print("\nmean over folds:")
+    print(table.groupby(["variant", "fraction", "sigma"])[list(SHOWN)].mean().to_string())
+
+
+if __name__ == "__main__":
+    main()
