@@ -3,7 +3,7 @@
 Synthesises four 22-s clips by means unlike `mdlt.data.synthetic` (its own drums, instruments and
 form): a pop song with a formant-synthesised "vocal", a four-on-the-floor electronic track that
 speeds up half way, a plucked 3/4 waltz without drums that swells, and a noisy, clipped mix as from a
-phone. Then, as `mdlt dance` does (offline, smoothed, safety-filtered), each pipeline checkpoint
+phone. Then, as `mdlt dance` does (offline, within the arm's limits, smoothed, safety-filtered), each checkpoint
 dances to each clip, and the script reports the motion's range (each joint's standard deviation as a
 share of the training dances') and the share of frames the UR3 safety filter changed, with the same
 figures on the fold's own test pieces (music of the training generator) for comparison.
