@@ -110,6 +110,8 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("dance.stream", "chunks", 1, r"dance\.stream: unknown key\(s\) chunks"),
     ("dance.video", "quality", 0, r"dance\.video\.quality must be 1 to 10"),
     ("evaluate", "smoothing_s", float("nan"), r"evaluate\.smoothing_s must be a finite number"),
+    ("evaluate", "dynamics_fraction", 1.5, r"evaluate: need .*0 <= dynamics_fraction <= 1"),
+    ("dance", "dynamics_fraction", -0.1, r"0 <= dance\.dynamics_fraction <= 1"),
     ("report", "video_fps", 2.5, r"report\.video_fps must be an integer"),
 ])
 def test_every_section_names_a_bad_key(where: str, key: str, value: object, message: str) -> None:
