@@ -19,16 +19,10 @@ import pandas as pd
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.evaluate import score_track, summarise
-from mdlt.generate import generate, smooth, torch_threads
+from mdlt.generate import arm_dynamics, generate, smooth, torch_threads
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
-from mdlt.robot.safety import Limits
-
-SHOWN = ("aje", "over_acceleration", "jerk", "bas", "fid_k", "div_k")
-
-
-def by_track(table: pd.DataFrame, columns: list[str]) -> dict[str, np.ndarray]:
-    return {str(t): rows.sort_values("frame")[columns].to_numpy(np.float64) for t, rows in table.groupby("track")}
+from smoothing_on_select import SHOWN, by_track  # the sibling script, scored the same way
 
 
 def main() -> None:
@@ -56,10 +50,7 @@ def main() -> None:
                 beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
                 features = [normaliser.transform(by_track(mine, list(recipe.columns))[t]) for t in tracks]
                 for fraction in args.fractions:
-                    dynamics = None
-                    if fraction:
-                        limits = Limits.from_robot(robot_config, joints=4, fraction=fraction)
-                        dynamics = (limits.velocity / fps, limits.acceleration / fps**2)
+                    dynamics = arm_dynamics(robot_config, fraction, fps)
                     with torch_threads(config.threads):
                         made = generate(model, features, device="cpu", progress=False, generation="crossfade",
                                         dynamics=dynamics)

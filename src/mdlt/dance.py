@@ -28,7 +28,7 @@ from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
-from mdlt.generate import generate, set_generation, smooth, torch_threads
+from mdlt.generate import arm_dynamics, generate, set_generation, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -159,8 +159,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
     `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating.
     """
     song = Path(song)
-    dynamics = (Limits.from_robot(robot, joints=4, fraction=config.dynamics_fraction).per_frame(recipe.fps)
-                if config.dynamics_fraction else None)
+    dynamics = arm_dynamics(robot, config.dynamics_fraction, recipe.fps)
     with torch_threads(config.threads):
         begin = time.perf_counter()
         if stream:

@@ -36,10 +36,9 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import generate, smooth, torch_threads
+from mdlt.generate import arm_dynamics, generate, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
-from mdlt.robot.safety import Limits
 
 RESULT_VERSION = 1
 METHODS = ("model", *BASELINES, "ground_truth")
@@ -139,8 +138,7 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
     mode unsmoothed), the baselines and the ground truth; and the modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
-    dynamics = (Limits.from_robot(robot_config, joints=4, fraction=config.dynamics_fraction).per_frame(fps)
-                if config.dynamics_fraction else None)
+    dynamics = arm_dynamics(robot_config, config.dynamics_fraction, fps)
     with torch_threads(config.threads):
         runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
                                generation=mode, dynamics=dynamics) for mode in modes}

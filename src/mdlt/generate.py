@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 from mdlt.models.transformer import check_generation
+from mdlt.robot.safety import Limits
 
 
 @contextmanager
@@ -95,6 +96,12 @@ def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
 
     smoothed = gaussian_filter1d(np.unwrap(np.asarray(poses, np.float64), axis=0), sigma_frames, axis=0, mode="nearest")
     return np.angle(np.exp(1j * smoothed)).astype(poses.dtype)
+
+
+def arm_dynamics(robot, fraction: float, fps: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """`generate`'s `dynamics` for `fraction` of the q1..q4 velocity and acceleration limits of `robot`
+    (a RobotConfig) at `fps`; None for 0 (off, the paper's)."""
+    return Limits.from_robot(robot, joints=4, fraction=fraction).per_frame(fps) if fraction else None
 
 
 def within_dynamics(pose: torch.Tensor, last: torch.Tensor, last_step: torch.Tensor, max_step: torch.Tensor,

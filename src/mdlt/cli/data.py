@@ -95,6 +95,14 @@ def _add_fetch(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _check_files_or_raw(files: list[Path], name: str, raw: Path | None, params: Path) -> None:
+    """Files by hand or a data set's raw folder, not both; the folder needs the params file naming the data set."""
+    if bool(files) == (raw is not None):
+        raise ValueError(f"give either {name} files or --raw FOLDER (a data set's raw folder)")
+    if raw is not None and not params.is_file():
+        raise FileNotFoundError(f"{params}: --raw needs the params file that names the data set")
+
+
 def _add_features(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("features", help="the 438 audio features of audio files or of a data set (the features stage)")
     p.add_argument("audio", nargs="*", type=Path, metavar="AUDIO",
@@ -118,10 +126,7 @@ def _add_features(sub: argparse._SubParsersAction) -> None:
         from mdlt.data.dataset import list_tracks
         from mdlt.project import ProjectConfig
 
-        if bool(args.audio) == (args.raw is not None):
-            raise ValueError("give either AUDIO files or --raw FOLDER (a data set's raw folder)")
-        if args.raw is not None and not args.params.is_file():
-            raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
+        _check_files_or_raw(args.audio, "AUDIO", args.raw, args.params)
         project = ProjectConfig.load(args.params, required=False)
         config = project.features
         changes = {"skip_bad": True} if args.skip_bad else {}
@@ -156,10 +161,7 @@ def _add_retarget(sub: argparse._SubParsersAction) -> None:
         from mdlt.project import ProjectConfig
         from mdlt.retarget import retarget_dataset, retarget_files
 
-        if bool(args.motions) == (args.raw is not None):
-            raise ValueError("give either MOTION files or --raw FOLDER (a data set's raw folder)")
-        if args.raw is not None and not args.params.is_file():
-            raise FileNotFoundError(f"{args.params}: --raw needs the params file that names the data set")
+        _check_files_or_raw(args.motions, "MOTION", args.raw, args.params)
         project = ProjectConfig.load(args.params, required=False)
         config = project.retarget
         if args.raw is not None:
