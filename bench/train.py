@@ -8,6 +8,9 @@ A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, 
   Mamba with a parallel scan; `pip install -e ".[bench]"`) with the same embedding and head, plain Adam.
 * The default's step (params.yaml's `model` and `train`: rollout passes, pose offset, velocity loss)
   against the paper-configuration step of the same variant.
+* The paper step with mdlt.train's allocator settings (`keep_freed_memory`) against glibc's initial
+  ones, switched round by round in this process (glibc on Linux only). Every other comparison runs
+  with mdlt.train's settings on both sides.
 * `--load`: the project's step alone and with one busy single-core process beside it.
 * On CUDA, when present: the same, and MDLT-M with mamba_ssm's kernel against the PyTorch scan.
 Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load]`.
@@ -16,11 +19,13 @@ Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load]`.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import dataclasses
 import math
 import multiprocessing
 import os
 import statistics
+import sys
 import time
 from unittest import mock
 
@@ -32,7 +37,7 @@ from torch import nn
 import mdlt.models.scan as scan
 from mdlt.models import MambaConfig, TransformerConfig, build_model
 from mdlt.project import ProjectConfig
-from mdlt.train import TrackSet, TrainConfig, rollout_inputs, sample_windows, window_loss
+from mdlt.train import TrackSet, TrainConfig, keep_freed_memory, rollout_inputs, sample_windows, window_loss
 
 BATCH = 16
 PAPER_T = TransformerConfig(max_positions=1800, causal_encoder=False, causal_cross_attention=False,
@@ -95,6 +100,18 @@ class MambapyModel(nn.Module):
         return torch.tanh(self.head(self.norm(h))) * math.pi
 
 
+def set_allocator(glibc_defaults: bool) -> None:
+    """mdlt.train's allocator settings (`keep_freed_memory`), or glibc's initial ones (128 KiB mmap and
+    trim thresholds, freed memory returned at once), switched between the rounds of one process."""
+    if not glibc_defaults:
+        keep_freed_memory()
+        return
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallopt(-3, 128 << 10)   # M_MMAP_THRESHOLD
+    libc.mallopt(-1, 128 << 10)   # M_TRIM_THRESHOLD
+    libc.malloc_trim(0)
+
+
 @dataclasses.dataclass
 class Side:
     """One side of a comparison: a model, its optimiser and the training options its step uses."""
@@ -105,13 +122,15 @@ class Side:
     context: int
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(
         rollout_passes=1, pose_offset=0.0, velocity_weight=0.0))  # the paper's step
+    glibc_defaults: bool = False  # step under glibc's initial allocator settings, not mdlt.train's
 
     def step(self, tracks: TrackSet, generator: torch.Generator, device: torch.device) -> None:
+        set_allocator(self.glibc_defaults)
         batch = sample_windows(tracks, BATCH, self.context, generator).to(device)
         if self.train.pose_offset:
             offset = self.train.pose_offset * torch.randn(BATCH, 1, 4, device=device)
             batch.prev = batch.prev + offset * batch.valid[..., None]
-        prev = rollout_inputs(self.model, batch, self.train.rollout_passes)
+        prev = rollout_inputs(self.model, batch, self.train.rollout_passes, self.train.rollout_dropout)
         loss = window_loss(self.model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
                            self.train.velocity_weight)
         self.optimiser.zero_grad(set_to_none=True)
@@ -234,6 +253,12 @@ def main() -> None:
                     [project_side("paper", variant, paper, device),
                      project_side("default", variant, config, device, default_train)],
                     tracks, device, args.seconds)
+        if device.type == "cpu" and sys.platform.startswith("linux"):
+            for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):
+                glibc = project_side("glibc's defaults", variant, paper, device)
+                glibc.glibc_defaults = True
+                compare(f"{variant} paper step, allocator: keep_freed_memory / glibc's defaults",
+                        [project_side("kept", variant, paper, device), glibc], tracks, device, args.seconds)
         if args.load and device.type == "cpu":
             for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):
                 under_load(project_side(f"{variant} paper step", variant, paper, device), tracks, device,

@@ -33,6 +33,7 @@ ARMS = {
     "offset": {"train.pose_offset": 0.0},
     "rollout2": {"train.rollout_passes": 2},
     "rollout1": {"train.rollout_passes": 1},
+    "rollout_dropout": {"train.rollout_dropout": True},  # not the paper's: the earlier default
 }
 COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
 
@@ -77,8 +78,9 @@ def main() -> None:
             if arm == "default" and args.reuse_default:
                 run = args.reuse_default / f"{variant}-{args.fold}"
             else:
-                arm = ProjectConfig.from_params(arm_params)
-                train_fold(args.pairs, args.folds, args.fold, variant, run, arm.models[variant], arm.features, arm.train)
+                config = ProjectConfig.from_params(arm_params)
+                train_fold(args.pairs, args.folds, args.fold, variant, run, config.models[variant], config.features,
+                           config.train)
             result = evaluate_files(run / "best.pt", args.pairs, tracks=select, config=eval_config,
                                     robot_config=project.robot, allow_select=True,
                                     progress=False)

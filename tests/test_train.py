@@ -163,7 +163,7 @@ def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_rollout_passes_feed_the_models_own_poses_as_a_free_run_would(data, variant: str) -> None:
     torch.manual_seed(0)
-    model = build_model(variant, SMALL[variant]).eval()  # no dropout: passes are comparable
+    model = build_model(variant, SMALL[variant]).eval()  # the free run below: generation, without dropout
     table = data[2]
     tracks = TrackSet.from_table(table, TRACKS, Normaliser.fit_tracks(table, TRACKS, FEATURE_COLUMNS), FEATURE_COLUMNS)
     k = SMALL[variant].context
@@ -175,11 +175,15 @@ def test_rollout_passes_feed_the_models_own_poses_as_a_free_run_would(data, vari
         for j in range(k - 1):
             free[:, j + 1] = model(batch.audio, free, batch.valid, batch.start)[:, j]
     free *= batch.valid[..., None]
+    model.train()  # as in a training step: the passes still run without dropout, and the mode is kept
     torch.testing.assert_close(rollout_inputs(model, batch, k), free, atol=1e-6, rtol=0)
+    assert model.training
     two = rollout_inputs(model, batch, 2)  # one pass: exact at positions 0 and 1, the true poses' successors after
     torch.testing.assert_close(two[:, :2], free[:, :2], atol=1e-6, rtol=0)
     assert (two[:, 2:] - free[:, 2:]).abs().max() > 1e-3
     torch.testing.assert_close(rollout_inputs(model, batch, 1), batch.prev)
+    with_dropout = rollout_inputs(model, batch, k, dropout=True)  # train.rollout_dropout: the step's dropout
+    assert model.training and (with_dropout[:, 1:] - free[:, 1:]).abs().max() > 1e-3
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])

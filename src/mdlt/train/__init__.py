@@ -22,9 +22,10 @@
   without gradient, each feeding the previous pass's outputs (shifted right by one) back in, so that
   window positions 1..n - 1 see exactly what a free run from the window's first pose would feed them
   (a causal model reaches the sequential rollout in K passes); the window's first element keeps the
-  true (or zero start) pose. The passes run in training mode, dropout included, as the step itself
-  does; MDLT-T runs its encoder once for all passes. At n = 4 a step costs about 2.2 times a
-  teacher-forced one for either variant (bench/train.py).
+  true (or zero start) pose. The passes run without dropout, as generation does (`rollout_dropout`:
+  with the step's dropout, which costs MDLT-T twice as much); MDLT-T runs its encoder once for all
+  passes. At n = 4 a step costs about 1.5 (MDLT-T) and 1.8 (MDLT-M) times a teacher-forced one
+  (bench/train.py).
 * Tempogram dropout (`tempogram_dropout`, off in the paper's setting): the tempogram is 384 of the
   438 features, and with few training pieces of constant tempo it is a fingerprint of the piece; a
   held-out piece at a tempo no training piece has gets a tempogram outside the fitted range. Replacing
@@ -60,9 +61,9 @@
 
 from mdlt.train.config import TrainConfig
 from mdlt.train.data import TrackSet, Windows, draw_window_ends, drop_tempogram, gather_windows, load_fold, sample_windows
-from mdlt.train.loop import mean_scores, train_fold, validate
+from mdlt.train.loop import keep_freed_memory, mean_scores, train_fold, validate
 from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
 
 __all__ = ["TrackSet", "TrainConfig", "Windows", "draw_window_ends", "drop_tempogram", "gather_windows", "load_fold",
-           "mean_scores", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
+           "keep_freed_memory", "mean_scores", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
            "validate", "window_loss"]

@@ -25,6 +25,7 @@ class TrainConfig:
                                   # more threads slow them down (5-50x when the machine is shared)
     rollout_passes: int = 4       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
                                   # poses after n - 1 parallel rollout passes (see module docstring)
+    rollout_dropout: bool = False  # the rollout passes with dropout, as the step (slower); False: as generation
     pose_offset: float = 0.7      # std (rad) of one random offset per window added to the pose INPUT (the
                                   # drift of a free run): the model learns to pull back to the music
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
@@ -57,6 +58,7 @@ class TrainConfig:
         for key in ("threads", "val_threads"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 raise ValueError(f"params.yaml: train.{key} must be an integer >= 0, got {getattr(self, key)!r}")
-        if not isinstance(self.start_at_pose, bool):
-            raise ValueError(f"params.yaml: train.start_at_pose must be true or false, got {self.start_at_pose!r}")
+        for key in ("start_at_pose", "rollout_dropout"):
+            if not isinstance(getattr(self, key), bool):
+                raise ValueError(f"params.yaml: train.{key} must be true or false, got {getattr(self, key)!r}")
         check_generation(self.val_generation, 2, "params.yaml: train.val_generation")

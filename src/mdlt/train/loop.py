@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import json
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,25 @@ from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
 from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
 from mdlt.train.resume import code_fingerprint, fresh_folder, rng_state, set_rng_state, truncate_live
+
+
+def keep_freed_memory(mmap_below: int = 32 << 20, keep: int = 1 << 30) -> None:
+    """glibc: serve blocks under `mmap_below` bytes from the heap and keep up to `keep` freed bytes.
+
+    A training step frees and reallocates the same megabyte-sized activations every step; by default
+    glibc returns them to the kernel, and every reallocation then faults its pages in again (20 000
+    faults per MDLT-T rollout pass; 5-15 % of a step, bench/train.py). Set MALLOC_MMAP_THRESHOLD_ or
+    MALLOC_TRIM_THRESHOLD_ to choose otherwise; elsewhere than glibc this does nothing.
+    """
+    if not sys.platform.startswith("linux") or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_",
+                                                                          "MALLOC_TRIM_THRESHOLD_")):
+        return
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(-3, mmap_below)   # M_MMAP_THRESHOLD (fixed: glibc stops adapting it)
+    mallopt(-1, keep)         # M_TRIM_THRESHOLD
 
 
 def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1,
@@ -124,7 +145,7 @@ def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldDat
     if config.pose_offset:
         offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
         batch.prev = batch.prev + offset * batch.valid[..., None]
-    prev = rollout_inputs(model, batch, config.rollout_passes)
+    prev = rollout_inputs(model, batch, config.rollout_passes, config.rollout_dropout)
     loss = window_loss(model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
                        config.velocity_weight)
     optimiser.zero_grad(set_to_none=True)
@@ -158,6 +179,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     chosen = data.chosen
     device = resolve_device(config.device)
     torch.set_num_threads(config.threads or os.cpu_count() or 1)
+    keep_freed_memory()
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     model = build_model(variant, model_config)

@@ -19,16 +19,22 @@ def start_at_pose(model: nn.Module, pose: np.ndarray) -> None:
         model.head.bias.copy_(bias.to(model.head.bias.device))
 
 
-def rollout_inputs(model: nn.Module, batch: Windows, passes: int) -> torch.Tensor:
-    """The pose input (B, K, 4) after `passes - 1` parallel rollout passes (module docstring); 1 = batch.prev."""
+def rollout_inputs(model: nn.Module, batch: Windows, passes: int, dropout: bool = False) -> torch.Tensor:
+    """The pose input (B, K, 4) after `passes - 1` parallel rollout passes (module docstring); 1 = batch.prev.
+    The passes run without dropout, as generation does, unless `dropout`; the model's mode is kept."""
     prev = batch.prev
     if passes == 1:
         return prev
-    with torch.no_grad():
-        run = model.conditioned(batch.audio, batch.valid, batch.start)  # MDLT-T: the encoder once for all passes
-        for _ in range(passes - 1):
-            own = run(prev)                                                            # (B, K, 4)
-            prev = torch.cat([prev[:, :1], own[:, :-1]], dim=1) * batch.valid[..., None]
+    training = model.training
+    model.train(dropout and training)
+    try:
+        with torch.no_grad():
+            run = model.conditioned(batch.audio, batch.valid, batch.start)  # MDLT-T: the encoder once for all passes
+            for _ in range(passes - 1):
+                own = run(prev)                                                            # (B, K, 4)
+                prev = torch.cat([prev[:, :1], own[:, :-1]], dim=1) * batch.valid[..., None]
+    finally:
+        model.train(training)
     return prev
 
 
