@@ -8,9 +8,9 @@ A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, 
   Mamba with a parallel scan; `pip install -e ".[bench]"`) with the same embedding and head, plain Adam.
 * The default's step (params.yaml's `model` and `train`: rollout passes, pose offset, velocity loss)
   against the paper-configuration step of the same variant.
-* The paper step with mdlt.train's allocator settings (`keep_freed_memory`) against glibc's initial
-  ones, switched round by round in this process (glibc on Linux only). Every other comparison runs
-  with mdlt.train's settings on both sides.
+* Allocator: mdlt.train keeps glibc from returning freed activations (`keep_freed_memory`). Each
+  baseline runs twice, as a user runs it (glibc's initial settings) and with mdlt.train's settings,
+  switched round by round in this process (glibc on Linux only); the second isolates the model code.
 * `--load`: the project's step alone and with one busy single-core process beside it.
 * On CUDA, when present: the same, and MDLT-M with mamba_ssm's kernel against the PyTorch scan.
 Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load]`.
@@ -153,6 +153,16 @@ def baseline_side(label: str, model: nn.Module, context: int, device: torch.devi
     return Side(label, model, torch.optim.Adam(model.parameters(), lr=1e-4), context)
 
 
+def baseline_sides(label: str, make_model, context: int, device: torch.device) -> list[Side]:
+    """The baseline as a user runs it (glibc's allocator settings; on a Linux CPU) and with mdlt.train's."""
+    sides = [baseline_side(f"{label} (mdlt's allocator)", make_model(), context, device)]
+    if device.type == "cpu" and sys.platform.startswith("linux"):
+        as_run = baseline_side(f"{label} (as run: glibc's allocator)", make_model(), context, device)
+        as_run.glibc_defaults = True
+        sides.insert(0, as_run)
+    return sides
+
+
 def seconds_per_step(sides: list[Side], tracks: TrackSet, device: torch.device, seconds: float,
                      rounds: int = 5) -> list[float]:
     """Median seconds per step of each side over `rounds` interleaved rounds (after one warm-up step)."""
@@ -227,16 +237,16 @@ def main() -> None:
     print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}; median of interleaved rounds")
     for device in devices:
         compare(f"MDLT-T paper step (K {PAPER_T.context})",
-                [project_side("mdlt", "transformer", PAPER_T, device),
-                 baseline_side("torch layers", TorchLayersTransformer(PAPER_T), PAPER_T.context, device)],
+                [project_side("mdlt", "transformer", PAPER_T, device)]
+                + baseline_sides("torch layers", lambda: TorchLayersTransformer(PAPER_T), PAPER_T.context, device),
                 tracks, device, args.seconds)
         try:
-            mambapy_side = [baseline_side("mambapy", MambapyModel(PAPER_M), PAPER_M.context, device)]
+            mambapy_sides = baseline_sides("mambapy", lambda: MambapyModel(PAPER_M), PAPER_M.context, device)
         except ImportError:
-            mambapy_side = []
+            mambapy_sides = []
             print("mambapy is not installed (pip install -e '.[bench]'): MDLT-M is timed alone")
         compare(f"MDLT-M paper step (K {PAPER_M.context})",
-                [project_side("mdlt", "mamba", PAPER_M, device)] + mambapy_side, tracks, device, args.seconds)
+                [project_side("mdlt", "mamba", PAPER_M, device)] + mambapy_sides, tracks, device, args.seconds)
         if device.type == "cuda" and scan.selective_scan_fn is not None:
             with mock.patch.object(scan, "selective_scan_fn", None):
                 reference = project_side("PyTorch scan", "mamba", PAPER_M, device)
@@ -253,12 +263,6 @@ def main() -> None:
                     [project_side("paper", variant, paper, device),
                      project_side("default", variant, config, device, default_train)],
                     tracks, device, args.seconds)
-        if device.type == "cpu" and sys.platform.startswith("linux"):
-            for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):
-                glibc = project_side("glibc's defaults", variant, paper, device)
-                glibc.glibc_defaults = True
-                compare(f"{variant} paper step, allocator: keep_freed_memory / glibc's defaults",
-                        [project_side("kept", variant, paper, device), glibc], tracks, device, args.seconds)
         if args.load and device.type == "cpu":
             for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):
                 under_load(project_side(f"{variant} paper step", variant, paper, device), tracks, device,

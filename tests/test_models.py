@@ -16,7 +16,7 @@ from mdlt.models import (MambaConfig, MDLTMamba, MDLTTransformer, TransformerCon
                          read_model_config, count_parameters)
 from mdlt.models.dropout import Dropout
 from mdlt.models.scan import _LinearRecurrence, chunked_scan, reference_scan, selective_scan
-from mdlt.models.transformer import window_positions
+from mdlt.models.transformer import Attention, window_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_T = TransformerConfig(d_model=32, encoder_layers=2, decoder_layers=2, heads=4, feedforward=64,
@@ -108,6 +108,23 @@ def test_each_model_overfits_one_short_piece(variant: str) -> None:
         optimiser.step()
         losses.append(loss.item())
     assert min(losses[-10:]) < losses[0] / 100, (losses[0], losses[-10:])
+
+
+def test_attention_equals_torchs_multihead_attention_with_the_same_weights() -> None:
+    torch.manual_seed(0)
+    ours = Attention(32, 4, dropout=0.0)
+    with torch.no_grad():
+        ours.in_proj_bias.normal_()                 # zero at initialisation: make the test see the biases
+        ours.out_proj.bias.normal_()
+    torchs = torch.nn.MultiheadAttention(32, 4, batch_first=True)
+    torchs.load_state_dict(ours.state_dict())       # the same parameter names and shapes
+    query, memory = torch.randn(3, 7, 32), torch.randn(3, 9, 32)
+    causal = torch.ones(7, 7, dtype=torch.bool).tril()
+    with torch.no_grad():
+        expected_self = torchs(query, query, query, attn_mask=~causal, need_weights=False)[0]
+        expected_cross = torchs(query, memory, memory, need_weights=False)[0]
+        torch.testing.assert_close(ours(query, query, causal), expected_self, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(ours(query, memory, None), expected_cross, atol=1e-5, rtol=1e-5)
 
 
 def test_transformer_is_causal_in_poses_and_audio_and_ignores_padding() -> None:

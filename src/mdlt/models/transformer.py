@@ -162,28 +162,31 @@ class Attention(nn.Module):
         nn.init.zeros_(self.in_proj_bias)
         nn.init.zeros_(self.out_proj.bias)
 
-    def _project(self, x: torch.Tensor, part: int) -> torch.Tensor:
-        """(N, T, d) -> (N, H, T, d/H): queries (part 0), keys (1) or values (2)."""
+    def _heads(self, x: torch.Tensor, rows: slice, parts: int) -> tuple[torch.Tensor, ...]:
+        """(N, T, d) -> `parts` of queries, keys, values (N, H, T, d/H), from in_proj's `rows`, in one product."""
         d = x.shape[-1]
-        rows = slice(part * d, (part + 1) * d)
-        out = F.linear(x, self.in_proj_weight[rows], self.in_proj_bias[rows])
-        return out.unflatten(-1, (self.heads, d // self.heads)).transpose(1, 2)
+        out = F.linear(x, self.in_proj_weight[rows], self.in_proj_bias[rows])          # (N, T, parts·d)
+        return out.unflatten(-1, (parts, self.heads, d // self.heads)).permute(2, 0, 3, 1, 4).unbind(0)
 
     def forward(self, query: torch.Tensor, source: torch.Tensor, mask: torch.Tensor | None,
                 cache: SlotCache | None = None) -> torch.Tensor:
         """query (N, T, d) attends over source (N, S, d) -> (N, T, d); mask broadcastable to (N, H, T, S),
         True where a query may attend. With `cache`, the source's keys and values join the cached ones."""
-        key, value = self._project(source, 1), self._project(source, 2)
+        d = query.shape[-1]
+        if query is source:  # self-attention
+            q, key, value = self._heads(source, slice(None), 3)
+        else:
+            (q,), (key, value) = self._heads(query, slice(0, d), 1), self._heads(source, slice(d, None), 2)
         if cache is not None:
             key, value = cache.update(key, value)
-        out = F.scaled_dot_product_attention(self._project(query, 0), key, value, attn_mask=mask,
+        out = F.scaled_dot_product_attention(q, key, value, attn_mask=mask,
                                              dropout_p=self.dropout if self.training else 0.0)  # (N, H, T, d/H)
         return self.out_proj(out.transpose(1, 2).flatten(2))
 
 
 def feedforward(block: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """A block's position-wise ReLU layer (torch's names: linear1, dropout, linear2)."""
-    return block.linear2(block.dropout(F.relu(block.linear1(x))))
+    return block.linear2(block.dropout(F.relu(block.linear1(x), inplace=True)))  # addmm keeps no output for backward
 
 
 class EncoderBlock(nn.Module):
