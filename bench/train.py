@@ -7,7 +7,8 @@ A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, 
 * MDLT-M at the paper configuration (K 120) against `mambapy` 1.2.0's Mamba (a maintained pure-PyTorch
   Mamba with a parallel scan; `pip install -e ".[bench]"`) with the same embedding and head, plain Adam.
 * The default's step (params.yaml's `model` and `train`: rollout passes, pose offset, velocity loss)
-  against the paper-configuration step of the same variant.
+  against the paper-configuration step of the same variant, and the default with dropout in its
+  rollout passes (`train.rollout_dropout: true`, the earlier default).
 * Allocator: mdlt.train keeps glibc from returning freed activations (`keep_freed_memory`). Each
   baseline runs twice, as a user runs it (glibc's initial settings) and with mdlt.train's settings,
   switched round by round in this process (glibc on Linux only); the second isolates the model code.
@@ -261,7 +262,9 @@ def main() -> None:
             compare(f"{variant} default step (params.yaml: rollout {default_train.rollout_passes}, "
                     f"K {config.context}) / paper step",
                     [project_side("paper", variant, paper, device),
-                     project_side("default", variant, config, device, default_train)],
+                     project_side("default", variant, config, device, default_train),
+                     project_side("default with rollout dropout", variant, config, device,
+                                  dataclasses.replace(default_train, rollout_dropout=True))],
                     tracks, device, args.seconds)
         if args.load and device.type == "cpu":
             for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):

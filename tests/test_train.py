@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -158,6 +161,35 @@ def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() 
     predicted[0, 3, 1] = 9.0                                            # padding: never counted
     expected = window_loss(predicted, target, valid).item() + 100.0 * change ** 2 / (2 * 4)
     assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(expected, rel=1e-5)
+
+
+PAGE_FAULTS = """
+import ctypes, resource, sys, torch
+from mdlt.train import keep_freed_memory
+libc = ctypes.CDLL("libc.so.6")
+libc.mallopt(-3, 128 << 10)  # glibc's initial mmap and trim thresholds, held fixed (they adapt on their own)
+libc.mallopt(-1, 128 << 10)
+keep_freed_memory()
+for i in range(20):
+    if i == 5:
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    hidden = torch.ones(16, 20, 2048)  # 2.5 MiB, an MDLT-T feed-forward activation of batch 16
+    out = hidden * 2
+    del hidden, out
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+def test_keep_freed_memory_stops_page_faults_on_reallocated_activations() -> None:
+    def faults(**env: str) -> int:
+        run = subprocess.run([sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True, check=True,
+                             env={**os.environ, **env})
+        return int(run.stdout)
+    kept = faults()
+    returned = faults(MALLOC_TRIM_THRESHOLD_="131072")  # a user's own setting: keep_freed_memory leaves it
+    assert returned > 15 * 600, returned                 # each allocation faults its pages in again
+    assert kept < returned / 4, (kept, returned)        # at most a few one-off heap extensions
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])

@@ -35,8 +35,9 @@ def keep_freed_memory(mmap_below: int = 32 << 20, keep: int = 1 << 30) -> None:
 
     A training step frees and reallocates the same megabyte-sized activations every step; by default
     glibc returns them to the kernel, and every reallocation then faults its pages in again (20 000
-    faults per MDLT-T rollout pass; 5-15 % of a step, bench/train.py). Set MALLOC_MMAP_THRESHOLD_ or
-    MALLOC_TRIM_THRESHOLD_ to choose otherwise; elsewhere than glibc this does nothing.
+    faults per MDLT-T rollout pass; a fifth to a third of a step, bench/train.py). Set
+    MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ to choose otherwise; elsewhere than glibc this
+    does nothing.
     """
     if not sys.platform.startswith("linux") or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_",
                                                                           "MALLOC_TRIM_THRESHOLD_")):
