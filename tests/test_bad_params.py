@@ -105,6 +105,7 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("model.transformer", "causal_encoder", "yes", r"model\.transformer\.causal_encoder must be true or false"),
     ("train", "rolout_passes", 2, r"train: unknown key\(s\) rolout_passes"),
     ("train", "lr", "fast", r"train\.lr must be a finite number"),
+    ("train", "rollout_dropout", "no", r"train\.rollout_dropout must be true or false"),
     ("train", "folds", [0.5], r"train\.folds must be a non-empty list"),
     ("dance.video", "fps", float("inf"), r"dance\.video\.fps must be a finite number"),
     ("dance.stream", "chunks", 1, r"dance\.stream: unknown key\(s\) chunks"),
