@@ -107,10 +107,8 @@ def set_allocator(glibc_defaults: bool) -> None:
     if not glibc_defaults:
         keep_freed_memory()
         return
-    libc = ctypes.CDLL("libc.so.6")
-    libc.mallopt(-3, 128 << 10)   # M_MMAP_THRESHOLD
-    libc.mallopt(-1, 128 << 10)   # M_TRIM_THRESHOLD
-    libc.malloc_trim(0)
+    keep_freed_memory(mmap_below=128 << 10, keep=128 << 10)  # glibc's initial thresholds, held fixed
+    ctypes.CDLL("libc.so.6").malloc_trim(0)                  # and what the heap kept, handed back now
 
 
 @dataclasses.dataclass
