@@ -132,6 +132,7 @@ stages:
       - train.val_generation
       - train.start_at_pose
       - train.rollout_passes
+      - train.rollout_dropout
       - train.pose_offset
       - train.tempogram_dropout
       - train.velocity_weight

@@ -66,6 +66,20 @@ def test_offline_config_is_committed() -> None:
     assert "analytics = false" in config and "check_update = false" in config
 
 
+def test_every_training_setting_that_changes_a_run_reruns_its_stage() -> None:
+    """`dvc exp run -S train.X=...` must re-run training for every setting that changes what a run learns
+    (all but the ones a resumed run may change); DVC re-runs a stage only for the params it lists."""
+    from dataclasses import fields
+
+    from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
+
+    listed = set(yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["train"]["params"])
+    missing = [f"train.{f.name}" for f in fields(TrainConfig)
+               if f.name not in RESUMABLE_CHANGES and f"train.{f.name}" not in listed]
+    assert not missing, f"dvc.yaml's train stage does not depend on {missing}"
+    assert "model.${item.variant}" in listed
+
+
 def test_repro_twice_then_experiment(project: Path) -> None:
     out = _run(["dvc", "repro", "download"], project)
     assert "Running stage 'download'" in out
