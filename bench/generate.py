@@ -4,7 +4,9 @@
 * against re-running the whole window / sequence per frame: MDLT-T's paper (`sliding`) generation
   re-runs the last K frames per frame, which is what `generate` does already, so its baseline is
   the unbatched loop; its `crossfade` generation (params.yaml's) extends two windows by one frame
-  from their cached keys and values, against re-running both windows per frame from scratch;
+  from their cached keys and values, against re-running both windows per frame from scratch, and
+  offline (`generate`: each window encoded whole when it opens, the decoder alone stepping) against
+  the same steps without the audio ahead, encoder included, as `mdlt dance --stream` runs;
   MDLT-M's recurrent step against `mambapy`'s (the same embedding and head around mambapy 1.2.0's
   Mamba and its `step`, feeding back its own poses; `pip install -e ".[bench]"`), and against
   re-running the parallel forward over the whole prefix for every new frame (cost grows with t);
@@ -53,6 +55,17 @@ def transformer_window_rerun_fps(model: torch.nn.Module, audio: np.ndarray) -> f
         if t + 1 < len(audio):
             prev[:, t + 1] = pose
     return len(audio) / (time.perf_counter() - began)
+
+
+@torch.no_grad()
+def streamed_fps(model: torch.nn.Module, features: list[np.ndarray]) -> float:
+    """`generate`'s frame steps without the pieces' audio ahead (equal lengths; own poses fed back)."""
+    audio = torch.from_numpy(np.stack(features))
+    state, pose = model.initial_state(len(features)), torch.zeros(len(features), 4)
+    began = time.perf_counter()
+    for t in range(audio.shape[1]):
+        pose, state = model.step(audio[:, t], pose, state)
+    return audio.numel() / audio.shape[-1] / (time.perf_counter() - began)
 
 
 @torch.no_grad()
@@ -129,6 +142,9 @@ def main() -> None:
             naive = transformer_window_rerun_fps(model, ten[0])
             print(f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
                   f"{single / naive:.1f}x faster")
+            streamed = streamed_fps(model, ten)
+            print(f"{'':21s}  batch 10 stepping the encoder too (as --stream): {streamed:8.0f} frames/s -> "
+                  f"offline {batched / streamed:.2f}x faster")
         if variant == "mamba":
             try:
                 peer = mambapy_step_fps(config, ten[0])

@@ -151,6 +151,25 @@ def test_transformer_crossfade_steps_equal_forwards_of_their_windows_past_the_vo
     np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
 
 
+def test_offline_crossfade_encodes_each_window_once_and_steps_the_decoder_alone() -> None:
+    """Offline (the piece's audio ahead), a window's frames are encoded together when it opens: the
+    encoder runs once per h = K/2 frames instead of every frame, with the streaming path's result."""
+    model = MDLTTransformer(SMALL_T, generation="crossfade").eval()
+    audio = _features(30, 11)
+    calls = {"encoder": 0, "decoder": 0}
+    hooks = [model.encoder.layers[0].register_forward_hook(lambda *_: calls.__setitem__("encoder", calls["encoder"] + 1)),
+             model.decoder.layers[0].register_forward_hook(lambda *_: calls.__setitem__("decoder", calls["decoder"] + 1))]
+    offline = generate(model, [audio], device="cpu", progress=False)[0]
+    assert calls == {"encoder": 30 // (K // 2) + 1, "decoder": 30}  # windows from frames 0, 4, ..., 28
+    for hook in hooks:
+        hook.remove()
+    state, pose, streamed = model.initial_state(1), torch.zeros(1, 4), []
+    for frame in torch.from_numpy(audio):
+        pose, state = model.step(frame[None], pose, state)
+        streamed.append(pose[0].numpy())
+    np.testing.assert_allclose(offline, np.stack(streamed), atol=1e-5)
+
+
 def test_bad_input_is_refused_with_a_clear_error() -> None:
     model = _model("mamba")
     with pytest.raises(ValueError, match=r"features\[1\]: expected shape \(T>0, 438\)"):

@@ -154,7 +154,7 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
     set_generation(model, generation)
     model.to(device).eval()
     try:
-        state = model.initial_state(batch, device)
+        state = model.initial_state(batch, device, audio)  # offline: the whole audio, for what can use it
         if dynamics is not None:
             max_step, max_change = (torch.as_tensor(np.asarray(d), dtype=poses.dtype, device=device) for d in dynamics)
             steps = torch.zeros(batch, config.pose_dim, device=device)  # the last frame's step (from rest)

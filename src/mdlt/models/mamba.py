@@ -167,8 +167,10 @@ class MDLTMamba(nn.Module):
 
         return run
 
-    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> list[BlockState]:
-        """The zero state before a piece's first frame, one (conv, ssm) pair per block."""
+    def initial_state(self, batch: int, device: torch.device | str = "cpu",
+                      audio: torch.Tensor | None = None) -> list[BlockState]:
+        """The zero state before a piece's first frame, one (conv, ssm) pair per block. `audio`, the
+        pieces' whole audio when generating offline, is accepted for a common interface and not needed."""
         c = self.config
         return [(torch.zeros(batch, c.d_inner, c.d_conv, device=device),
                  torch.zeros(batch, c.d_inner, c.d_state, device=device)) for _ in self.blocks]

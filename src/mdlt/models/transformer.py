@@ -31,8 +31,12 @@ checkpoint): one trained model generates either way. It steps one frame at a tim
 crossfade window only grows at its end, and when the model is causal its earlier frames' keys and
 values in every attention layer never change: each window keeps them and runs only the new frame
 through the layers, instead of its whole length again, and the two open windows do so together, as a
-batch of two (`bench/generate.py`). A sliding window loses its first frame every frame, and a
-non-causal model's earlier outputs change as its window grows, so those windows are re-run.
+batch of two (`bench/generate.py`). Offline, when the whole piece's audio is given to `initial_state`,
+the encoder does not step at all: a window's audio is known when the window opens, so its 2h frames
+are encoded at once and their keys and values written to the decoder's cross-attention caches, and
+each frame runs the decoder alone (the same numbers, to float rounding: causal attention). A sliding
+window loses its first frame every frame, and a non-causal model's earlier outputs change as its
+window grows, so those windows are re-run.
 
 The blocks are the project's own (`Attention`, `EncoderBlock`, `DecoderBlock`: pre-norm, ReLU, as
 torch's `nn.TransformerEncoderLayer(norm_first=True)` and the published code), with torch's parameter
@@ -139,12 +143,14 @@ class SlotCache:
     values: torch.Tensor
     index: torch.Tensor
 
-    def update(self, key: torch.Tensor, value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """key, value (B·slots, H, 1, d/H) -> all keys and values (B·slots, H, L, d/H)."""
+    def update(self, key: torch.Tensor | None, value: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """key, value (B·slots, H, 1, d/H) -> all keys and values (B·slots, H, L, d/H); None: the cache
+        already holds this frame's (a window encoded whole, `MDLTTransformer._open_window`)."""
         b, slots, _, heads, dh = self.keys.shape
-        at = torch.arange(slots, device=key.device)
-        self.keys[:, at, self.index] = key.reshape(b, slots, heads, dh)
-        self.values[:, at, self.index] = value.reshape(b, slots, heads, dh)
+        if key is not None:
+            at = torch.arange(slots, device=key.device)
+            self.keys[:, at, self.index] = key.reshape(b, slots, heads, dh)
+            self.values[:, at, self.index] = value.reshape(b, slots, heads, dh)
         return self.keys.flatten(0, 1).transpose(1, 2), self.values.flatten(0, 1).transpose(1, 2)
 
 
@@ -168,13 +174,16 @@ class Attention(nn.Module):
         out = F.linear(x, self.in_proj_weight[rows], self.in_proj_bias[rows])          # (N, T, parts·d)
         return out.unflatten(-1, (parts, self.heads, d // self.heads)).permute(2, 0, 3, 1, 4).unbind(0)
 
-    def forward(self, query: torch.Tensor, source: torch.Tensor, mask: torch.Tensor | None,
+    def forward(self, query: torch.Tensor, source: torch.Tensor | None, mask: torch.Tensor | None,
                 cache: SlotCache | None = None) -> torch.Tensor:
         """query (N, T, d) attends over source (N, S, d) -> (N, T, d); mask broadcastable to (N, H, T, S),
-        True where a query may attend. With `cache`, the source's keys and values join the cached ones."""
+        True where a query may attend. With `cache`, the source's keys and values join the cached ones;
+        source None: the cache holds them all."""
         d = query.shape[-1]
         if query is source:  # self-attention
             q, key, value = self._heads(source, slice(None), 3)
+        elif source is None:
+            (q,), key, value = self._heads(query, slice(0, d), 1), None, None
         else:
             (q,), (key, value) = self._heads(query, slice(0, d), 1), self._heads(source, slice(d, None), 2)
         if cache is not None:
@@ -216,7 +225,7 @@ class DecoderBlock(nn.Module):
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
         self.dropout1, self.dropout2, self.dropout3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
 
-    def forward(self, y: torch.Tensor, memory: torch.Tensor, self_mask: torch.Tensor | None,
+    def forward(self, y: torch.Tensor, memory: torch.Tensor | None, self_mask: torch.Tensor | None,
                 memory_mask: torch.Tensor | None, self_cache: SlotCache | None = None,
                 memory_cache: SlotCache | None = None) -> torch.Tensor:
         h = self.norm1(y)
@@ -281,8 +290,13 @@ class MDLTTransformer(nn.Module):
         weight = (t % hop + 1) / hop
         return [(newest, weight), (newest - hop, 1.0 - weight)] if weight < 1 else [(newest, 1.0)]
 
-    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> TransformerState:
-        """The generation state before a piece's first frame (no frames, no open windows)."""
+    def initial_state(self, batch: int, device: torch.device | str = "cpu",
+                      audio: torch.Tensor | None = None) -> TransformerState:
+        """The generation state before a piece's first frame (no frames, no open windows).
+
+        audio: the pieces' whole audio (B, T, 438), when generating offline: crossfade windows are then
+        encoded whole as they open (module docstring); `step` still takes each frame's audio.
+        """
         c = self.config
         cache = []
         if self._cached:  # one (keys, values) pair per attention layer
@@ -290,7 +304,8 @@ class MDLTTransformer(nn.Module):
             cache = [(torch.zeros(shape, device=device), torch.zeros(shape, device=device))
                      for _ in range(len(self.encoder.layers) + 2 * len(self.decoder.layers))]
         return {"t": 0, "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
-                "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "cache": cache}
+                "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "cache": cache,
+                "ahead": audio if self._cached else None}
 
     @property
     def _cached(self) -> bool:
@@ -313,7 +328,7 @@ class MDLTTransformer(nn.Module):
         recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]   # (B, <=K, 4)
         windows = self.generation_windows(t)
         if self._cached and windows[0][0] + k <= self.config.max_positions:
-            pose = self._extend_windows(audio, prev_pose, t, windows, state["cache"])
+            pose = self._extend_windows(audio, prev_pose, t, windows, state["cache"], state.get("ahead"))
         else:
             pose = 0
             for lo, weight in windows:
@@ -321,16 +336,34 @@ class MDLTTransformer(nn.Module):
                 valid = torch.ones(audio.shape[0], n, dtype=torch.bool, device=audio.device)
                 start = torch.full((audio.shape[0],), lo, dtype=torch.long, device=audio.device)
                 pose = pose + weight * self(recent_audio[:, -n:], recent_prev[:, -n:], valid, start)[:, -1]
-        return pose, {"t": t + 1, "audio": recent_audio, "prev": recent_prev, "cache": state["cache"]}
+        return pose, {**state, "t": t + 1, "audio": recent_audio, "prev": recent_prev}
+
+    def _open_window(self, ahead: torch.Tensor, lo: int, slots: list[int], cache: list[KeyValues]) -> None:
+        """Encode the window from frame lo whole, from the piece's audio `ahead` (B, T, 438), and write
+        its keys and values into the decoder's cross-attention caches at `slots`."""
+        audio = ahead[:, lo:lo + 2 * (self.config.context // 2)]                             # (B, n, 438)
+        n = audio.shape[1]
+        x = self.audio_embed(audio) + self.position_embed.weight[lo:lo + n]
+        causal = torch.ones(n, n, dtype=torch.bool, device=audio.device).tril()
+        for block in self.encoder.layers:
+            x = block(x, causal)
+        memory = self.encoder.norm(x)                                                           # (B, n, d)
+        for block, (keys, values) in zip(self.decoder.layers, cache[len(self.encoder.layers) + 1::2]):
+            key, value = block.multihead_attn._heads(memory, slice(self.config.d_model, None), 2)  # (B, H, n, d/H)
+            for slot in slots:
+                keys[:, slot, :n], values[:, slot, :n] = key.transpose(1, 2), value.transpose(1, 2)
 
     def _extend_windows(self, audio: torch.Tensor, prev_pose: torch.Tensor, t: int,
-                        windows: list[tuple[int, float]], cache: list[KeyValues]) -> torch.Tensor:
+                        windows: list[tuple[int, float]], cache: list[KeyValues],
+                        ahead: torch.Tensor | None = None) -> torch.Tensor:
         """Frame t's pose (B, 4): both open crossfade windows extended by frame t in one batched pass.
 
         The window starting at frame j·h (h = K // 2) lives in slot j % 2 of every layer's cache and
         holds at most 2h frames; before frame h, slot 1 repeats window 0 (weight 0). Frame t enters
         each window at index t - (window start): the newest window's is t mod h, the older one's h
         more. Keys beyond a window's frames are stale (from its slot's previous window) and masked.
+        With the piece's audio `ahead`, a window is encoded whole when it opens (`_open_window`) and
+        only the decoder steps.
         """
         h, device, batch = self.config.context // 2, audio.device, audio.shape[0]
         index, weights = [t % h] * 2, [0.0, 0.0]                                              # per slot
@@ -347,10 +380,17 @@ class MDLTTransformer(nn.Module):
             return x[:, None].expand(-1, 2, -1).reshape(batch * 2, 1, -1)                     # (B·2, 1, d)
 
         place = self.position_embed.weight[t]                                                   # (d,)
-        x = both_windows(self.audio_embed(audio) + place)
-        for block in self.encoder.layers:
-            x = block(x, mask, next(caches))
-        memory = self.encoder.norm(x)                                                           # (B·2, 1, d)
+        if ahead is None:
+            x = both_windows(self.audio_embed(audio) + place)
+            for block in self.encoder.layers:
+                x = block(x, mask, next(caches))
+            memory = self.encoder.norm(x)                                                       # (B·2, 1, d)
+        else:
+            if t % h == 0:  # a window opens (at frame 0 in both slots: slot 1 repeats window 0)
+                self._open_window(ahead, t, [0, 1] if t == 0 else [(t // h) % 2], cache)
+            memory = None                                                                       # all in the caches
+            for _ in self.encoder.layers:
+                next(caches)
         y = both_windows(self.pose_embed(prev_pose) + place)
         for block in self.decoder.layers:
             y = block(y, memory, mask, mask, next(caches), next(caches))
