@@ -10,6 +10,8 @@ data:
     pieces: 6               # pieces per genre (music ids m<G>0 .. m<G>5)
     seconds: [15, 30]       # range of piece durations in seconds
     sample_rate: 22050      # of the generated WAV files (the features stage resamples)
+    varied: true            # each piece its own mix, timbre, lead line, saturation, noise and level
+                            # (docs/synthetic.md); false: one production for every piece (the earlier set)
   aistpp:                   # docs/data.md: sources, terms, disk space, what the stage writes
     root: null              # an unpacked AIST++ copy (annotations/, audio/); null = download the archives
     genres: null            # genre codes to keep, e.g. [BR, JS]; null = all 10 (60 pairs)

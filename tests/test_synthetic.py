@@ -91,6 +91,30 @@ def test_every_genre_has_its_own_timbre_and_rhythm() -> None:
     assert len(patterns) == len(GENRES)
 
 
+def test_pieces_of_a_genre_are_produced_unlike_each_other(tmp_path: Path) -> None:
+    """`varied`: each piece its own level and brightness (as real songs differ), the plan unchanged;
+    the plain production gives every piece of a genre nearly the same level and spectrum."""
+    def sound(varied: bool) -> tuple[dict, np.ndarray]:
+        config = SynthConfig(genres=("BR", "HO"), pieces=6, seconds=(6.0, 6.0), varied=varied)
+        root = generate(tmp_path / str(varied), config, progress=False)
+        figures = []
+        for music_id in sorted(_manifest(root)):
+            y, sr = sf.read(root / "audio" / f"{music_id}.wav")
+            figures.append((20 * np.log10(np.sqrt(np.mean(y**2))), librosa.feature.spectral_centroid(y=y, sr=sr).mean()))
+        return _manifest(root), np.array(figures).reshape(2, 6, 2)  # genre x piece x (RMS dBFS, centroid Hz)
+
+    plain, plain_sound = sound(False)
+    varied, varied_sound = sound(True)
+    for music_id, piece in varied.items():  # the production has its own generator: same tempo, beat, key, sections
+        assert {k: v for k, v in piece.items() if k != "production"} == \
+            {k: v for k, v in plain[music_id].items() if k != "production"}
+    assert all(p["production"]["lead"] == 0 and p["production"]["peak"] == 0.9 for p in plain.values())
+    level_spread, brightness_spread = varied_sound.std(axis=1).mean(axis=0)
+    plain_level, plain_brightness = plain_sound.std(axis=1).mean(axis=0)
+    assert level_spread > 3.0 > 1.5 > plain_level  # dB between pieces of a genre
+    assert brightness_spread > 3 * plain_brightness  # Hz of spectral centroid
+
+
 def _arm_speed(poses: np.ndarray) -> np.ndarray:
     """Summed angular speed (rad/s) of the right shoulder, elbow and wrist rotations, per frame step."""
     speed = 0.0
@@ -185,6 +209,7 @@ def test_interrupted_generation_leaves_nothing(tmp_path: Path, monkeypatch: pyte
         ({"genres": ()}, "at least one genre"),
         ({"pieces": 7}, "pieces must be 1..6"),
         ({"seconds": (10.0, 5.0)}, "seconds must be"),
+        ({"varied": "yes"}, "varied must be true or false"),
     ],
 )
 def test_bad_settings_are_refused(kwargs: dict, message: str) -> None:

@@ -51,6 +51,8 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seconds", type=float, nargs="+", default=list(SynthConfig.seconds),
                    metavar="S", help="piece duration: S, or a range MIN MAX")
     p.add_argument("--sample-rate", type=int, default=SynthConfig.sample_rate)
+    p.add_argument("--plain", action="store_true",
+                   help="one production for every piece (params.yaml data.synthetic.varied: false)")
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.synthetic import generate
@@ -58,7 +60,8 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
         if len(args.seconds) not in (1, 2):
             raise ValueError("--seconds takes one duration or a range MIN MAX")
         low, high = args.seconds[0], args.seconds[-1]
-        config = SynthConfig(args.seed, tuple(args.genres), args.pieces, (low, high), args.sample_rate)
+        config = SynthConfig(args.seed, tuple(args.genres), args.pieces, (low, high), args.sample_rate,
+                             varied=not args.plain)
         out = generate(args.out, config)
         print(f"wrote {len(config.genres) * config.pieces} synthetic pieces to {out}")
 

@@ -27,7 +27,8 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from mdlt.data.aistpp import GENRES, MOTION_FPS, PIECES_PER_GENRE
-from mdlt.data.synthetic_music import GenreStyle, MusicPlan, genre_style, loudness, plan_piece, render_music
+from mdlt.data.synthetic_music import (PLAIN, GenreStyle, MusicPlan, draw_production, genre_style, loudness, master,
+                                       plan_piece, render_mix)
 from mdlt.fileio import atomic_dir
 
 # rad, σ of each choreography's perturbation of its genre's key poses: no two dancers move the same,
@@ -46,8 +47,11 @@ class SynthConfig:
     pieces: int = PIECES_PER_GENRE  # pieces per genre (music ids m<G>0 .. m<G>{pieces-1})
     seconds: tuple[float, float] = (15.0, 30.0)  # range of piece durations
     sample_rate: int = 22050  # of the WAV files; the features stage resamples
+    varied: bool = True  # each piece its own mix, timbre, lead line, saturation, noise and level; False: one for all
 
     def __post_init__(self) -> None:
+        if not isinstance(self.varied, bool):
+            raise ValueError(f"data.synthetic.varied must be true or false, got {self.varied!r}")
         if not self.genres:
             raise ValueError("data.synthetic.genres: give at least one genre")
         for genre in self.genres:
@@ -168,12 +172,17 @@ def _write_pickle(path: Path, obj: dict) -> None:
 
 def _write_piece(root: Path, genre: str, index: int, config: SynthConfig) -> dict:
     rng = np.random.default_rng([config.seed, GENRES.index(genre), index])
+    # The production has a generator of its own: the plan, the drums and the dance draw as without it.
+    production_rng = np.random.default_rng([config.seed, GENRES.index(genre), index, 1])
+    production = draw_production(production_rng) if config.varied else PLAIN
     style = genre_style(genre)
     music_id = f"m{genre}{index}"
     plan = plan_piece(music_id, rng, config.seconds)
-    audio = render_music(plan, style, config.sample_rate, rng)
+    music = render_mix(plan, style, config.sample_rate, rng, production, production_rng)
+    audio = master(music, production, config.sample_rate, production_rng)
     sf.write(root / "audio" / f"{music_id}.wav", audio, config.sample_rate, subtype="PCM_16")
-    audio = audio.astype(np.float64)
+    # The dancers hear the music, not the noise: the arm's amplitude follows the mix before mastering.
+    audio = music / np.abs(music).max()
 
     sequences = _sequence_names(genre, index)
     for sequence in sequences:
@@ -193,6 +202,7 @@ def _write_piece(root: Path, genre: str, index: int, config: SynthConfig) -> dic
         stamps = np.round(np.arange(n_frames) * 1e6 / MOTION_FPS).astype(np.int64)
         _write_pickle(root / "annotations" / "keypoints2d" / f"{sequence}.pkl", {"timestamps": stamps})
     info = asdict(plan)
+    info["production"] = asdict(production)
     info["sequences"] = sequences
     return info
 

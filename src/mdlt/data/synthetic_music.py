@@ -2,16 +2,21 @@
 
 A genre's style (drum pattern, timbre, key mode, and how its dancers move: `GenreStyle.motif`) is the
 same for every seed; a piece's plan (tempo from the AIST++ id, first beat, key, section intensities)
-is drawn from the piece's generator, and so is its rendering (docs/synthetic.md). `mdlt.data.synthetic`
-makes the dance from the same plan and writes the set.
+is drawn from the piece's generator, and so is its rendering (docs/synthetic.md). A piece's
+`Production` (its mix, timbre, a lead line, saturation, noise and level) is drawn from a generator of
+its own, so that real songs' sounds fall inside the training range while the plan and the dance stay
+what they are; `PLAIN` is one production for every piece. `mdlt.data.synthetic` makes the dance from
+the same plan and writes the set.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
+from scipy.signal import lfilter
 
 from mdlt.data.aistpp import GENRES, MOTION_FPS, music_tempo
 
@@ -111,6 +116,47 @@ def plan_piece(music_id: str, rng: np.random.Generator, seconds: tuple[float, fl
     )
 
 
+@dataclass(frozen=True)
+class Production:
+    """How one piece is mixed and mastered: what makes two pieces of a genre sound unlike each other."""
+
+    timbre: float = 1.0          # multiplies the genre's harmonic rolloff (> 1: duller, < 1: brighter)
+    drums: float = 1.0           # mix gains of the drums, chords and bass
+    chords: float = 1.0
+    bass: float = 1.0
+    lead: float = 0.0            # level of a frequency-modulated lead line with vibrato (0: none)
+    lead_ratio: float = 1.0      # its modulator / carrier frequency ratio (1: brass-like, 2: reed-like)
+    lowpass_hz: float = 0.0      # cutoff of a one-pole low-pass on the mix, as a dull room or speaker (0: none)
+    drive: float = 0.0           # tanh saturation of the master, as a loud master or a phone (0: none)
+    noise_db: float = 0.0        # coloured noise this many dB below the music's RMS (0: none)
+    noise_colour: float = 0.0    # its one-pole low-pass coefficient (0: white, towards 1: darker)
+    peak: float = 0.9            # peak level of the finished piece
+
+
+PLAIN = Production()
+
+
+def draw_production(rng: np.random.Generator) -> Production:
+    """One piece's production; each effect is present in about half the pieces."""
+    def sometimes(p: float, low: float, high: float) -> float:
+        value = float(rng.uniform(low, high))  # drawn either way, so one effect's absence moves no other draw
+        return value if rng.uniform() < p else 0.0
+
+    return Production(
+        timbre=float(rng.uniform(0.75, 1.3)),
+        drums=float(rng.uniform(0.6, 1.4)),
+        chords=float(rng.uniform(0.5, 2.0)),
+        bass=float(rng.uniform(0.6, 1.5)),
+        lead=sometimes(0.5, 0.08, 0.25),
+        lead_ratio=float(rng.choice([1.0, 2.0, 3.0])),
+        lowpass_hz=sometimes(0.4, 2500.0, 9000.0),
+        drive=sometimes(0.4, 1.5, 4.0),
+        noise_db=sometimes(0.5, 12.0, 35.0),
+        noise_colour=float(rng.uniform(0.0, 0.95)),
+        peak=float(rng.uniform(0.3, 0.95)),
+    )
+
+
 def _midi_hz(note: np.ndarray | float) -> np.ndarray:
     return 440.0 * 2.0 ** ((np.asarray(note, dtype=np.float64) - 69.0) / 12.0)
 
@@ -136,8 +182,28 @@ def _drum_samples(sr: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     return {"kick": kick, "snare": snare / np.abs(snare).max(), "hat": 0.25 * hat / np.abs(hat).max()}
 
 
+def _lead_note(freq: float, n: int, sr: int, ratio: float) -> np.ndarray:
+    """A frequency-modulated note with vibrato and a brightness that fades as it sounds."""
+    t = np.arange(n) / sr
+    vibrato = 1.0 + 0.012 * np.sin(2 * np.pi * 5.5 * t) * np.minimum(1.0, t / 0.25)  # sets in after the attack
+    phase = 2 * np.pi * np.cumsum(freq * vibrato) / sr
+    index = 2.5 * np.exp(-t / 0.4) + 0.5
+    envelope = np.minimum(1.0, t / 0.03) * np.minimum(1.0, (n - np.arange(n)) / (0.05 * sr))
+    return np.sin(phase + index * np.sin(ratio * phase)) * envelope
+
+
 def render_music(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Generator) -> np.ndarray:
-    """The piece as float32 mono samples in [-1, 1]."""
+    """The piece, plainly produced, as float32 mono samples in [-1, 1]."""
+    return master(render_mix(plan, style, sr, rng), PLAIN, sr, rng)
+
+
+def render_mix(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Generator,
+               production: Production = PLAIN, production_rng: np.random.Generator | None = None) -> np.ndarray:
+    """The piece's mix as float64 mono samples, before mastering (`master`).
+
+    `production_rng` draws the lead line's notes (needed when `production.lead`); `rng` draws the rest,
+    as for the plain production, so a piece's drums and chords do not depend on its production."""
+    style = dataclasses.replace(style, rolloff=style.rolloff * production.timbre)
     n = int(round(plan.seconds * sr))
     audio = np.zeros(n + sr)  # one second of room for the last notes' tails, cut below
     drums = _drum_samples(sr, rng)
@@ -162,11 +228,11 @@ def render_music(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gen
         for s in range(16):
             t0 = bar_start + s * step
             if s % 4 == 0:  # a kick on every beat, accented where the genre's pattern has one
-                place(drums["kick"], t0, 1.0 if style.kick[s] == "x" else 0.8)
+                place(drums["kick"], t0, production.drums * (1.0 if style.kick[s] == "x" else 0.8))
             if style.snare[s] == "x" and level > 0.4:
-                place(drums["snare"], t0, 0.5 * level)
+                place(drums["snare"], t0, production.drums * 0.5 * level)
             if style.hat[s] == "x" and level > 0.6:
-                place(drums["hat"], t0, 0.6 * level)
+                place(drums["hat"], t0, production.drums * 0.6 * level)
         degree = progression[bar % 4]
         root = 48 + plan.key + scale[degree]
         # Chords: a triad on the scale degree, one swell per bar, louder when intense.
@@ -179,18 +245,40 @@ def render_music(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gen
             bass = _tone(float(_midi_hz(root - 12)), note_len, sr, style)
             chords[degree] = (chord * envelope, bass * np.exp(-np.arange(note_len) / (0.15 * sr)))
         chord, bass = chords[degree]
-        place(chord, bar_start, 0.12 * (0.4 + level))
+        place(chord, bar_start, production.chords * 0.12 * (0.4 + level))
         # Bass: the root on every off-beat eighth and on the kick pattern's steps.
         for s in range(16):
             if style.kick[s] == "x" or s % 4 == 2:
-                place(bass, bar_start + s * step, 0.35 * level)
+                place(bass, bar_start + s * step, production.bass * 0.35 * level)
+        # Lead: from the second section on, a tune over the chord, a note per beat or per two beats.
+        if production.lead and bar >= 4:
+            beats_per_note = int(production_rng.choice([1, 2]))
+            for beat in range(0, 4, beats_per_note):
+                pitch = 72 + plan.key + scale[(degree + int(production_rng.choice([0, 2, 4, 7]))) % 7]
+                note = _lead_note(float(_midi_hz(pitch)), int(beats_per_note * 4 * step * sr * 0.95), sr,
+                                  production.lead_ratio)
+                place(note, bar_start + 4 * beat * step, production.lead * level)
     audio = audio[:n]
     # Master gain follows the section intensity (smoothed), so loudness tracks the sections.
     # (smoothed at 200 Hz and interpolated: a 50 ms kernel at the audio rate would be slow.)
     coarse = np.arange(0.0, plan.seconds + 0.01, 0.005)
     gain = gaussian_filter1d(0.3 + 0.7 * plan.intensity_at(coarse), sigma=10.0)
-    audio *= np.interp(np.arange(n) / sr, coarse, gain)
-    return (0.9 * audio / np.abs(audio).max()).astype(np.float32)
+    return audio * np.interp(np.arange(n) / sr, coarse, gain)
+
+
+def master(music: np.ndarray, production: Production, sr: int, rng: np.random.Generator) -> np.ndarray:
+    """The finished piece as float32 mono samples in [-1, 1]: `music` through the production's
+    low-pass, saturation and noise, at its peak level (`rng` draws the noise)."""
+    audio = music / np.abs(music).max()
+    if production.lowpass_hz:
+        pole = np.exp(-2 * np.pi * production.lowpass_hz / sr)
+        audio = lfilter([1.0 - pole], [1.0, -pole], audio)
+    if production.drive:
+        audio = np.tanh(production.drive * audio) / np.tanh(production.drive)
+    if production.noise_db:
+        noise = lfilter([1.0 - production.noise_colour], [1.0, -production.noise_colour], rng.standard_normal(len(audio)))
+        audio = audio + noise * np.sqrt(np.mean(audio**2)) / np.std(noise) * 10 ** (-production.noise_db / 20)
+    return (production.peak * audio / np.abs(audio).max()).astype(np.float32)
 
 
 def loudness(audio: np.ndarray, sr: int, times: np.ndarray) -> np.ndarray:
