@@ -142,9 +142,9 @@ def main() -> None:
             naive = transformer_window_rerun_fps(model, ten[0])
             print(f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
                   f"{single / naive:.1f}x faster")
-            streamed = streamed_fps(model, ten)
-            print(f"{'':21s}  batch 10 stepping the encoder too (as --stream): {streamed:8.0f} frames/s -> "
-                  f"offline {batched / streamed:.2f}x faster")
+            streamed = streamed_fps(model, ten[:1]), streamed_fps(model, ten)
+            print(f"{'':21s}  stepping the encoder too (as --stream): batch 1 {streamed[0]:8.0f}, batch 10 "
+                  f"{streamed[1]:8.0f} frames/s -> offline {single / streamed[0]:.2f}x, {batched / streamed[1]:.2f}x faster")
         if variant == "mamba":
             try:
                 peer = mambapy_step_fps(config, ten[0])
