@@ -137,7 +137,8 @@ PLAIN = Production()
 
 
 def draw_production(rng: np.random.Generator) -> Production:
-    """One piece's production; each effect is present in about half the pieces."""
+    """One piece's production: timbre, mix and level differ in every piece; the lead line, low-pass,
+    saturation and noise are each in 40-50 % of them."""
     def sometimes(p: float, low: float, high: float) -> float:
         value = float(rng.uniform(low, high))  # drawn either way, so one effect's absence moves no other draw
         return value if rng.uniform() < p else 0.0
