@@ -297,10 +297,12 @@ def test_the_papers_transformer_hears_later_music_and_generates_both_ways() -> N
 
 def test_dropout_drops_the_asked_share_and_keeps_the_mean() -> None:
     drop = Dropout(0.1)
-    x = torch.ones(1000, 1000)
+    x = torch.ones(1000, 1001)                                        # not a multiple of a draw's 4 lanes
     torch.manual_seed(0)
     out = drop(x)
     assert abs((out == 0).double().mean().item() - 0.1) < 0.002      # 1e6 draws: std 0.0003
+    lanes = (out.flatten()[:1000 * 1000] == 0).double().view(-1, 4).mean(0)  # each 16-bit lane of a draw
+    assert torch.all((lanes - 0.1).abs() < 0.003)                     # 2.5e5 each: std 0.0006
     assert abs(out.mean().item() - 1.0) < 0.003
     torch.manual_seed(0)
     assert torch.equal(drop(x), out)                                  # torch's seed decides the mask
