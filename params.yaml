@@ -186,7 +186,7 @@ train:
   val_generation: crossfade # MDLT-T's generation when validating, which picks best.pt (the paper: sliding)
   start_at_pose: true       # a fresh model's output starts at the training mean pose (the paper: false)
   # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
-  rollout_passes: 4         # pose input = the model's own poses after 3 parallel rollout passes (~1.5-1.8x a step)
+  rollout_passes: 3         # pose input = the model's own poses after 2 parallel rollout passes (docs/pipeline.md)
   rollout_dropout: false    # the rollout passes with the step's dropout (slower); false: without, as generation
   pose_offset: 0.7          # rad, one random offset per window on the pose input, as a free run drifts
   tempogram_dropout: 0.0    # share of training windows whose tempogram is replaced by a constant (0 = the paper;

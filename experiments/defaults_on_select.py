@@ -32,6 +32,7 @@ ARMS = {
     "velocity": {"train.velocity_weight": 0.0},
     "offset": {"train.pose_offset": 0.0},
     "rollout2": {"train.rollout_passes": 2},
+    "rollout3": {"train.rollout_passes": 3},
     "rollout1": {"train.rollout_passes": 1},
     "rollout_dropout": {"train.rollout_dropout": True},  # not the paper's: the earlier default
 }

@@ -24,8 +24,8 @@
   (a causal model reaches the sequential rollout in K passes); the window's first element keeps the
   true (or zero start) pose. The passes run without dropout, as generation does (`rollout_dropout`:
   with the step's dropout, which costs MDLT-T twice as much); MDLT-T runs its encoder once for all
-  passes. At n = 4 a step costs about 1.5 (MDLT-T) and 1.8 (MDLT-M) times a teacher-forced one
-  (bench/train.py).
+  passes. At n = 3 (the default; 4 scored the same on the selection pieces, docs/pipeline.md) a step
+  costs about 1.3 (MDLT-T) and 1.7 (MDLT-M) times a teacher-forced one (bench/train.py).
 * Tempogram dropout (`tempogram_dropout`, off in the paper's setting): the tempogram is 384 of the
   438 features, and with few training pieces of constant tempo it is a fingerprint of the piece; a
   held-out piece at a tempo no training piece has gets a tempogram outside the fitted range. Replacing

@@ -23,7 +23,7 @@ class TrainConfig:
     threads: int = 0              # CPU threads for torch while training; 0 = all cores
     val_threads: int = 1          # CPU threads while generating for validation: its steps are small, and
                                   # more threads slow them down (5-50x when the machine is shared)
-    rollout_passes: int = 4       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
+    rollout_passes: int = 3       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
                                   # poses after n - 1 parallel rollout passes (see module docstring)
     rollout_dropout: bool = False  # the rollout passes with dropout, as the step (slower); False: as generation
     pose_offset: float = 0.7      # std (rad) of one random offset per window added to the pose INPUT (the
