@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import copy
@@ -312,6 +312,13 @@ class MDLTTransformer(nn.Module):
         """Whether generation extends windows from cached keys and values (crossfade, causal model)."""
         return self.generation == "crossfade" and self.config.causal
 
+    def _encode(self, x: torch.Tensor, mask: torch.Tensor | None,
+                caches: Iterator[SlotCache] | None = None) -> torch.Tensor:
+        """The encoder over embedded audio x (N, T, d) -> memory (N, T, d); `caches`, one per layer, when stepping."""
+        for block in self.encoder.layers:
+            x = block(x, mask, None if caches is None else next(caches))
+        return self.encoder.norm(x)
+
     @torch.no_grad()
     def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
              state: TransformerState) -> tuple[torch.Tensor, TransformerState]:
@@ -344,10 +351,7 @@ class MDLTTransformer(nn.Module):
         audio = ahead[:, lo:lo + 2 * (self.config.context // 2)]                             # (B, n, 438)
         n = audio.shape[1]
         x = self.audio_embed(audio) + self.position_embed.weight[lo:lo + n]
-        causal = torch.ones(n, n, dtype=torch.bool, device=audio.device).tril()
-        for block in self.encoder.layers:
-            x = block(x, causal)
-        memory = self.encoder.norm(x)                                                           # (B, n, d)
+        memory = self._encode(x, torch.ones(n, n, dtype=torch.bool, device=audio.device).tril())  # (B, n, d)
         for block, (keys, values) in zip(self.decoder.layers, cache[len(self.encoder.layers) + 1::2]):
             key, value = block.multihead_attn._heads(memory, slice(self.config.d_model, None), 2)  # (B, H, n, d/H)
             for slot in slots:
@@ -381,10 +385,7 @@ class MDLTTransformer(nn.Module):
 
         place = self.position_embed.weight[t]                                                   # (d,)
         if ahead is None:
-            x = both_windows(self.audio_embed(audio) + place)
-            for block in self.encoder.layers:
-                x = block(x, mask, next(caches))
-            memory = self.encoder.norm(x)                                                       # (B·2, 1, d)
+            memory = self._encode(both_windows(self.audio_embed(audio) + place), mask, caches)  # (B·2, 1, d)
         else:
             if t % h == 0:  # a window opens (at frame 0 in both slots: slot 1 repeats window 0)
                 self._open_window(ahead, t, [0, 1] if t == 0 else [(t // h) % 2], cache)
@@ -417,10 +418,7 @@ class MDLTTransformer(nn.Module):
         causal = keys & torch.ones(t, t, dtype=torch.bool, device=audio.device).tril()  # (B, 1, T, T)
         # Causal in the audio too, by default (module docstring): frame j sees the music up to frame j only.
         c = self.config
-        memory = src
-        for block in self.encoder.layers:
-            memory = block(memory, causal if c.causal_encoder else keys)
-        memory = self.encoder.norm(memory)                            # (B, T, d)
+        memory = self._encode(src, causal if c.causal_encoder else keys)  # (B, T, d)
 
         def decode(prev_poses: torch.Tensor) -> torch.Tensor:
             y = self.dropout(self.pose_embed(prev_poses) + positions)     # (B, T, d)
