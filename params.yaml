@@ -132,6 +132,9 @@ dance:
                             # the paper); offline only, not --stream. Chosen on selection pieces: docs/pipeline.md
   dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
                             # limits and feeds that pose back (0 = off, the paper); offline and --stream
+  beat_easing: 0.5          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
+                            # on a beat half its own), halved per song until it adds no frame beyond `limit_fraction` of
+                            # the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
   urscript:
     lookahead_time: 0.1     # s, servoj smoothing horizon (UR range 0.03-0.2): longer is smoother but lags more
     gain: 300               # servoj proportional gain (UR range 100-2000): lower is softer
@@ -160,6 +163,9 @@ evaluate:
   dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
                             # limits and feeds that pose back (0 = off, the paper); an inference setting, chosen on
                             # selection pieces (docs/pipeline.md)
+  beat_easing: 0.5          # then re-times the angles within each beat so the arm slows into the music's beats (the
+                            # features' `beat`), halved per piece until it adds no frame beyond the UR3's limits; 0 = off,
+                            # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased
   device: auto              # generation device: auto (cuda if available), cpu, cuda
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
 

@@ -113,6 +113,8 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("evaluate", "smoothing_s", float("nan"), r"evaluate\.smoothing_s must be a finite number"),
     ("evaluate", "dynamics_fraction", 1.5, r"evaluate: need .*0 <= dynamics_fraction <= 1"),
     ("dance", "dynamics_fraction", -0.1, r"0 <= dance\.dynamics_fraction <= 1"),
+    ("evaluate", "beat_easing", 1.5, r"evaluate: need .*0 <= beat_easing <= 1"),
+    ("dance", "beat_easing", -0.2, r"0 <= dance\.beat_easing <= 1"),
     ("report", "video_fps", 2.5, r"report\.video_fps must be an integer"),
 ])
 def test_every_section_names_a_bad_key(where: str, key: str, value: object, message: str) -> None:

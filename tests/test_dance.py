@@ -148,7 +148,7 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0)  # the raw poses `generate` gives
+    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0)  # as `generate` gives
     model.generation = config.generation  # as `dance` sets it (an inference setting)
     offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
     live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
@@ -165,3 +165,18 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     safe, _ = limit_trajectory(offline.poses, 1 / recipe.fps, Limits.from_robot(RobotConfig(), joints=4))
     table = dance(song, checkpoints["transformer"], config, progress=False).table
     np.testing.assert_allclose(table[["q1", "q2", "q3", "q4"]].to_numpy(), safe, atol=1e-6)
+
+
+def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
+    from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint
+
+    checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
+    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
+    raw = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0)
+    made = generate_poses(song, model, normaliser, recipe, raw, progress=False)
+    eased = generate_poses(song, model, normaliser, recipe, dataclasses.replace(raw, beat_easing=0.5), progress=False)
+    beats = np.flatnonzero(made.features[:, list(recipe.columns).index("beat")] > 0.5)
+    assert len(beats) >= 8  # the test song's beat tracker finds its beats
+    np.testing.assert_allclose(eased.poses[beats], made.poses[beats], atol=1e-6)  # each beat keeps its pose
+    between = np.setdiff1d(np.arange(beats[0], beats[-1]), beats)
+    assert np.abs(eased.poses[between] - made.poses[between]).max() > 1e-4       # the timing between them moved

@@ -89,9 +89,9 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def evaluated(files: dict[str, Path]) -> dict:
     out, angles = files["root"] / "eval.json", files["root"] / "eval.parquet"
-    evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out,  # unsmoothed: the
-                   angles_out=angles, config=EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0),  # raw: smoothing
-                   progress=False)                                                   # and dynamics have their tests
+    evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out,  # the model as generated:
+                   angles_out=angles, config=EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0),  # raw:
+                   progress=False)  # smoothing, dynamics and easing have their own tests
     return {"result": json.loads(out.read_text()), "angles": read_table(angles, "angles")}
 
 
@@ -216,7 +216,7 @@ def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], cap
 
 
 def test_generation_within_the_arm_dynamics_is_scored_feasible(files: dict[str, Path], evaluated: dict) -> None:
-    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.8)
+    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.8, beat_easing=0.0)
     result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
                             progress=False)
     raw, kept = evaluated["result"]["methods"]["model"]["all"], result["methods"]["model"]["all"]
@@ -226,7 +226,7 @@ def test_generation_within_the_arm_dynamics_is_scored_feasible(files: dict[str, 
 
 
 def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, Path], evaluated: dict) -> None:
-    config = EvalConfig(smoothing_s=0.05, dynamics_fraction=0.0)
+    config = EvalConfig(smoothing_s=0.05, dynamics_fraction=0.0, beat_easing=0.0)
     result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
                             progress=False)
     methods = result["methods"]
@@ -234,3 +234,26 @@ def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, P
     assert methods["model_unsmoothed"]["all"]["aje"] == pytest.approx(evaluated["result"]["methods"]["model"]["all"]["aje"])
     assert methods["model"]["all"]["jerk"] < 0.5 * methods["model_unsmoothed"]["all"]["jerk"]
     assert result["config"]["smoothing_s"] == 0.05
+
+
+def test_beat_easing_is_scored_beside_the_models_own_timing(files: dict[str, Path], evaluated: dict) -> None:
+    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=1.0)
+    angles = files["root"] / "eased.parquet"
+    result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
+                            angles_out=angles, progress=False)
+    methods, raw = result["methods"], evaluated["result"]["methods"]["model"]["all"]
+    # Not eased (nor smoothed) is the default run's generation; the eased dance slows into every beat.
+    for other in ("model_not_eased", "model_unsmoothed"):
+        assert methods[other]["all"]["aje"] == pytest.approx(raw["aje"])
+    assert methods["model"]["all"]["bas"] > max(0.6, raw["bas"] + 0.3)  # 0.76 against 0.31 when written
+    assert methods["model"]["all"]["aje"] != pytest.approx(raw["aje"])
+    # Every beat keeps the pose generated for it.
+    pairs = read_table(files["pairs"], "pairs")
+    eased, made = read_table(angles, "angles"), evaluated["angles"]
+    for track in ("mBR1", "mHO1"):
+        beats = np.flatnonzero(pairs[pairs["track"] == track].sort_values("frame")["beat"].to_numpy() > 0.5)
+        assert len(beats) > 3
+        pick = [f"q{j}" for j in range(1, 5)]
+        np.testing.assert_allclose(eased[eased["track"] == track][pick].to_numpy()[beats],
+                                   made[made["track"] == track][pick].to_numpy()[beats], atol=1e-6)
+

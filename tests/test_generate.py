@@ -198,6 +198,38 @@ def test_smoothing_is_zero_phase_and_keeps_angles_on_the_circle() -> None:
         smooth(noisy, -1.0)
 
 
+def test_beat_easing_slows_the_arm_into_every_beat_and_keeps_the_beats_poses() -> None:
+    from mdlt import metrics
+    from mdlt.generate import ease_into_beats
+
+    t = np.arange(600.0)
+    # A steady sweep (no speed minima of its own) and a slow swing; beats every 36 frames (100 bpm).
+    sweep = np.angle(np.exp(1j * (0.01 * t + 0.5)))  # through +π at frame 264, on the circle
+    poses = np.stack([sweep, 0.4 * np.sin(t / 70), 0.2 * np.cos(t / 45), np.full_like(t, 0.3)], axis=1)
+    beats = np.arange(20, 600, 36)
+    assert metrics.beat_alignment(beats, metrics.motion_beats(poses, 5.0), 3.0) < 0.1  # one minimum on a beat by chance
+    for strength in (0.5, 1.0):
+        eased = ease_into_beats(poses, beats, strength)
+        np.testing.assert_allclose(eased[beats], poses[beats], atol=1e-9)          # the same pose on every beat
+        np.testing.assert_allclose(eased[:beats[0] + 1], poses[:beats[0] + 1])     # before the first beat: as made
+        speed = np.abs(np.diff(np.unwrap(eased[:, 0])))
+        on_beat = speed[beats[1:-1]]                                               # the step after each beat
+        assert on_beat.max() < (1 - strength) * 0.01 + 0.0006                        # (1 - α) of the sweep's 0.01
+        assert speed.max() < (1 + strength) * 0.01 + 1e-4
+        assert metrics.beat_alignment(beats, metrics.motion_beats(eased, 5.0), 3.0) > 0.85
+    # The sweep crosses ±π: easing keeps it on the circle, with no step back through 0.
+    assert np.abs(np.diff(np.unwrap(ease_into_beats(poses, beats, 1.0)[:, 0]))).max() < 0.021
+    # Within limits: the strength is halved until the easing adds no frame beyond them.
+    step = np.abs(np.diff(np.unwrap(poses, axis=0), axis=0)).max(axis=0)            # the sweep's own largest step
+    for room, alpha in ((1.05, 0.0), (1.3, 0.25), (1.6, 0.5)):                     # peak speed (1 + α)·0.01
+        capped = ease_into_beats(poses, beats, 1.0, (room * step, np.ones(4)))    # (no bound on the change)
+        expected = poses if alpha == 0 else ease_into_beats(poses, beats, alpha)
+        np.testing.assert_allclose(capped, expected)
+    assert ease_into_beats(poses, beats, 0.0) is poses and ease_into_beats(poses, beats[:1], 1.0) is poses
+    with pytest.raises(ValueError, match="beat easing"):
+        ease_into_beats(poses, beats, 1.5)
+
+
 def test_generation_within_dynamics_keeps_every_frame_reachable_and_feeds_it_back() -> None:
     from mdlt.generate import within_dynamics
     from mdlt.robot import RobotConfig

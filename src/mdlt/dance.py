@@ -28,7 +28,7 @@ from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
-from mdlt.generate import arm_dynamics, generate, set_generation, smooth, torch_threads
+from mdlt.generate import arm_dynamics, ease_into_beats, generate, set_generation, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -67,15 +67,19 @@ class DanceConfig:
     smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
     dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
                                     # acceleration limits, feeding that pose back (offline and --stream); 0 = off
+    beat_easing: float = 0.5  # re-times the angles within each beat so the arm slows into the song's beats, after
+                              # smoothing, at most this strength and less where `limit_fraction` of the limits
+                              # requires (mdlt.generate.ease_into_beats); offline only (not --stream); 0 = off
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
 
     def __post_init__(self) -> None:
         if (not 0 < self.limit_fraction <= 1 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")
-                or not 0 <= self.dynamics_fraction <= 1):
+                or not 0 <= self.dynamics_fraction <= 1 or not 0 <= self.beat_easing <= 1):
             raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0, "
-                             f"0 <= dance.smoothing_s < inf and 0 <= dance.dynamics_fraction <= 1, got {self}")
+                             "0 <= dance.smoothing_s < inf, 0 <= dance.dynamics_fraction <= 1 and "
+                             f"0 <= dance.beat_easing <= 1, got {self}")
         check_generation(self.generation, 2, "params.yaml: dance.generation")
 
 
@@ -176,6 +180,9 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
                          dynamics=dynamics)[0]
         poses = smooth(poses, config.smoothing_s * recipe.fps)  # offline only: it needs the frames ahead
+        beats = np.flatnonzero(raw[:, list(recipe.columns).index("beat")] > 0.5)
+        limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
+        poses = ease_into_beats(poses, beats, config.beat_easing, limits)  # offline only: needs the next beat
         return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
 
 

@@ -36,7 +36,7 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import arm_dynamics, generate, smooth, torch_threads
+from mdlt.generate import arm_dynamics, ease_into_beats, generate, smooth, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
 
@@ -59,6 +59,9 @@ class EvalConfig:
     smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
     dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
                                     # acceleration limits, feeding that pose back (mdlt.generate); 0 = off
+    beat_easing: float = 0.5    # re-times the generated angles within each beat so the arm slows into the music's
+                                # beats (mdlt.generate.ease_into_beats), after smoothing, at most this strength and
+                                # less where the UR3's limits require; 0 = off (the paper)
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
@@ -70,9 +73,11 @@ class EvalConfig:
         for mode in generation:
             check_generation(mode, 2, "params.yaml: evaluate.generation")
         if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
-                or self.threads < 0 or not 0 <= self.smoothing_s < float("inf") or not 0 <= self.dynamics_fraction <= 1):
+                or self.threads < 0 or not 0 <= self.smoothing_s < float("inf") or not 0 <= self.dynamics_fraction <= 1
+                or not 0 <= self.beat_easing <= 1):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
-                             f"threads >= 0, 0 <= smoothing_s < inf, 0 <= dynamics_fraction <= 1; got {self}")
+                             f"threads >= 0, 0 <= smoothing_s < inf, 0 <= dynamics_fraction <= 1, "
+                             f"0 <= beat_easing <= 1; got {self}")
 
 
 # --- Scoring -------------------------------------------------------------------------------------
@@ -132,10 +137,11 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
 
 
 def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
-                 tracks: list[str], train_tracks: list[str], fps: float, config: EvalConfig, robot_config: RobotConfig,
-                 progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
-    """Every method's angles of `tracks`: the model in each generation mode (smoothed, and the headline
-    mode unsmoothed), the baselines and the ground truth; and the modes, the headline first."""
+                 beats: dict[str, np.ndarray], tracks: list[str], train_tracks: list[str], fps: float,
+                 config: EvalConfig, robot_config: RobotConfig, progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
+    """Every method's angles of `tracks`: the model in each generation mode (smoothed and eased into
+    the `beats`; the headline mode also without the easing and without either), the baselines and the
+    ground truth; and the modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
     dynamics = arm_dynamics(robot_config, config.dynamics_fraction, fps)
@@ -144,12 +150,16 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
                                generation=mode, dynamics=dynamics) for mode in modes}
     sigma = config.smoothing_s * fps
     smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
+    limits = arm_dynamics(robot_config, 1.0, fps)  # the easing adds no frame beyond the UR3's limits
+    eased = {mode: [ease_into_beats(q, beats[t], config.beat_easing, limits) for t, q in zip(tracks, smoothed[mode])]
+             for mode in modes}
     train_angles = [true[t] for t in train_tracks]
     lengths = [len(true[t]) for t in tracks]
     methods = {
-        "model": smoothed[modes[0]],
-        **{f"model_{mode}": smoothed[mode] for mode in modes[1:]},
-        **({"model_unsmoothed": runs[modes[0]]} if sigma else {}),  # the same generation before smoothing
+        "model": eased[modes[0]],
+        **{f"model_{mode}": eased[mode] for mode in modes[1:]},
+        **({"model_not_eased": smoothed[modes[0]]} if config.beat_easing else {}),  # the model's own timing
+        **({"model_unsmoothed": runs[modes[0]]} if sigma or config.beat_easing else {}),  # as generated
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
         "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
         "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
@@ -179,7 +189,8 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: np.flatnonzero(rows[t]["beat"].to_numpy() > 0.5) for t in tracks}
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
-    methods, modes = trajectories(checkpoint, norm, true, tracks, train_tracks, fps, config, robot_config, progress)
+    methods, modes = trajectories(checkpoint, norm, true, music_beats, tracks, train_tracks, fps, config,
+                                  robot_config, progress)
     genres = sorted({genre_of[t] for t in tracks} - {None})
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     result: dict[str, Any] = {

@@ -98,6 +98,54 @@ def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
     return np.angle(np.exp(1j * smoothed)).astype(poses.dtype)
 
 
+def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
+                    dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Joint angles (T, J) re-timed within each interval between consecutive music beats (frame
+    indices), so that the arm slows into every beat and speeds up between (0: unchanged).
+
+    Frame t between beats b and b + L shows the pose of time τ = b + L·(x − α·sin(2πx)/(2π)),
+    x = (t − b)/L, α = `strength`: every beat keeps its pose (the path and where the arm is on each
+    beat do not change, only the timing inside the beat), the speed at a beat is (1 − α) times the
+    motion's own, the speed halfway between up to (1 + α) times, and τ's first two derivatives are
+    continuous across every beat between the first and the last, so no step in acceleration is added
+    there. Frames before the first and after the last beat are unchanged. With `dynamics` (largest
+    step, largest change of step per joint: `arm_dynamics`), α is halved, up to three times, until the
+    easing puts no more frames beyond them than the angles had; else the angles are left as they are.
+    An offline inference setting (`evaluate.beat_easing`, `dance.beat_easing`): it needs the frames up
+    to the next beat, and the beats of the whole piece (the features' `beat`).
+    """
+    if not 0 <= strength <= 1:
+        raise ValueError(f"beat easing must be in [0, 1], got {strength}")
+    n = len(poses)
+    beats = np.unique(np.asarray(beats, dtype=np.int64))
+    beats = beats[(beats >= 0) & (beats < n)]
+    if strength == 0 or len(beats) < 2:
+        return poses
+    t = np.arange(n, dtype=np.float64)
+    inside = (t > beats[0]) & (t < beats[-1])
+    k = np.searchsorted(beats, t[inside], side="right") - 1  # the beat each inside frame follows
+    start, length = beats[k], np.diff(beats)[k]
+    x = (t[inside] - start) / length
+    unwrapped = np.unwrap(np.asarray(poses, np.float64), axis=0)  # a joint crossing ±π is not cut short
+
+    def eased(alpha: float) -> np.ndarray:
+        tau = t.copy()
+        tau[inside] = start + length * (x - alpha * np.sin(2 * np.pi * x) / (2 * np.pi))
+        return np.stack([np.interp(tau, t, unwrapped[:, j]) for j in range(unwrapped.shape[1])], axis=1)
+
+    def beyond(q: np.ndarray) -> int:  # frames past the largest step or change of step
+        max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
+        return (int(np.any(np.abs(np.diff(q, axis=0)) > max_step, axis=1).sum())
+                + int(np.any(np.abs(np.diff(q, 2, axis=0)) > max_change, axis=1).sum()))
+
+    allowed = beyond(unwrapped) if dynamics is not None else 0
+    for alpha in strength / 2.0 ** np.arange(4):
+        out = eased(alpha)
+        if dynamics is None or beyond(out) <= allowed:
+            return np.angle(np.exp(1j * out)).astype(poses.dtype)
+    return poses
+
+
 def arm_dynamics(robot, fraction: float, fps: float) -> tuple[np.ndarray, np.ndarray] | None:
     """`generate`'s `dynamics` for `fraction` of the q1..q4 velocity and acceleration limits of `robot`
     (a RobotConfig) at `fps`; None for 0 (off, the paper's)."""

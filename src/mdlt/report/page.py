@@ -141,13 +141,20 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
         kept = f"within {100 * dynamics:g} % of the arm's limits" if dynamics else ""
         setting = [metrics["generation"][v]] if v == "transformer" else []
         setting += [kept] if kept else []
+        easing = (metrics.get("beat_easing") or {}).get(v)
+        eased = f"eased into the beats ({easing:g})" if easing else ""
         if smoothing:
             setting.append(f"smoothed σ {smoothing:g} s")
+        setting += [eased] if eased else []
         sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         for key in (k for k in metrics if k.startswith(v + "_")):
-            setting = key.removeprefix(v + "_") + (f", {kept}" if kept else "")
-            if smoothing and not setting.startswith("unsmoothed"):
+            other = key.removeprefix(v + "_")
+            named = "unsmoothed and not eased" if other == "unsmoothed" and eased else other.replace("_", " ")
+            setting = named + (f", {kept}" if kept else "")
+            if smoothing and other != "unsmoothed":
                 setting += f", smoothed σ {smoothing:g} s"
+            if eased and other not in ("unsmoothed", "not_eased"):
+                setting += f", {eased}"
             sources.append((f"{VARIANT_NAMES[v]} ({setting}, same checkpoints)", metrics[key]))
     sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]
     sources.append((METHOD_NAMES["ground_truth"] + " (reference)", metrics["ground_truth"]))
@@ -238,7 +245,8 @@ def _results(metrics, variants, dataset) -> list[tuple]:
     return blocks
 
 
-def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir) -> list[tuple]:
+def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
+           easing: float) -> list[tuple]:
     """The learning curves, the angle and beat plots, the UR3 video."""
     def rel(path: Path) -> str:  # media links relative to the page, so the folder moves as a whole
         return Path(path).relative_to(out_dir).as_posix()
@@ -255,7 +263,11 @@ def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, vid
     blocks.append(("img", rel(angles_png), f"predicted vs true joint angles of {track}"))
     blocks.append(("h", 2, f"On the beat? {track}"))
     blocks.append(("p", "The arm's mean joint speed, smoothed as the beat alignment score smooths it: a dance on "
-                        "the beat slows to a turn (a dot, a motion beat) at each grey line (a music beat)."))
+                        "the beat slows to a turn (a dot, a motion beat) at each grey line (a music beat)." +
+                        (f" The generated dances are eased into the music's beats (strength {easing:g}, "
+                         "`evaluate.beat_easing`): their slow points on the beats are put there after generation, "
+                         "from the beats the features hold; the models' own timing is the \"not eased\" row of "
+                         "the table above." if easing else "")))
     blocks.append(("img", rel(beats_png), f"arm speed against the music's beats, {track}"))
     blocks.append(("h", 2, "The UR3 dancing"))
     blocks.append(("p", f"Left: {VARIANT_NAMES[config.video_variant]}'s generated dance on {track} (fold {folds[0]}, "
@@ -292,5 +304,6 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
     """The whole page, in order."""
     return [*_introduction(dataset, protocol, folds, first, fold_results),
             *_results(metrics, variants, dataset),
-            *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir),
+            *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
+                    max((metrics.get("beat_easing") or {}).values(), default=0.0)),
             *_glossary(first.get("config", {}))]
