@@ -20,13 +20,12 @@ import numpy as np
 import pandas as pd
 
 from mdlt.baselines import random_dance
-from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.evaluate import evaluate, score_track, summarise
+from mdlt.evaluate import score_track, summarise
 from mdlt.generate import arm_dynamics, ease_into_beats
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
-from smoothing_on_select import SHOWN, by_track  # the sibling script, scored the same way
+from smoothing_on_select import SHOWN, by_track, generated_on_select  # the sibling script, scored the same way
 
 SHOWN = (*SHOWN, "over_velocity")
 
@@ -45,36 +44,28 @@ def main() -> None:
     pairs = read_table(args.pairs, "pairs")
     rows = []
     with Ur3(robot_config) as robot:
-        for variant in ("transformer", "mamba"):
-            for fold in args.folds:
-                checkpoint = load_checkpoint(f"{args.models}/{variant}-{fold}/best.pt")
-                tracks = sorted(checkpoint.select_tracks)
-                result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress=False,
-                                         allow_select=True)
-                fps = result["fps"]
-                limits = arm_dynamics(robot_config, 1.0, fps)  # as `evaluate` eases: within the UR3 limits
-                mine = pairs[pairs["track"].isin(tracks)]
-                true = by_track(mine, list(ANGLE_COLUMNS))
-                beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
-                generated = by_track(table, list(ANGLE_COLUMNS))
-                train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
-                random = dict(zip(tracks, random_dance([train[t] for t in result["train_tracks"]],  # as `evaluate` draws it
-                                                       [len(true[t]) for t in tracks], np.random.default_rng(config.seed))))
-                for method in ("ground_truth", "random_dance"):  # references on the same pieces
-                    summary = result["methods"][method]["all"]
-                    rows.append({"variant": variant, "fold": fold, "strength": method,
+        for variant, fold, checkpoint, result, true, beats, generated in generated_on_select(
+                args.models, pairs, args.folds, config, robot_config):
+            fps, tracks = result["fps"], sorted(true)
+            limits = arm_dynamics(robot_config, 1.0, fps)  # as `evaluate` eases: within the UR3 limits
+            train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
+            random = dict(zip(tracks, random_dance([train[t] for t in result["train_tracks"]],  # as `evaluate` draws it
+                                                   [len(true[t]) for t in tracks], np.random.default_rng(config.seed))))
+            for method in ("ground_truth", "random_dance"):  # references on the same pieces
+                summary = result["methods"][method]["all"]
+                rows.append({"variant": variant, "fold": fold, "strength": method,
+                             **{name: summary[name] for name in SHOWN}})
+            for strength in args.strengths:
+                # The model's dance eased, and the random dance eased the same way: what the easing
+                # alone brings.
+                for method, made in (("model", generated), ("random_dance", random)):
+                    angles = {t: ease_into_beats(q, beats[t], strength, limits) for t, q in made.items()}
+                    per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
+                    summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                    rows.append({"variant": variant, "fold": fold,
+                                 "strength": strength if method == "model" else f"random_dance eased {strength:g}",
                                  **{name: summary[name] for name in SHOWN}})
-                for strength in args.strengths:
-                    # The model's dance eased, and the random dance eased the same way: what the easing
-                    # alone brings.
-                    for method, made in (("model", generated), ("random_dance", random)):
-                        angles = {t: ease_into_beats(q, beats[t], strength, limits) for t, q in made.items()}
-                        per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
-                        summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
-                        rows.append({"variant": variant, "fold": fold,
-                                     "strength": strength if method == "model" else f"random_dance eased {strength:g}",
-                                     **{name: summary[name] for name in SHOWN}})
-                print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
+            print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
     table = pd.DataFrame(rows)
     print(table.to_string(index=False))
     print("\nmean over folds:")

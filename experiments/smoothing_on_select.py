@@ -29,6 +29,21 @@ def by_track(table: pd.DataFrame, columns: list[str]) -> dict[str, np.ndarray]:
     return {str(t): rows.sort_values("frame")[columns].to_numpy(np.float64) for t, rows in table.groupby("track")}
 
 
+def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config):
+    """For each variant and fold, the selection pieces generated as `evaluate` generates them with the
+    pipeline's best.pt: (variant, fold, checkpoint, evaluate's result on them, and by track their true
+    angles, music beats and generated angles)."""
+    for variant in ("transformer", "mamba"):
+        for fold in folds:
+            checkpoint = load_checkpoint(f"{models}/{variant}-{fold}/best.pt")
+            tracks = sorted(checkpoint.select_tracks)
+            result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress=False, allow_select=True)
+            mine = pairs[pairs["track"].isin(tracks)]
+            beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
+            yield (variant, fold, checkpoint, result, by_track(mine, list(ANGLE_COLUMNS)), beats,
+                   by_track(table, list(ANGLE_COLUMNS)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--models", default="data/models")
@@ -37,34 +52,26 @@ def main() -> None:
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0, 1, 2, 3, 5, 8], help="frames")
     args = parser.parse_args()
     project = ProjectConfig.load()
-    config = dataclasses.replace(project.evaluate, generation=("crossfade",), smoothing_s=0.0)
+    config = dataclasses.replace(project.evaluate, generation=("crossfade",), smoothing_s=0.0, beat_easing=0.0)
     robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")
     rows = []
     with Ur3(robot_config) as robot:
-        for variant in ("transformer", "mamba"):
-            for fold in args.folds:
-                checkpoint = load_checkpoint(f"{args.models}/{variant}-{fold}/best.pt")
-                tracks = sorted(checkpoint.select_tracks)
-                result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress=False,
-                                         allow_select=True)
-                fps = result["fps"]
-                mine = pairs[pairs["track"].isin(tracks)]
-                true = by_track(mine, list(ANGLE_COLUMNS))
-                beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
-                generated = by_track(table, list(ANGLE_COLUMNS))
-                for method in ("ground_truth", "random_dance"):  # references on the same pieces
-                    summary = result["methods"][method]["all"]
-                    rows.append({"variant": variant, "fold": fold, "sigma_frames": method,
-                                 **{name: summary[name] for name in SHOWN}})
-                for sigma in args.sigmas:
-                    angles = {t: smooth(q, sigma) for t, q in generated.items()}
-                    per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
-                    summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
-                    rows.append({"variant": variant, "fold": fold, "sigma_frames": sigma,
-                                 **{name: summary[name] for name in SHOWN}})
-                print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
+        for variant, fold, _, result, true, beats, generated in generated_on_select(
+                args.models, pairs, args.folds, config, robot_config):
+            fps, tracks = result["fps"], sorted(true)
+            for method in ("ground_truth", "random_dance"):  # references on the same pieces
+                summary = result["methods"][method]["all"]
+                rows.append({"variant": variant, "fold": fold, "sigma_frames": method,
+                             **{name: summary[name] for name in SHOWN}})
+            for sigma in args.sigmas:
+                angles = {t: smooth(q, sigma) for t, q in generated.items()}
+                per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
+                summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                rows.append({"variant": variant, "fold": fold, "sigma_frames": sigma,
+                             **{name: summary[name] for name in SHOWN}})
+            print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
     table = pd.DataFrame(rows)
     print(table.to_string(index=False))
     print("\nmean over folds:")
