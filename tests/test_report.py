@@ -230,3 +230,17 @@ def test_mdlt_report_writes_what_the_stage_writes(report: dict, tmp_path: Path) 
                  "--params", str(params)]) == 0
     assert json.loads((out / "metrics.json").read_text()) == json.loads((report["out"] / "metrics.json").read_text())
     assert (out / "index.md").read_text() == (report["out"] / "index.md").read_text()
+
+
+def test_the_methods_table_says_which_rows_are_eased_into_the_beats(report: dict) -> None:
+    from mdlt.report.page import _methods_table
+
+    metrics = json.loads((report["out"] / "metrics.json").read_text())
+    metrics["beat_easing"] = {"transformer": 0.5, "mamba": 0.5}
+    metrics["smoothing_s"] = {"transformer": 0.083, "mamba": 0.083}
+    metrics["transformer_not_eased"] = metrics["transformer_unsmoothed"] = metrics["transformer_sliding"]
+    names = [row[0] for row in _methods_table(metrics, ["transformer", "mamba"])[1]]
+    assert "MDLT-T (crossfade, smoothed σ 0.083 s, eased into the beats (0.5))" in names
+    assert "MDLT-T (sliding, smoothed σ 0.083 s, eased into the beats (0.5), same checkpoints)" in names
+    assert "MDLT-T (not eased, smoothed σ 0.083 s, same checkpoints)" in names
+    assert "MDLT-T (unsmoothed and not eased, same checkpoints)" in names
