@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import pandas as pd
 
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
@@ -22,7 +21,7 @@ from mdlt.evaluate import score_track, summarise
 from mdlt.generate import arm_dynamics, generate, smooth, torch_threads
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
-from smoothing_on_select import SHOWN, by_track  # the sibling script, scored the same way
+from smoothing_on_select import by_track, print_table, scored_row  # the sibling script, scored the same way
 
 
 def main() -> None:
@@ -58,13 +57,9 @@ def main() -> None:
                         angles = {t: smooth(q.astype(np.float64), sigma) for t, q in zip(tracks, made)}
                         per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
                         summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
-                        rows.append({"variant": variant, "fold": fold, "fraction": fraction, "sigma": sigma,
-                                     **{name: summary[name] for name in SHOWN}})
+                        rows.append(scored_row(variant, fold, {"fraction": fraction, "sigma": sigma}, summary))
                 print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
-    table = pd.DataFrame(rows)
-    print(table.to_string(index=False))
-    print("\nmean over folds:")
-    print(table.groupby(["variant", "fraction", "sigma"])[list(SHOWN)].mean().to_string())
+    print_table(rows, ["fraction", "sigma"])
 
 
 if __name__ == "__main__":

@@ -17,7 +17,6 @@ import argparse
 import dataclasses
 
 import numpy as np
-import pandas as pd
 
 from mdlt.baselines import random_dance
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
@@ -25,7 +24,8 @@ from mdlt.evaluate import score_track, summarise
 from mdlt.generate import arm_dynamics, ease_into_beats
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
-from smoothing_on_select import SHOWN, by_track, generated_on_select  # the sibling script, scored the same way
+# The sibling script's helpers: the same generation, scoring and tables.
+from smoothing_on_select import SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row
 
 SHOWN = (*SHOWN, "over_velocity")
 
@@ -51,10 +51,7 @@ def main() -> None:
             train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
             random = dict(zip(tracks, random_dance([train[t] for t in result["train_tracks"]],  # as `evaluate` draws it
                                                    [len(true[t]) for t in tracks], np.random.default_rng(config.seed))))
-            for method in ("ground_truth", "random_dance"):  # references on the same pieces
-                summary = result["methods"][method]["all"]
-                rows.append({"variant": variant, "fold": fold, "strength": method,
-                             **{name: summary[name] for name in SHOWN}})
+            rows += reference_rows(variant, fold, result, "strength", SHOWN)
             for strength in args.strengths:
                 # The model's dance eased, and the random dance eased the same way: what the easing
                 # alone brings.
@@ -62,15 +59,10 @@ def main() -> None:
                     angles = {t: ease_into_beats(q, beats[t], strength, limits) for t, q in made.items()}
                     per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
                     summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
-                    rows.append({"variant": variant, "fold": fold,
-                                 "strength": strength if method == "model" else f"random_dance eased {strength:g}",
-                                 **{name: summary[name] for name in SHOWN}})
+                    name = strength if method == "model" else f"random_dance eased {strength:g}"
+                    rows.append(scored_row(variant, fold, {"strength": name}, summary, SHOWN))
             print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
-    table = pd.DataFrame(rows)
-    print(table.to_string(index=False))
-    print("\nmean over folds:")
-    table["strength"] = table["strength"].astype(str)
-    print(table.groupby(["variant", "strength"])[list(SHOWN)].mean().to_string())
+    print_table(rows, ["strength"], SHOWN)
 
 
 if __name__ == "__main__":

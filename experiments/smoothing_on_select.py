@@ -29,6 +29,29 @@ def by_track(table: pd.DataFrame, columns: list[str]) -> dict[str, np.ndarray]:
     return {str(t): rows.sort_values("frame")[columns].to_numpy(np.float64) for t, rows in table.groupby("track")}
 
 
+def scored_row(variant: str, fold: int, setting: dict, summary: dict, shown=SHOWN) -> dict:
+    """One row of a results table: the run, its setting (column: value) and the `shown` metrics of `summary`."""
+    return {"variant": variant, "fold": fold, **setting, **{name: summary[name] for name in shown}}
+
+
+def reference_rows(variant: str, fold: int, result: dict, column: str, shown=SHOWN) -> list[dict]:
+    """The ground truth's and the random dance's rows on the same pieces, named in `column`."""
+    return [scored_row(variant, fold, {column: method}, result["methods"][method]["all"], shown)
+            for method in ("ground_truth", "random_dance")]
+
+
+def print_table(rows: list[dict], settings: list[str], shown=SHOWN) -> None:
+    """Every row, then the mean over folds per variant and setting (a column that mixes names and
+    numbers is grouped as text)."""
+    table = pd.DataFrame(rows)
+    print(table.to_string(index=False))
+    print("\nmean over folds:")
+    for column in settings:
+        if table[column].dtype == object:
+            table[column] = table[column].astype(str)
+    print(table.groupby(["variant", *settings])[list(shown)].mean().to_string())
+
+
 def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config):
     """For each variant and fold, the selection pieces generated as `evaluate` generates them with the
     pipeline's best.pt: (variant, fold, checkpoint, evaluate's result on them, and by track their true
@@ -61,22 +84,14 @@ def main() -> None:
         for variant, fold, _, result, true, beats, generated in generated_on_select(
                 args.models, pairs, args.folds, config, robot_config):
             fps, tracks = result["fps"], sorted(true)
-            for method in ("ground_truth", "random_dance"):  # references on the same pieces
-                summary = result["methods"][method]["all"]
-                rows.append({"variant": variant, "fold": fold, "sigma_frames": method,
-                             **{name: summary[name] for name in SHOWN}})
+            rows += reference_rows(variant, fold, result, "sigma_frames")
             for sigma in args.sigmas:
                 angles = {t: smooth(q, sigma) for t, q in generated.items()}
                 per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
                 summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
-                rows.append({"variant": variant, "fold": fold, "sigma_frames": sigma,
-                             **{name: summary[name] for name in SHOWN}})
+                rows.append(scored_row(variant, fold, {"sigma_frames": sigma}, summary))
             print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
-    table = pd.DataFrame(rows)
-    print(table.to_string(index=False))
-    print("\nmean over folds:")
-    table["sigma_frames"] = table["sigma_frames"].astype(str)
-    print(table.groupby(["variant", "sigma_frames"])[list(SHOWN)].mean().to_string())
+    print_table(rows, ["sigma_frames"])
 
 
 if __name__ == "__main__":
