@@ -33,7 +33,15 @@ $(STAMP): pyproject.toml Makefile
 test: setup
 	$(PY) -m pytest
 
+# The runs' training and evaluation stages are independent of each other. `repro` reproduces the
+# stages before them, then JOBS `dvc repro -s train@<run> evaluate@<run>` at a time (DVC's parallel
+# stage execution; -s leaves the shared stages alone, which a parallel call would lock), then the
+# rest. MDLT-T's runs, the longer ones, come first in the list.
+JOBS ?= $(shell nproc 2>/dev/null || echo 1)
+
 repro: setup
+	dvc repro params folds
+	dvc stage list --name-only | sed -n 's/^evaluate@//p' | xargs -I{} -P $(JOBS) dvc --wait-for-lock repro -s train@{} evaluate@{}
 	dvc repro
 
 clean-venv:

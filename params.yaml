@@ -187,7 +187,8 @@ train:
   lr: 1.0e-4                # Adam learning rate (the paper: 1e-4)
   seed: 0                   # model initialisation, window draws and dropout: same seed, same run
   device: auto              # auto (cuda if available), cpu, cuda, cuda:N
-  threads: 0                # torch CPU threads for the training steps; 0 = all cores
+  threads: 1                # torch CPU threads per training run; 1: `make repro` trains one run per core at once,
+                            # more steps per second in all than one run on every core (docs/pipeline.md); 0 = all cores
   val_threads: 1            # threads for validation's generation (small steps: more threads are slower)
   val_generation: crossfade # MDLT-T's generation when validating, which picks best.pt (the paper: sliding)
   start_at_pose: true       # a fresh model's output starts at the training mean pose (the paper: false)

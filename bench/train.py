@@ -13,8 +13,11 @@ A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, 
   baseline runs twice, as a user runs it (glibc's initial settings) and with mdlt.train's settings,
   switched round by round in this process (glibc on Linux only); the second isolates the model code.
 * `--load`: the project's step alone and with one busy single-core process beside it.
+* `--runs-at-once` (only this): the default's MDLT-T and MDLT-M steps one after the other on all
+  threads, as a plain `dvc repro` trains, against both at once in two one-thread processes, as
+  `make repro` trains them (`train.threads: 1`, Makefile).
 * On CUDA, when present: the same, and MDLT-M with mamba_ssm's kernel against the PyTorch scan.
-Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load]`.
+Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load | --runs-at-once]`.
 """
 
 from __future__ import annotations
@@ -162,6 +165,15 @@ def baseline_sides(label: str, make_model, context: int, device: torch.device) -
     return sides
 
 
+def timed_steps(step, seconds: float) -> float:
+    """Seconds per call of `step()`, calling it for about `seconds` (at least twice)."""
+    n, began = 0, time.perf_counter()
+    while n < 2 or time.perf_counter() - began < seconds:
+        step()
+        n += 1
+    return (time.perf_counter() - began) / n
+
+
 def seconds_per_step(sides: list[Side], tracks: TrackSet, device: torch.device, seconds: float,
                      rounds: int = 5) -> list[float]:
     """Median seconds per step of each side over `rounds` interleaved rounds (after one warm-up step)."""
@@ -171,13 +183,11 @@ def seconds_per_step(sides: list[Side], tracks: TrackSet, device: torch.device, 
     times: list[list[float]] = [[] for _ in sides]
     for _ in range(rounds):
         for side, record in zip(sides, times):
-            n, began = 0, time.perf_counter()
-            while n < 2 or time.perf_counter() - began < seconds / rounds:
+            def step(side=side):
                 side.step(tracks, generator, device)
-                n += 1
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            record.append((time.perf_counter() - began) / n)
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+            record.append(timed_steps(step, seconds / rounds))
     return [statistics.median(record) for record in times]
 
 
@@ -208,11 +218,7 @@ def under_load(side: Side, tracks: TrackSet, device: torch.device, seconds: floa
                 process = multiprocessing.Process(target=busy, args=(stop,), daemon=True)
                 process.start()
                 time.sleep(0.3)
-            n, began = 0, time.perf_counter()
-            while n < 2 or time.perf_counter() - began < seconds / rounds:
-                side.step(tracks, generator, device)
-                n += 1
-            times[mode].append((time.perf_counter() - began) / n)
+            times[mode].append(timed_steps(lambda: side.step(tracks, generator, device), seconds / rounds))
             if process is not None:
                 stop.set()
                 process.join()
@@ -222,11 +228,63 @@ def under_load(side: Side, tracks: TrackSet, device: torch.device, seconds: floa
           f"{os.environ.get('OMP_WAIT_POLICY')}, {torch.get_num_threads()} threads)")
 
 
+def _one_thread_runner(variant: str, conn) -> None:
+    """A child process: the default step of `variant` on one thread, timed for each duration it is sent."""
+    torch.set_num_threads(1)
+    project = ProjectConfig.load()
+    device = torch.device("cpu")
+    side = project_side(variant, variant, project.models[variant], device, project.train)
+    tracks, generator = synthetic_tracks(), torch.Generator().manual_seed(0)
+    side.step(tracks, generator, device)
+    conn.send("ready")
+    while (seconds := conn.recv()) is not None:
+        conn.send(timed_steps(lambda: side.step(tracks, generator, device), seconds))
+
+
+def runs_at_once(project: ProjectConfig, tracks: TrackSet, seconds: float, rounds: int = 4) -> None:
+    """The default's MDLT-T and MDLT-M steps one after the other on all threads (a plain `dvc repro`),
+    against both at once in two processes on one thread each (`make repro`), rounds interleaved."""
+    device, variants = torch.device("cpu"), ("transformer", "mamba")
+    context = multiprocessing.get_context("spawn")  # not fork: the parent's OpenMP threads exist
+    pipes, processes = [], []
+    for variant in variants:
+        parent, child = context.Pipe()
+        process = context.Process(target=_one_thread_runner, args=(variant, child), daemon=True)
+        process.start()
+        pipes.append(parent)
+        processes.append(process)
+    for pipe in pipes:
+        pipe.recv()
+    sides = [project_side(v, v, project.models[v], device, project.train) for v in variants]
+    generator = torch.Generator().manual_seed(0)
+    for side in sides:
+        side.step(tracks, generator, device)
+    alone: list[list[float]] = [[], []]
+    beside: list[list[float]] = [[], []]
+    for _ in range(rounds):
+        for side, record in zip(sides, alone):
+            record.append(timed_steps(lambda: side.step(tracks, generator, device), seconds / rounds))
+        for pipe in pipes:
+            pipe.send(seconds / rounds)
+        for pipe, record in zip(pipes, beside):
+            record.append(pipe.recv())
+    for pipe, process in zip(pipes, processes):
+        pipe.send(None)
+        process.join()
+    (t_seq, m_seq), (t_par, m_par) = ([statistics.median(r) for r in rs] for rs in (alone, beside))
+    print(f"[cpu] the default's runs: a step of each one after the other on {torch.get_num_threads()} threads "
+          f"{t_seq * 1000:.0f} + {m_seq * 1000:.0f} ms  vs  both at once, one thread each: MDLT-T "
+          f"{t_par * 1000:.0f} ms beside MDLT-M {m_par * 1000:.0f} ms  ->  "
+          f"{(t_seq + m_seq) / max(t_par, m_par):.2f}x as fast")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=20.0, help="timing per side and comparison")
     parser.add_argument("--threads", type=int, default=os.cpu_count(), help="torch CPU threads")
     parser.add_argument("--load", action="store_true", help="also measure beside a busy process")
+    parser.add_argument("--runs-at-once", action="store_true",
+                        help="only: the default's two runs one after the other against both at once")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     tracks = synthetic_tracks()
@@ -234,6 +292,9 @@ def main() -> None:
     default_train = project.train
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
     print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}; median of interleaved rounds")
+    if args.runs_at_once:
+        runs_at_once(project, tracks, args.seconds)
+        return
     for device in devices:
         compare(f"MDLT-T paper step (K {PAPER_T.context})",
                 [project_side("mdlt", "transformer", PAPER_T, device)]
