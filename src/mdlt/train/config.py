@@ -20,7 +20,7 @@ class TrainConfig:
     lr: float = 1e-4              # Adam learning rate (the paper: 1e-4)
     seed: int = 0                 # model initialisation, window draws and dropout
     device: str = "auto"          # auto (cuda if available), cpu, cuda or cuda:N
-    threads: int = 0              # CPU threads for torch while training; 0 = all cores
+    threads: int = 1              # CPU threads for torch while training (`make repro`: one run per core); 0 = all
     val_threads: int = 1          # CPU threads while generating for validation: its steps are small, and
                                   # more threads slow them down (5-50x when the machine is shared)
     rollout_passes: int = 3       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
