@@ -41,7 +41,8 @@ JOBS ?= $(shell nproc 2>/dev/null || echo 1)
 
 repro: setup
 	dvc repro params folds
-	dvc stage list --name-only | sed -n 's/^evaluate@//p' | xargs -I{} -P $(JOBS) dvc --wait-for-lock repro -s train@{} evaluate@{}
+	dvc stage list --name-only | sed -n 's/^evaluate@//p' \
+	    | xargs -I{} -P $(JOBS) dvc --wait-for-lock repro -s train@{} evaluate@{}
 	dvc repro
 
 clean-venv:

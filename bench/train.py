@@ -14,8 +14,8 @@ A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, 
   switched round by round in this process (glibc on Linux only); the second isolates the model code.
 * `--load`: the project's step alone and with one busy single-core process beside it.
 * `--runs-at-once` (only this): the default's MDLT-T and MDLT-M steps one after the other on all
-  threads, as a plain `dvc repro` trains, against both at once in two one-thread processes, as
-  `make repro` trains them (`train.threads: 1`, Makefile).
+  threads, as one run at a time with `train.threads: 0` trains, against both at once in two
+  one-thread processes, as `make repro` trains them (`train.threads: 1`, Makefile).
 * On CUDA, when present: the same, and MDLT-M with mamba_ssm's kernel against the PyTorch scan.
 Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load | --runs-at-once]`.
 """
@@ -242,7 +242,7 @@ def _one_thread_runner(variant: str, conn) -> None:
 
 
 def runs_at_once(project: ProjectConfig, tracks: TrackSet, seconds: float, rounds: int = 4) -> None:
-    """The default's MDLT-T and MDLT-M steps one after the other on all threads (a plain `dvc repro`),
+    """The default's MDLT-T and MDLT-M steps one after the other on all threads (`train.threads: 0`),
     against both at once in two processes on one thread each (`make repro`), rounds interleaved."""
     device, variants = torch.device("cpu"), ("transformer", "mamba")
     context = multiprocessing.get_context("spawn")  # not fork: the parent's OpenMP threads exist
