@@ -133,6 +133,7 @@ stages:
       - train.start_at_pose
       - train.rollout_passes
       - train.rollout_dropout
+      - train.precision
       - train.pose_offset
       - train.tempogram_dropout
       - train.velocity_weight

@@ -195,6 +195,8 @@ train:
   # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
   rollout_passes: 3         # pose input = the model's own poses after 2 parallel rollout passes (docs/pipeline.md)
   rollout_dropout: false    # the rollout passes with the step's dropout (slower); false: without, as generation
+  precision: float32        # float32 (the paper) or bfloat16: matrix products in bfloat16 (torch.autocast), weights,
+                            # optimiser and loss in float32; faster where the hardware has bfloat16 (docs/pipeline.md)
   pose_offset: 0.7          # rad, one random offset per window on the pose input, as a free run drifts
   tempogram_dropout: 0.0    # share of training windows whose tempogram is replaced by a constant (0 = the paper;
                             # 0.5 measured in docs/pipeline.md: helps MDLT-T, not MDLT-M)

@@ -16,6 +16,10 @@ A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, 
 * `--runs-at-once` (only this): the default's MDLT-T and MDLT-M steps one after the other on all
   threads, as one run at a time with `train.threads: 0` trains, against both at once in two
   one-thread processes, as `make repro` trains them (`train.threads: 1`, Makefile).
+* `train.precision: bfloat16` (matrix products in bfloat16 under torch.autocast): each variant's paper
+  step against its baseline as a user runs it (float32), and against the baseline under autocast too;
+  and the default's step in bfloat16 in the default-against-paper comparison. bfloat16 pays on CPUs
+  with bfloat16 instructions (AVX512-BF16, AMX; the header says whether this one has them).
 * On CUDA, when present: the same, and MDLT-M with mamba_ssm's kernel against the PyTorch scan.
 Run: `.venv/bin/python bench/train.py [--seconds S] [--threads N] [--load | --runs-at-once]`.
 """
@@ -41,7 +45,8 @@ from torch import nn
 import mdlt.models.scan as scan
 from mdlt.models import MambaConfig, TransformerConfig, build_model
 from mdlt.project import ProjectConfig
-from mdlt.train import TrackSet, TrainConfig, keep_freed_memory, rollout_inputs, sample_windows, window_loss
+from mdlt.train import (TrackSet, TrainConfig, keep_freed_memory, precision, rollout_inputs, sample_windows,
+                        window_loss)
 
 BATCH = 16
 PAPER_T = TransformerConfig(max_positions=1800, causal_encoder=False, causal_cross_attention=False,
@@ -125,6 +130,7 @@ class Side:
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(
         rollout_passes=1, pose_offset=0.0, velocity_weight=0.0))  # the paper's step
     glibc_defaults: bool = False  # step under glibc's initial allocator settings, not mdlt.train's
+    precision: str = "float32"    # train.precision: bfloat16 runs the forward passes under autocast
 
     def step(self, tracks: TrackSet, generator: torch.Generator, device: torch.device) -> None:
         set_allocator(self.glibc_defaults)
@@ -132,27 +138,30 @@ class Side:
         if self.train.pose_offset:
             offset = self.train.pose_offset * torch.randn(BATCH, 1, 4, device=device)
             batch.prev = batch.prev + offset * batch.valid[..., None]
-        prev = rollout_inputs(self.model, batch, self.train.rollout_passes, self.train.rollout_dropout)
-        loss = window_loss(self.model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
-                           self.train.velocity_weight)
+        with precision(device, self.precision):  # as mdlt.train's step
+            prev = rollout_inputs(self.model, batch, self.train.rollout_passes, self.train.rollout_dropout)
+            predicted = self.model(batch.audio, prev, batch.valid, batch.start)
+        loss = window_loss(predicted.float(), batch.target, batch.valid, self.train.velocity_weight)
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
         self.optimiser.step()
 
 
-def project_side(label: str, variant: str, config, device: torch.device, train: TrainConfig | None = None) -> Side:
+def project_side(label: str, variant: str, config, device: torch.device, train: TrainConfig | None = None,
+                 precision: str = "float32") -> Side:
     torch.manual_seed(0)
     model = build_model(variant, config).to(device).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)   # as mdlt.train
-    side = Side(label, model, optimiser, config.context)
+    side = Side(label, model, optimiser, config.context, precision=precision)
     if train is not None:
         side.train = train
     return side
 
 
-def baseline_side(label: str, model: nn.Module, context: int, device: torch.device) -> Side:
+def baseline_side(label: str, model: nn.Module, context: int, device: torch.device,
+                  precision: str = "float32") -> Side:
     model = model.to(device).train()
-    return Side(label, model, torch.optim.Adam(model.parameters(), lr=1e-4), context)
+    return Side(label, model, torch.optim.Adam(model.parameters(), lr=1e-4), context, precision=precision)
 
 
 def baseline_sides(label: str, make_model, context: int, device: torch.device) -> list[Side]:
@@ -291,7 +300,8 @@ def main() -> None:
     project = ProjectConfig.load()
     default_train = project.train
     devices = [torch.device("cpu")] + ([torch.device("cuda")] if torch.cuda.is_available() else [])
-    print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}; median of interleaved rounds")
+    print(f"torch {torch.__version__}, {args.threads} CPU threads, batch {BATCH}; median of interleaved rounds; "
+          f"bfloat16 in the CPU's instructions (AVX512-BF16): {torch.cpu._is_avx512_bf16_supported()}")
     if args.runs_at_once:
         runs_at_once(project, tracks, args.seconds)
         return
@@ -307,6 +317,21 @@ def main() -> None:
             print("mambapy is not installed (pip install -e '.[bench]'): MDLT-M is timed alone")
         compare(f"MDLT-M paper step (K {PAPER_M.context})",
                 [project_side("mdlt", "mamba", PAPER_M, device)] + mambapy_sides, tracks, device, args.seconds)
+        # train.precision bfloat16: against the baselines as they are run (float32), and under autocast too.
+        compare(f"MDLT-T paper step (K {PAPER_T.context}), train.precision bfloat16",
+                [project_side("mdlt bfloat16", "transformer", PAPER_T, device, precision="bfloat16")]
+                + baseline_sides("torch layers float32", lambda: TorchLayersTransformer(PAPER_T), PAPER_T.context,
+                                 device)
+                + [baseline_side("torch layers bfloat16 (mdlt's allocator)", TorchLayersTransformer(PAPER_T),
+                                 PAPER_T.context, device, precision="bfloat16")],
+                tracks, device, args.seconds)
+        compare(f"MDLT-M paper step (K {PAPER_M.context}), train.precision bfloat16",
+                [project_side("mdlt bfloat16", "mamba", PAPER_M, device, precision="bfloat16")]
+                + [dataclasses.replace(side, label=side.label.replace("mambapy", "mambapy float32"))
+                   for side in mambapy_sides]
+                + ([baseline_side("mambapy bfloat16 (mdlt's allocator)", MambapyModel(PAPER_M), PAPER_M.context,
+                                  device, precision="bfloat16")] if mambapy_sides else []),
+                tracks, device, args.seconds)
         if device.type == "cuda" and scan.selective_scan_fn is not None:
             with mock.patch.object(scan, "selective_scan_fn", None):
                 reference = project_side("PyTorch scan", "mamba", PAPER_M, device)
@@ -323,7 +348,8 @@ def main() -> None:
                     [project_side("paper", variant, paper, device),
                      project_side("default", variant, config, device, default_train),
                      project_side("default with rollout dropout", variant, config, device,
-                                  dataclasses.replace(default_train, rollout_dropout=True))],
+                                  dataclasses.replace(default_train, rollout_dropout=True)),
+                     project_side("default, bfloat16", variant, config, device, default_train, "bfloat16")],
                     tracks, device, args.seconds)
         if args.load and device.type == "cpu":
             for variant, paper in (("transformer", PAPER_T), ("mamba", PAPER_M)):

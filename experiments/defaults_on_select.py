@@ -35,6 +35,7 @@ ARMS = {
     "rollout3": {"train.rollout_passes": 3},
     "rollout1": {"train.rollout_passes": 1},
     "rollout_dropout": {"train.rollout_dropout": True},  # not the paper's: the earlier default
+    "bfloat16": {"train.precision": "bfloat16"},  # not the paper's: matrix products in bfloat16 (faster)
 }
 COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
 

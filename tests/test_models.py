@@ -239,6 +239,13 @@ def test_mamba_ssm_kernel_matches_the_reference_scan() -> None:
     _assert_scan_matches_reference([v.cuda() for v in _scan_inputs(4, 200, 64, 16, seed=2)], 1e-4)
 
 
+def test_bfloat16_scan_inputs_run_the_cpu_kernel_in_float32() -> None:
+    inputs = [v.bfloat16() for v in _scan_inputs(2, 9, 6, 4, seed=1)]  # as under train.precision bfloat16
+    y = selective_scan(*inputs)
+    assert y.dtype == torch.float32
+    torch.testing.assert_close(y, selective_scan(*(v.float() for v in inputs)), rtol=0, atol=0)
+
+
 def test_float64_scan_runs_the_reference() -> None:
     inputs = _scan_inputs(2, 9, 6, 4, seed=1)
     assert torch.equal(selective_scan(*inputs), reference_scan(*inputs))

@@ -23,8 +23,8 @@ from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
-from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, rollout_inputs,
-                        sample_windows, start_at_pose, train_fold, window_loss)
+from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, precision,
+                        rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
 
 K = 8
 # Tiny models with the paper's audio gains (1, 1): these tests are on the training loop, not on the gains.
@@ -263,6 +263,34 @@ def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, 
     assert best.build_model().context == SMALL[variant].context
 
 
+@pytest.mark.parametrize("variant", ["transformer", "mamba"])
+def test_bfloat16_products_keep_float32_weights_poses_and_about_the_float32_loss(data, tmp_path: Path,
+                                                                              variant: str) -> None:
+    torch.manual_seed(0)
+    model = build_model(variant, SMALL[variant]).train()
+    table = data[2]
+    tracks = TrackSet.from_table(table, TRACKS, Normaliser.fit_tracks(table, TRACKS, FEATURE_COLUMNS), FEATURE_COLUMNS)
+    batch = sample_windows(tracks, 6, SMALL[variant].context, torch.Generator().manual_seed(3))
+    losses = {}
+    for name in ("float32", "bfloat16"):
+        torch.manual_seed(1)  # the same dropout masks
+        with precision(torch.device("cpu"), name):
+            prev = rollout_inputs(model, batch, 3)
+            predicted = model(batch.audio, prev, batch.valid, batch.start)
+        assert prev.dtype == predicted.dtype == torch.float32  # the pose head runs in float32 (models/embedding.py)
+        losses[name] = window_loss(predicted, batch.target, batch.valid, 100.0)
+        model.zero_grad()
+        losses[name].backward()
+        assert all(p.grad.dtype == torch.float32 and torch.isfinite(p.grad).all() for p in model.parameters()
+                   if p.grad is not None)
+    # bfloat16 keeps 8 bits of mantissa: the loss moves by a few tenths of a per cent (measured 0.2 and 0.3 %).
+    assert losses["bfloat16"].item() == pytest.approx(losses["float32"].item(), rel=0.03)
+    assert losses["bfloat16"].item() != losses["float32"].item()  # it did run in bfloat16
+    summary = _train(data, tmp_path, variant, dataclasses.replace(FAST, precision="bfloat16"))
+    assert summary["step"] == FAST.steps
+    assert load_checkpoint(tmp_path / "best.pt", variant).state_dict["head.weight"].dtype == torch.float32
+
+
 def test_resume_after_a_stop_equals_an_uninterrupted_run(data, tmp_path: Path) -> None:
     whole = _train(data, tmp_path / "whole")
     half = TrainConfig(**{**FAST.__dict__, "steps": FAST.steps // 2})
@@ -333,6 +361,8 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
         TrainConfig(tempogram_dropout=1.0)
     with pytest.raises(ValueError, match="train.velocity_weight must be >= 0"):
         TrainConfig(velocity_weight=-1.0)
+    with pytest.raises(ValueError, match="train.precision must be one of float32, bfloat16, got 'float16'"):
+        TrainConfig(precision="float16")
     assert not (tmp_path / "m").exists()  # nothing written for a refused run
 
 

@@ -1,4 +1,6 @@
-"""The audio embedding both variants share: `Linear(438 -> d)` of the normalised features, with each
+"""The layers both variants share at their ends: the audio embedding and the float32 pose head.
+
+The audio embedding is `Linear(438 -> d)` of the normalised features, with each
 feature group first scaled about the middle of the normalised range [0.1, 0.9] by its gain.
 
 Why gains: the 384 tempogram columns carry about 15 times the input variance of the 54 frame features
@@ -9,11 +11,16 @@ tempogram is a fingerprint of the training pieces: a held-out piece at a new tem
 the fitted range (docs/pipeline.md). Raising the frame features' gain and lowering the tempogram's
 turns that around. Gains of 1 are the paper's plain `Linear`; the parameters (and checkpoints) are
 the same either way, the gains come from the config.
+
+`PoseHead` is the output layer in float32 also under bfloat16 autocast (`train.precision`):
+bfloat16's 8-bit mantissa rounds an angle of 2 rad to 0.008 rad, as much as the arm moves in a frame,
+which would blur the poses the velocity loss compares frame to frame.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -31,6 +38,14 @@ class AudioEmbedding(nn.Linear):
     def forward(self, audio: torch.Tensor) -> torch.Tensor:
         """(..., audio_dim) normalised features -> (..., d)."""
         return super().forward(0.5 + self.gain * (audio - 0.5))
+
+
+class PoseHead(nn.Linear):
+    """Linear(d -> pose_dim), computed in float32 even under autocast (module docstring)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return F.linear(x.float(), self.weight, self.bias)
 
 
 def check_sizes(section: str, config: object, names: tuple[str, ...]) -> None:

@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mdlt.models.dropout import Dropout
-from mdlt.models.embedding import AudioEmbedding, check_gains, check_sizes
+from mdlt.models.embedding import AudioEmbedding, PoseHead, check_gains, check_sizes
 from mdlt.models.scan import selective_scan
 
 
@@ -136,7 +136,7 @@ class MDLTMamba(nn.Module):
         self.pose_embed = nn.Linear(config.pose_dim, config.d_model)
         self.blocks = nn.ModuleList(MambaBlock(config) for _ in range(config.layers))
         self.norm = nn.RMSNorm(config.d_model, eps=1e-5)
-        self.head = nn.Linear(config.d_model, config.pose_dim)
+        self.head = PoseHead(config.d_model, config.pose_dim)  # float32 under autocast too (models/embedding.py)
 
     @property
     def context(self) -> int:
@@ -160,7 +160,7 @@ class MDLTMamba(nn.Module):
         music = self.audio_embed(audio)                               # (B, T, d)
 
         def run(prev_poses: torch.Tensor) -> torch.Tensor:
-            h = music + self.pose_embed(prev_poses)                   # (B, T, d)
+            h = music.float() + self.pose_embed(prev_poses)           # (B, T, d); float32 under autocast too
             for block in self.blocks:
                 h = block(h)
             return self._out(h)

@@ -2,11 +2,12 @@
 
 `selective_scan(x, dt, A, b, c)` runs
 * on CUDA with `mamba_ssm` installed: its fused kernel;
-* on CPU in float32: the numba kernels below. Each sequence's state (N, d_inner) stays in cache; the
-  (B, T, d_inner, N) tensors a plain PyTorch scan materialises several times per block never exist. The
-  backward recomputes the states of one sequence at a time (a (T + 1, N, d_inner) buffer per thread)
-  and runs the adjoint recurrence. exp is a vectorisable polynomial (`_exp_nonpositive`, relative
-  error below 2e-7), since numba's exp is a scalar libm call that cost 5x the rest of the scan;
+* on CPU in float32 (bfloat16 inputs, as autocast gives them, computed in float32): the numba kernels
+  below. Each sequence's state (N, d_inner) stays in cache; the (B, T, d_inner, N) tensors a plain
+  PyTorch scan materialises several times per block never exist. The backward recomputes the states
+  of one sequence at a time (a (T + 1, N, d_inner) buffer per thread) and runs the adjoint
+  recurrence. exp is a vectorisable polynomial (`_exp_nonpositive`, relative error below 2e-7),
+  since numba's exp is a scalar libm call that cost 5x the rest of the scan;
 * elsewhere (CUDA without mamba_ssm, other dtypes): `reference_scan`, a chunked scan in PyTorch.
 The three agree to float32 rounding (tests/test_models.py).
 """
@@ -223,9 +224,10 @@ def selective_scan(x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.
                    c: torch.Tensor) -> torch.Tensor:
     """y (B, T, D) from x, dt (B, T, D; dt > 0, after softplus), A (D, N; A < 0), b, c (B, T, N)."""
     if x.is_cuda and selective_scan_fn is not None:
+        x, dt, b, c = (v.float() for v in (x, dt, b, c))  # one dtype for the kernel (autocast mixes them)
         y = selective_scan_fn(x.transpose(1, 2).contiguous(), dt.transpose(1, 2).contiguous(), A.float(),
                               b.transpose(1, 2).contiguous(), c.transpose(1, 2).contiguous())
         return y.transpose(1, 2)
-    if x.device.type == "cpu" and all(v.dtype == torch.float32 for v in (x, dt, A, b, c)):
-        return _CPUScan.apply(x, dt, A, b, c)
+    if x.device.type == "cpu" and all(v.dtype in (torch.float32, torch.bfloat16) for v in (x, dt, A, b, c)):
+        return _CPUScan.apply(*(v.float() for v in (x, dt, A, b, c)))  # bfloat16 (autocast): in float32
     return reference_scan(x, dt, A, b, c)

@@ -59,7 +59,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from mdlt.models.dropout import use_fast_dropout
-from mdlt.models.embedding import AudioEmbedding, check_gains, check_sizes
+from mdlt.models.embedding import AudioEmbedding, PoseHead, check_gains, check_sizes
 
 
 @dataclass(frozen=True)
@@ -195,7 +195,10 @@ class Attention(nn.Module):
 
 def feedforward(block: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """A block's position-wise ReLU layer (torch's names: linear1, dropout, linear2)."""
-    return block.linear2(block.dropout(F.relu(block.linear1(x), inplace=True)))  # addmm keeps no output for backward
+    # On rows (N·T, d): linear1's output is then a tensor of its own, not a view, so the in-place ReLU
+    # saves that output's memory without autograd copying it back into a base in the backward pass.
+    hidden = F.relu(block.linear1(x.flatten(0, -2)), inplace=True)                           # (N·T, hidden)
+    return block.linear2(block.dropout(hidden)).view(x.shape)
 
 
 class EncoderBlock(nn.Module):
@@ -273,7 +276,7 @@ class MDLTTransformer(nn.Module):
         # Pre-norm blocks (as the published code), a final LayerNorm on each side: stable to train.
         self.encoder = Stack(EncoderBlock(d, config.heads, config.feedforward, config.dropout), config.encoder_layers, d)
         self.decoder = Stack(DecoderBlock(d, config.heads, config.feedforward, config.dropout), config.decoder_layers, d)
-        self.head = nn.Linear(d, config.pose_dim)
+        self.head = PoseHead(d, config.pose_dim)  # float32 under autocast too (models/embedding.py)
         use_fast_dropout(self)  # models/dropout.py
 
     @property

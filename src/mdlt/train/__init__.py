@@ -25,7 +25,7 @@
   true (or zero start) pose. The passes run without dropout, as generation does (`rollout_dropout`:
   with the step's dropout, which costs MDLT-T twice as much); MDLT-T runs its encoder once for all
   passes. At n = 3 (the default; 4 scored the same on the selection pieces, docs/pipeline.md) a step
-  costs about 1.3 (MDLT-T) and 1.7 (MDLT-M) times a teacher-forced one (bench/train.py).
+  costs 1.1-1.4 (MDLT-T) and 1.65 (MDLT-M) times a teacher-forced one (bench/train.py).
 * Tempogram dropout (`tempogram_dropout`, off in the paper's setting): the tempogram is 384 of the
   438 features, and with few training pieces of constant tempo it is a fingerprint of the piece; a
   held-out piece at a tempo no training piece has gets a tempogram outside the fitted range. Replacing
@@ -35,6 +35,11 @@
   frame-to-frame changes against the true ones (wrapped), over pairs of real frames. A model that
   follows the frame features frame by frame jitters (docs/pipeline.md); this pulls it towards the
   dance's own smoothness within each training window.
+* Precision (`precision`, float32 in the paper's setting and by default): bfloat16 runs the step's
+  forward passes under torch.autocast, so matrix products take bfloat16 inputs (float32 sums) while
+  the weights, Adam, the loss, the pose head, the residual streams and MDLT-M's scan stay float32.
+  Faster on hardware with bfloat16 instructions, slower without; on the selection pieces it scored
+  the same AJE and a lower BAS (docs/pipeline.md).
 * A fresh model starts at the training mean pose (`start_at_pose`, off in the paper's setting): small
   output weights and the output bias at atanh(mean / π), so its first validation is the mean-pose
   baseline, not a random pose.
@@ -62,8 +67,8 @@
 from mdlt.train.config import TrainConfig
 from mdlt.train.data import TrackSet, Windows, draw_window_ends, drop_tempogram, gather_windows, load_fold, sample_windows
 from mdlt.train.loop import keep_freed_memory, mean_scores, train_fold, validate
-from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
+from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
 
 __all__ = ["TrackSet", "TrainConfig", "Windows", "draw_window_ends", "drop_tempogram", "gather_windows", "load_fold",
-           "keep_freed_memory", "mean_scores", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
+           "keep_freed_memory", "mean_scores", "precision", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
            "validate", "window_loss"]

@@ -10,6 +10,9 @@ from mdlt.models.transformer import check_generation
 RESUMABLE_CHANGES = ("steps", "eval_every", "device", "threads", "val_threads", "log_every", "loss_smoothing")
 
 
+PRECISIONS = ("float32", "bfloat16")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """`params.yaml: train` (less `folds`, which the pipeline fans out over); defaults = params.yaml."""
@@ -26,6 +29,8 @@ class TrainConfig:
     rollout_passes: int = 3       # 1 = teacher forcing (the paper); n > 1: the pose input is the model's own
                                   # poses after n - 1 parallel rollout passes (see module docstring)
     rollout_dropout: bool = False  # the rollout passes with dropout, as the step (slower); False: as generation
+    precision: str = "float32"    # float32 (the paper), or bfloat16: the model's matrix products in bfloat16
+                                  # (torch.autocast) while weights, optimiser and loss stay float32
     pose_offset: float = 0.7      # std (rad) of one random offset per window added to the pose INPUT (the
                                   # drift of a free run): the model learns to pull back to the music
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
@@ -61,4 +66,7 @@ class TrainConfig:
         for key in ("start_at_pose", "rollout_dropout"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"params.yaml: train.{key} must be true or false, got {getattr(self, key)!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"params.yaml: train.precision must be one of {', '.join(PRECISIONS)}, "
+                             f"got {self.precision!r}")
         check_generation(self.val_generation, 2, "params.yaml: train.val_generation")

@@ -26,7 +26,7 @@ from mdlt.metrics import aje, fid_paper
 from mdlt.models import build_model, resolve_device
 from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
-from mdlt.train.objective import rollout_inputs, start_at_pose, window_loss
+from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
 from mdlt.train.resume import code_fingerprint, fresh_folder, rng_state, set_rng_state, truncate_live
 
 
@@ -146,9 +146,10 @@ def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldDat
     if config.pose_offset:
         offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
         batch.prev = batch.prev + offset * batch.valid[..., None]
-    prev = rollout_inputs(model, batch, config.rollout_passes, config.rollout_dropout)
-    loss = window_loss(model(batch.audio, prev, batch.valid, batch.start), batch.target, batch.valid,
-                       config.velocity_weight)
+    with precision(device, config.precision):
+        prev = rollout_inputs(model, batch, config.rollout_passes, config.rollout_dropout)
+        predicted = model(batch.audio, prev, batch.valid, batch.start)
+    loss = window_loss(predicted.float(), batch.target, batch.valid, config.velocity_weight)
     optimiser.zero_grad(set_to_none=True)
     loss.backward()
     optimiser.step()

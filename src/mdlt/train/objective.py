@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -17,6 +18,14 @@ def start_at_pose(model: nn.Module, pose: np.ndarray) -> None:
     with torch.no_grad():
         model.head.weight.mul_(0.1)
         model.head.bias.copy_(bias.to(model.head.bias.device))
+
+
+def precision(device: torch.device, name: str) -> contextlib.AbstractContextManager:
+    """The model's forward passes at `name` (TrainConfig.precision): bfloat16 runs torch.autocast, which
+    computes matrix products in bfloat16 from float32 weights; float32 changes nothing."""
+    if name == "float32":
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=getattr(torch, name))
 
 
 def rollout_inputs(model: nn.Module, batch: Windows, passes: int, dropout: bool = False) -> torch.Tensor:
