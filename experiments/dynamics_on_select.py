@@ -16,7 +16,7 @@ import argparse
 import numpy as np
 
 from mdlt.checkpoint import load_checkpoint
-from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import score_track, summarise
 from mdlt.generate import arm_dynamics, generate, smooth, torch_threads
 from mdlt.project import ProjectConfig
@@ -46,7 +46,7 @@ def main() -> None:
                 tracks = sorted(checkpoint.select_tracks)
                 mine = pairs[pairs["track"].isin(tracks)]
                 true = by_track(mine, list(ANGLE_COLUMNS))
-                beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
+                beats = {t: beat_frames(b[:, 0]) for t, b in by_track(mine, ["beat"]).items()}
                 features = [normaliser.transform(by_track(mine, list(recipe.columns))[t]) for t in tracks]
                 for fraction in args.fractions:
                     dynamics = arm_dynamics(robot_config, fraction, fps)

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from mdlt.checkpoint import load_checkpoint
-from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import evaluate, score_track, summarise
 from mdlt.generate import smooth
 from mdlt.project import ProjectConfig
@@ -62,7 +62,7 @@ def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], conf
             tracks = sorted(checkpoint.select_tracks)
             result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress=False, allow_select=True)
             mine = pairs[pairs["track"].isin(tracks)]
-            beats = {t: np.flatnonzero(b[:, 0] > 0.5) for t, b in by_track(mine, ["beat"]).items()}
+            beats = {t: beat_frames(b[:, 0]) for t, b in by_track(mine, ["beat"]).items()}
             yield (variant, fold, checkpoint, result, by_track(mine, list(ANGLE_COLUMNS)), beats,
                    by_track(table, list(ANGLE_COLUMNS)))
 

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mdlt.data.schema import read_table, write_table
+from mdlt.data.schema import beat_frames, read_table, write_table
 from test_sync import angles_of, features_of
 
 
@@ -60,3 +60,10 @@ def test_not_a_table(tmp_path: Path) -> None:
         read_table(path)
     with pytest.raises(FileNotFoundError, match="no such table"):
         read_table(tmp_path / "none.parquet")
+
+
+def test_beat_frames_are_the_marked_frames_of_a_raw_or_normalised_beat_column() -> None:
+    raw = pd.Series([0.0, 1.0, 0.0, 0.0, 1.0])
+    normalised = 0.1 + 0.8 * raw  # the Normaliser's [0.1, 0.9]
+    assert beat_frames(raw).tolist() == beat_frames(normalised.to_numpy()).tolist() == [1, 4]
+    assert beat_frames(np.zeros(3)).size == 0

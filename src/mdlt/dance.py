@@ -26,7 +26,7 @@ import pandas as pd
 
 from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
-from mdlt.data.schema import ANGLE_COLUMNS
+from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
 from mdlt.generate import arm_dynamics, ease_into_beats, generate, set_generation, smooth, torch_threads
 from mdlt.models.transformer import check_generation
@@ -180,7 +180,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
                          dynamics=dynamics)[0]
         poses = smooth(poses, config.smoothing_s * recipe.fps)  # offline only: it needs the frames ahead
-        beats = np.flatnonzero(raw[:, list(recipe.columns).index("beat")] > 0.5)
+        beats = beat_frames(raw[:, list(recipe.columns).index("beat")])
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
         poses = ease_into_beats(poses, beats, config.beat_easing, limits)  # offline only: needs the next beat
         return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)

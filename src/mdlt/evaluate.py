@@ -33,7 +33,7 @@ from tqdm import tqdm
 from mdlt import metrics
 from mdlt.baselines import BASELINES, mean_pose, nearest_neighbour, random_dance
 from mdlt.checkpoint import Checkpoint, load_checkpoint
-from mdlt.data.schema import ANGLE_COLUMNS, read_table, write_table
+from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
 from mdlt.generate import arm_dynamics, ease_into_beats, generate, smooth, torch_threads
@@ -187,7 +187,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     rows = {t: r.sort_values("frame") for t, r in pairs[pairs["track"].isin([*tracks, *train_tracks])].groupby("track")}
     norm = {t: normaliser.transform(r[columns].to_numpy(np.float64)) for t, r in rows.items()}
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
-    music_beats = {t: np.flatnonzero(rows[t]["beat"].to_numpy() > 0.5) for t in tracks}
+    music_beats = {t: beat_frames(rows[t]["beat"]) for t in tracks}
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
     methods, modes = trajectories(checkpoint, norm, true, music_beats, tracks, train_tracks, fps, config,
                                   robot_config, progress)

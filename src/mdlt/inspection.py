@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mdlt.data.schema import ANGLE_COLUMNS, detect_kind, validate
+from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, detect_kind, validate
 from mdlt.folds import read_folds
 
 # Feature families by column-name prefix, in table order.
@@ -120,7 +120,7 @@ def plot_track(path: str | Path, out: str | Path, track: str | None = None) -> P
             ax.legend(loc="upper right", ncol=4, fontsize=8)
         elif name == "onset":
             ax.plot(t, rows["onset"], color="k", lw=0.8, label="onset strength")
-            for beat in t[rows["beat"].to_numpy() > 0.5]:
+            for beat in t[beat_frames(rows["beat"])]:
                 ax.axvline(beat, color="tab:red", lw=0.6, alpha=0.6)
             ax.set_ylabel("onset\n(red: beats)")
         else:

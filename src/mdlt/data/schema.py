@@ -43,6 +43,11 @@ def feature_columns(n_mfcc: int = 20, tempogram_win: int = 384) -> tuple[str, ..
 FEATURE_COLUMNS = feature_columns()
 
 
+def beat_frames(beat: np.ndarray | pd.Series) -> np.ndarray:
+    """The frame indices a `beat` column marks: one-hot (1 on a beat), so above 0.5, also normalised."""
+    return np.flatnonzero(np.asarray(beat) > 0.5)
+
+
 def _feature_columns_in(columns: list[str]) -> tuple[str, ...]:
     """The recipe's feature columns for the MFCC and tempogram sizes that `columns` use."""
     n_mfcc = sum(1 for c in columns if re.fullmatch(r"mfcc_\d{2}", c))

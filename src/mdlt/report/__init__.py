@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import EvalConfig
 from mdlt.fileio import atomic_path, check_output_folder
 from mdlt.report.aggregate import (PAPER, VARIANT_NAMES, ReportConfig, aggregate, load_evaluations,
@@ -72,7 +72,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     predicted = {VARIANT_NAMES[v]: _read_angles(evals_dir / f"{v}-{folds[0]}.parquet", track)
                  for v in variants if track in {t["track"] for t in results[v][0]["tracks"]}}
     angles_png = plot_angles(true, predicted, fps, track, media / f"angles_{track}.png")
-    music_beats = np.flatnonzero(pairs.loc[pairs["track"] == track].sort_values("frame")["beat"].to_numpy() > 0.5)
+    music_beats = beat_frames(pairs.loc[pairs["track"] == track].sort_values("frame")["beat"])
     beat_smoothing = float(first.get("config", {}).get("beat_smoothing", EvalConfig().beat_smoothing))
     beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing,
                            media / f"beats_{track}.png")
