@@ -310,6 +310,15 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(data, tmp_path: Path) -
     assert json.loads((tmp_path / "parts" / "run.json").read_text())["train"]["lr"] == 5e-4
 
 
+def test_the_same_run_writes_the_same_bytes(data, tmp_path: Path) -> None:
+    # DVC hashes the model folder: a re-run of an unchanged stage must not look like a new model.
+    config = TrainConfig(**{**FAST.__dict__, "steps": 4, "eval_every": 2})
+    for name in ("a", "b"):
+        _train(data, tmp_path / name, "mamba", config)
+    for file in ("best.pt", "last.pt", "run.json", "summary.json"):
+        assert (tmp_path / "a" / file).read_bytes() == (tmp_path / "b" / file).read_bytes(), file
+
+
 def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_path: Path) -> None:
     _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2}), fold=2)
     checkpoint = load_checkpoint(tmp_path / "best.pt", "mamba")

@@ -80,10 +80,12 @@ class Checkpoint:
 
 
 def save_checkpoint(checkpoint: Checkpoint, path: str | Path) -> Path:
-    """Write `checkpoint` to `path` atomically (a killed writer never leaves a partial file)."""
+    """Write `checkpoint` to `path` atomically (a killed writer never leaves a partial file). The same
+    checkpoint gives the same bytes: torch.save names its archive after a path it is given (here a
+    random temporary name), but `archive` when given an open file, so DVC sees a re-run as unchanged."""
     data = {"format_version": FORMAT_VERSION, **dataclasses.asdict(checkpoint)}
-    with atomic_path(path) as tmp:
-        torch.save(data, tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as file:
+        torch.save(data, file)
     return Path(path)
 
 
