@@ -327,10 +327,9 @@ def main() -> None:
                 tracks, device, args.seconds)
         compare(f"MDLT-M paper step (K {PAPER_M.context}), train.precision bfloat16",
                 [project_side("mdlt bfloat16", "mamba", PAPER_M, device, precision="bfloat16")]
-                + [dataclasses.replace(side, label=side.label.replace("mambapy", "mambapy float32"))
-                   for side in mambapy_sides]
-                + ([baseline_side("mambapy bfloat16 (mdlt's allocator)", MambapyModel(PAPER_M), PAPER_M.context,
-                                  device, precision="bfloat16")] if mambapy_sides else []),
+                + (baseline_sides("mambapy float32", lambda: MambapyModel(PAPER_M), PAPER_M.context, device)
+                   + [baseline_side("mambapy bfloat16 (mdlt's allocator)", MambapyModel(PAPER_M), PAPER_M.context,
+                                    device, precision="bfloat16")] if mambapy_sides else []),
                 tracks, device, args.seconds)
         if device.type == "cuda" and scan.selective_scan_fn is not None:
             with mock.patch.object(scan, "selective_scan_fn", None):

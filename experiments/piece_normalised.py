@@ -26,12 +26,7 @@ from mdlt.data.schema import FEATURE_COLUMNS, read_table, write_table
 
 def per_song(frames: np.ndarray) -> np.ndarray:
     """(N, C) features min-max scaled to [0, 1] column by column over these frames (constant: 0.5)."""
-    low, high = frames.min(axis=0), frames.max(axis=0)
-    span = high - low
-    constant = span <= 4 * np.finfo(np.float32).eps * np.maximum(1.0, np.maximum(np.abs(low), np.abs(high)))
-    scaled = (frames - low) / np.where(constant, 1.0, span)
-    scaled[:, constant] = 0.5
-    return scaled
+    return Normaliser.fit(frames, target=(0.0, 1.0)).transform(frames)
 
 
 def main() -> None:
@@ -42,17 +37,23 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     if args.what == "table":
+        if args.out is None:
+            parser.error("table needs --out, the scaled copy's path")
+        if args.out.resolve() == args.pairs.resolve():
+            parser.error(f"--out {args.out} is the input table: write the scaled copy elsewhere")
         table = read_table(args.pairs, "pairs")
         columns = list(FEATURE_COLUMNS)
         for track, rows in table.groupby("track").groups.items():
-            table.loc[rows, columns] = per_song(table.loc[rows, columns].to_numpy(np.float64)).astype(np.float32)
+            table.loc[rows, columns] = per_song(table.loc[rows, columns].to_numpy(np.float64))
         args.out.parent.mkdir(parents=True, exist_ok=True)
         write_table(table, args.out, "pairs")
         print(f"{args.out}: {table['track'].nunique()} tracks, features scaled per track")
         return
+    if args.models is None:
+        parser.error("dance needs --models, a folder of run folders")
     # dance: every transform of raw song features (mdlt dance's) scales them per song first.
     plain = Normaliser.transform
-    Normaliser.transform = lambda self, frames: plain(self, per_song(np.asarray(frames, np.float64)))
+    Normaliser.transform = lambda self, frames: plain(self, per_song(frames))
     sys.path.insert(0, str(Path(__file__).parent))
     import other_music
 
