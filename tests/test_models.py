@@ -251,6 +251,34 @@ def test_float64_scan_runs_the_reference() -> None:
     assert torch.equal(selective_scan(*inputs), reference_scan(*inputs))
 
 
+@pytest.mark.parametrize("frames", [1, 3, 130])
+def test_mamba_forward_without_autograd_equals_the_autograd_path(frames: int) -> None:
+    """Rollout passes (no_grad, CPU) run the fused kernels; with autograd on, torch's ops and the scan."""
+    torch.manual_seed(frames)
+    model = MDLTMamba(MambaConfig(d_model=32, layers=3, dropout=0.0)).eval()
+    with torch.no_grad():
+        for block in model.blocks:  # away from the initialisation: spread decays, signs of D, large dt
+            block.mixer.A_log.add_(torch.randn_like(block.mixer.A_log))
+            block.mixer.D.normal_()
+            block.mixer.dt_proj.bias.add_(torch.randn_like(block.mixer.dt_proj.bias) * 3)
+    audio, prev = torch.rand(2, frames, 438), torch.randn(2, frames, 4)
+    with torch.enable_grad():
+        expected = model(audio, prev)
+    with torch.no_grad():
+        fused = model(audio, prev)
+        mixer, u = model.blocks[0].mixer, 3 * torch.randn(2, frames, 32)
+        mixer_fused = mixer(u)
+    with torch.enable_grad():
+        mixer_expected = mixer(u)
+    assert expected.requires_grad and not fused.requires_grad
+    torch.testing.assert_close(fused, expected.detach(), rtol=0, atol=2e-6)
+    scale = mixer_expected.abs().max().item()
+    assert (mixer_fused - mixer_expected.detach()).abs().max().item() <= 2e-6 * scale
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):  # train.precision bfloat16
+        bf16 = model(audio, prev)
+    assert bf16.dtype == torch.float32 and (bf16 - expected.detach()).abs().max().item() < 0.05
+
+
 def test_window_positions_are_absolute_and_stay_inside_the_vocabulary() -> None:
     valid = torch.ones(3, 5, dtype=torch.bool)
     valid[2, 3:] = False                                # a window with 3 real frames

@@ -23,7 +23,7 @@ from torch import nn
 
 from mdlt.models.dropout import Dropout
 from mdlt.models.embedding import AudioEmbedding, PoseHead, check_gains, check_sizes
-from mdlt.models.scan import selective_scan
+from mdlt.models.scan import conv_silu, gated_scan, selective_scan
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,8 @@ class MambaMixer(nn.Module):
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         """(B, T, d) -> (B, T, d), causal in T."""
+        if not torch.is_grad_enabled() and u.device.type == "cpu" and self.D.dtype == torch.float32:
+            return self._forward_cpu_no_grad(u)
         t = u.shape[1]
         x, z = self.in_proj(u).chunk(2, dim=-1)                                        # (B, T, di) each
         x = F.silu(self.conv1d(x.transpose(1, 2))[..., :t].transpose(1, 2))           # (B, T, di)
@@ -93,6 +95,15 @@ class MambaMixer(nn.Module):
         dt = F.softplus(dt + self.dt_proj.bias)                                        # (B, T, di)
         y = selective_scan(x, dt, -torch.exp(self.A_log), b, c) + self.D * x           # (B, T, di)
         return self.out_proj(y * F.silu(z))
+
+    def _forward_cpu_no_grad(self, u: torch.Tensor) -> torch.Tensor:
+        """`forward` without autograd (training's rollout passes): the same sums, the elementwise work
+        between the four matrix products in two numba kernels (models/scan.py); equal to rounding."""
+        xz = self.in_proj(u)                                                           # (B, T, 2 di)
+        x = conv_silu(xz, self.conv1d.weight, self.conv1d.bias)                        # (B, T, di)
+        y = gated_scan(x, xz, self.x_proj(x), self.dt_proj.weight, self.dt_proj.bias, -torch.exp(self.A_log),
+                       self.D)                                                         # (B, T, di)
+        return self.out_proj(y)
 
     def step(self, u: torch.Tensor, state: BlockState) -> tuple[torch.Tensor, BlockState]:
         """One frame: u (B, d) -> (B, d), with the state after the previous frame."""

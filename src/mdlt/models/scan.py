@@ -6,10 +6,14 @@
   below. Each sequence's state (N, d_inner) stays in cache; the (B, T, d_inner, N) tensors a plain
   PyTorch scan materialises several times per block never exist. The backward recomputes the states
   of one sequence at a time (a (T + 1, N, d_inner) buffer per thread) and runs the adjoint
-  recurrence. exp is a vectorisable polynomial (`_exp_nonpositive`, relative error below 2e-7),
-  since numba's exp is a scalar libm call that cost 5x the rest of the scan;
+  recurrence. exp is a polynomial inlined into the loops (`_exp_nonpositive`, relative error below
+  2e-7), which vectorise with it, since numba's exp is a scalar libm call that cost 5x the rest;
 * elsewhere (CUDA without mamba_ssm, other dtypes): `reference_scan`, a chunked scan in PyTorch.
 The three agree to float32 rounding (tests/test_models.py).
+
+Without autograd on CPU (training's rollout passes), a Mamba mixer runs `conv_silu` and `gated_scan`:
+the elementwise work around the scan (SiLU, softplus, the D skip, the gate), which torch does in a
+dozen passes over (B, T, d_inner) tensors, happens inside two kernels, in the same loops.
 """
 
 from __future__ import annotations
@@ -34,26 +38,46 @@ _LOG2E = np.float32(1.4426950408889634)
 _LN2_HI = np.float32(0.693359375)     # ln 2 in two parts (Cody-Waite), so k·ln 2 is exact in float32
 _LN2_LO = np.float32(-2.12194440e-4)
 
+@numba.njit(fastmath=True, cache=True, inline="always")
+def _exp_nonpositive(z: np.float32) -> np.float32:
+    """exp(z) for float32 z <= 0: 2^k · p(r), r = z - k ln 2, with 2^k built from its bits. Scalar and
+    inlined, so a loop that calls it vectorises with the exp in registers."""
+    v = max(z, np.float32(-87.0))                                 # below: exp underflows float32 anyway
+    k = np.int32(v * _LOG2E - np.float32(0.5))                    # round(v / ln 2) for v <= 0
+    kf = np.float32(k)
+    r = v - kf * _LN2_HI - kf * _LN2_LO                           # |r| <= ln 2 / 2
+    p = np.float32(1.9875691500e-4)                               # Cephes' expf polynomial
+    p = p * r + np.float32(1.3981999507e-3)
+    p = p * r + np.float32(8.3334519073e-3)
+    p = p * r + np.float32(4.1665795894e-2)
+    p = p * r + np.float32(1.6666665459e-1)
+    p = p * r + np.float32(5.0000001201e-1)
+    two_to_k = np.int32((k + np.int32(127)) << np.int32(23)).view(np.float32)
+    return (p * r * r + r + np.float32(1.0)) * two_to_k
+
 
 @numba.njit(fastmath=True, cache=True, inline="always")
-def _exp_nonpositive(z: np.ndarray, out: np.ndarray, bits: np.ndarray) -> None:
-    """out = exp(z) for float32 z <= 0: 2^k · p(r), r = z - k ln 2, with 2^k built from its bits."""
-    scale = bits.view(np.float32)
-    for i in range(z.shape[0]):
-        v = max(z[i], np.float32(-87.0))                          # below: exp underflows float32 anyway
-        k = np.int32(v * _LOG2E - np.float32(0.5))                # round(v / ln 2) for v <= 0
-        kf = np.float32(k)
-        r = v - kf * _LN2_HI - kf * _LN2_LO                       # |r| <= ln 2 / 2
-        p = np.float32(1.9875691500e-4)                           # Cephes' expf polynomial
-        p = p * r + np.float32(1.3981999507e-3)
-        p = p * r + np.float32(8.3334519073e-3)
-        p = p * r + np.float32(4.1665795894e-2)
-        p = p * r + np.float32(1.6666665459e-1)
-        p = p * r + np.float32(5.0000001201e-1)
-        out[i] = p * r * r + r + np.float32(1.0)
-        bits[i] = (k + np.int32(127)) << np.int32(23)             # the float 2^k
-    for i in range(z.shape[0]):
-        out[i] *= scale[i]
+def _sigmoid(v: np.float32) -> np.float32:
+    """1 / (1 + exp(-v)) from exp(-|v|) <= 1, so nothing overflows."""
+    e = _exp_nonpositive(-abs(v))
+    return (np.float32(1.0) if v >= 0 else e) / (np.float32(1.0) + e)
+
+
+@numba.njit(fastmath=True, cache=True, inline="always")
+def _softplus(v: np.float32) -> np.float32:
+    """log(1 + exp(v)) = max(v, 0) + log1p(e), e = exp(-|v|); log1p(e) = 2 atanh(u), u = e / (2 + e) <= 1/3."""
+    e = _exp_nonpositive(-abs(v))
+    u = e / (np.float32(2.0) + e)
+    u2 = u * u
+    series = np.float32(1 / 15)                                   # the next term, u^16 / 17, is below 1e-8
+    series = series * u2 + np.float32(1 / 13)
+    series = series * u2 + np.float32(1 / 11)
+    series = series * u2 + np.float32(1 / 9)
+    series = series * u2 + np.float32(1 / 7)
+    series = series * u2 + np.float32(1 / 5)
+    series = series * u2 + np.float32(1 / 3)
+    series = series * u2 + np.float32(1.0)
+    return max(v, np.float32(0.0)) + np.float32(2.0) * u * series
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
@@ -63,22 +87,17 @@ def _forward_cpu(dt, x, a_t, b, c, y):  # pragma: no cover - compiled
     states = a_t.shape[0]
     for s in numba.prange(batch):
         h = np.zeros((states, width), np.float32)
-        z = np.empty(width, np.float32)
-        decay = np.empty(width, np.float32)
-        bits = np.empty(width, np.int32)
+        drive = np.empty(width, np.float32)
         for t in range(frames):
-            delta = dt[s, t]
-            drive = delta * x[s, t]
-            row = y[s, t]
-            row[:] = 0.0
+            delta, row = dt[s, t], y[s, t]
+            for d in range(width):
+                drive[d] = delta[d] * x[s, t, d]
+                row[d] = 0.0
             for n in range(states):
-                hn = h[n]
-                for d in range(width):
-                    z[d] = delta[d] * a_t[n, d]
-                _exp_nonpositive(z, decay, bits)
+                hn, an = h[n], a_t[n]
                 bn, cn = b[s, t, n], c[s, t, n]
                 for d in range(width):
-                    hn[d] = decay[d] * hn[d] + drive[d] * bn
+                    hn[d] = _exp_nonpositive(delta[d] * an[d]) * hn[d] + drive[d] * bn
                     row[d] += hn[d] * cn
 
 
@@ -89,19 +108,13 @@ def _backward_cpu(dt, x, a_t, b, c, grad_y, grad_dt, grad_x, grad_a_t, grad_b, g
     states = a_t.shape[0]
     for s in numba.prange(batch):
         h = np.zeros((frames + 1, states, width), np.float32)   # h[t + 1] = state after frame t
-        z = np.empty(width, np.float32)
-        decay = np.empty(width, np.float32)
-        bits = np.empty(width, np.int32)
         for t in range(frames):
             delta = dt[s, t]
-            drive = delta * x[s, t]
             for n in range(states):
+                an, bn = a_t[n], b[s, t, n]
                 for d in range(width):
-                    z[d] = delta[d] * a_t[n, d]
-                _exp_nonpositive(z, decay, bits)
-                bn = b[s, t, n]
-                for d in range(width):
-                    h[t + 1, n, d] = decay[d] * h[t, n, d] + drive[d] * bn
+                    h[t + 1, n, d] = (_exp_nonpositive(delta[d] * an[d]) * h[t, n, d]
+                                      + delta[d] * x[s, t, d] * bn)
         adjoint = np.zeros((states, width), np.float32)          # a_{t+1} ⊙ dL/dh_{t+1}
         to_drive = np.empty(width, np.float32)                  # dL/d(Δ_t x_t)
         to_log_decay = np.empty(width, np.float32)              # dL/dΔ_t through exp(Δ_t A)
@@ -111,26 +124,74 @@ def _backward_cpu(dt, x, a_t, b, c, grad_y, grad_dt, grad_x, grad_a_t, grad_b, g
             to_drive[:] = 0.0
             to_log_decay[:] = 0.0
             for n in range(states):
-                for d in range(width):
-                    z[d] = delta[d] * a_t[n, d]
-                _exp_nonpositive(z, decay, bits)
+                an = a_t[n]
                 bn, cn = b[s, t, n], c[s, t, n]
                 gc = np.float32(0.0)
                 gb = np.float32(0.0)
                 for d in range(width):
+                    decay = _exp_nonpositive(delta[d] * an[d])
                     gc += gy[d] * h[t + 1, n, d]
                     g = adjoint[n, d] + gy[d] * cn                  # dL/dh_t
                     to_drive[d] += g * bn
                     gb += g * delta[d] * xs[d]
-                    q = g * decay[d] * h[t, n, d]                   # dL/d(Δ_t A) elementwise
-                    to_log_decay[d] += q * a_t[n, d]
+                    q = g * decay * h[t, n, d]                      # dL/d(Δ_t A) elementwise
+                    to_log_decay[d] += q * an[d]
                     grad_a_t[s, n, d] += q * delta[d]
-                    adjoint[n, d] = decay[d] * g
+                    adjoint[n, d] = decay * g
                 grad_c[s, t, n] = gc
                 grad_b[s, t, n] = gb
             for d in range(width):
                 grad_dt[s, t, d] = to_log_decay[d] + to_drive[d] * xs[d]
                 grad_x[s, t, d] = to_drive[d] * delta[d]
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _conv_silu_cpu(xz, w_t, bias, out):  # pragma: no cover - compiled
+    """out (B, T, D) = SiLU of the causal depthwise convolution of xz[..., :D], taps w_t (K, D)."""
+    batch, frames, width = out.shape
+    taps = w_t.shape[0]
+    for s in numba.prange(batch):
+        for t in range(frames):
+            row = out[s, t]
+            row[:] = bias
+            for j in range(max(0, taps - 1 - t), taps):      # tap j sees frame t - (K - 1) + j
+                src = xz[s, t - (taps - 1) + j]
+                for d in range(width):
+                    row[d] += w_t[j, d] * src[d]
+            for d in range(width):
+                row[d] *= _sigmoid(row[d])
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _gated_scan_cpu(x, xz, proj, dt_w_t, dt_bias, a_t, d_skip, y):  # pragma: no cover - compiled
+    """y (B, T, D) = (scan + D x) * SiLU(z): Δ = softplus(proj[..., :R] @ dt_w_t + dt_bias), B and C the
+    next 2 N columns of proj (B, T, R + 2N), z = xz[..., D:]; the scan as _forward_cpu's."""
+    batch, frames, width = x.shape
+    rank, states = dt_w_t.shape[0], a_t.shape[0]
+    for s in numba.prange(batch):
+        h = np.zeros((states, width), np.float32)
+        delta = np.empty(width, np.float32)
+        drive = np.empty(width, np.float32)
+        for t in range(frames):
+            p, xs, row = proj[s, t], x[s, t], y[s, t]
+            delta[:] = dt_bias
+            for j in range(rank):
+                pj = p[j]
+                for d in range(width):
+                    delta[d] += pj * dt_w_t[j, d]
+            for d in range(width):
+                delta[d] = _softplus(delta[d])
+                drive[d] = delta[d] * xs[d]
+                row[d] = d_skip[d] * xs[d]
+            for n in range(states):
+                hn, an = h[n], a_t[n]
+                bn, cn = p[rank + n], p[rank + states + n]
+                for d in range(width):
+                    hn[d] = _exp_nonpositive(delta[d] * an[d]) * hn[d] + drive[d] * bn
+                    row[d] += hn[d] * cn
+            for d in range(width):
+                gate = xz[s, t, width + d]
+                row[d] *= gate * _sigmoid(gate)
 
 
 def _cpu_threads() -> int:
@@ -160,6 +221,39 @@ class _CPUScan(torch.autograd.Function):
         _backward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), grad_y.contiguous().numpy(),
                       grad_dt.numpy(), grad_x.numpy(), grad_a_t.numpy(), grad_b.numpy(), grad_c.numpy())
         return grad_x, grad_dt, grad_a_t.sum(0).t(), grad_b, grad_c
+
+
+def _cpu_float32(*tensors: torch.Tensor) -> list[np.ndarray]:
+    return [v.detach().float().contiguous().numpy() for v in tensors]
+
+
+@torch.no_grad()
+def conv_silu(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """SiLU(conv1d(x, padding K - 1)[..., :T]) for x = xz[..., :D], on CPU without autograd: (B, T, D) float32.
+
+    xz (B, T, 2D) is the in-projection; weight (D, 1, K) and bias (D,) the depthwise convolution's."""
+    batch, frames, double = xz.shape
+    out = torch.empty(batch, frames, double // 2)
+    xz_, taps, bias_ = _cpu_float32(xz, weight[:, 0].t(), bias)
+    numba.set_num_threads(_cpu_threads())
+    _conv_silu_cpu(xz_, taps, bias_, out.numpy())
+    return out
+
+
+@torch.no_grad()
+def gated_scan(x: torch.Tensor, xz: torch.Tensor, proj: torch.Tensor, dt_weight: torch.Tensor,
+               dt_bias: torch.Tensor, A: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
+    """The rest of a Mamba mixer before its out-projection, on CPU without autograd: (B, T, D) float32,
+    (selective_scan(x, Δ, A, B, C) + D x) * SiLU(z) with Δ = softplus(proj[..., :R] @ dt_weight.T + dt_bias).
+
+    One kernel instead of a dozen (B, T, D) tensors passing through memory: x (B, T, D) after the
+    convolution, xz (B, T, 2D) holds z in its second half, proj (B, T, R + 2N) is x_proj(x) = (dt, B, C),
+    dt_weight (D, R), A (D, N)."""
+    y = torch.empty(x.shape)
+    arrays = _cpu_float32(x, xz, proj, dt_weight.t(), dt_bias, A.t(), D)
+    numba.set_num_threads(_cpu_threads())
+    _gated_scan_cpu(*arrays, y.numpy())
+    return y
 
 
 @torch.no_grad()
