@@ -348,6 +348,27 @@ def test_dropout_drops_the_asked_share_and_keeps_the_mean() -> None:
     assert torch.equal(x.grad, (out != 0).float() * 2.0)              # gradient through kept elements only
 
 
+def test_dropout_after_relu_equals_dropout_of_relu_forward_and_backward() -> None:
+    """MDLT-T's feed-forward path (one kernel each way, only its output saved) against the two layers."""
+    drop = Dropout(0.1)
+    x = torch.randn(320, 2048)
+    x[0, :8] = torch.tensor([0.0, -0.0, 1e-40, -1e-40, 1e30, -1e30, 1.0, -1.0])  # zeros, denormals, extremes
+    weights = torch.randn(320, 2048)
+    grads = []
+    for fused in (True, False):
+        leaf = x.clone().requires_grad_()
+        torch.manual_seed(5)
+        hidden = leaf * 1.0                                           # a fresh tensor, as linear1's output
+        out = drop.after_relu(hidden) if fused else drop(torch.relu(hidden))
+        (out * weights).sum().backward()
+        grads.append((out.detach(), leaf.grad))
+    (fused_out, fused_grad), (plain_out, plain_grad) = grads
+    assert torch.equal(fused_out, plain_out) and torch.equal(fused_grad, plain_grad)
+    assert 0.09 < (fused_out[x > 0] == 0).float().mean().item() < 0.11   # a tenth of the positive units dropped
+    with torch.no_grad():
+        assert torch.equal(drop.eval().after_relu(x.clone()), torch.relu(x))
+
+
 def test_models_use_the_fast_dropout_everywhere() -> None:
     for model in (MDLTTransformer(SMALL_T), MDLTMamba(MambaConfig(d_model=32, layers=2))):
         kinds = {type(m) for m in model.modules()}

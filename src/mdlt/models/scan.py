@@ -194,7 +194,8 @@ def _gated_scan_cpu(x, xz, proj, dt_w_t, dt_bias, a_t, d_skip, y):  # pragma: no
                 row[d] *= gate * _sigmoid(gate)
 
 
-def _cpu_threads() -> int:
+def kernel_threads() -> int:
+    """Threads for the numba kernels: torch's thread count, at most numba's."""
     return max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS))
 
 
@@ -206,7 +207,7 @@ class _CPUScan(torch.autograd.Function):
         x, dt, b, c = (v.detach().contiguous() for v in (x, dt, b, c))
         a_t = A.detach().t().contiguous()                               # (N, D)
         y = torch.empty_like(x)
-        numba.set_num_threads(_cpu_threads())
+        numba.set_num_threads(kernel_threads())
         _forward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), y.numpy())
         ctx.save_for_backward(x, dt, a_t, b, c)
         return y
@@ -217,7 +218,7 @@ class _CPUScan(torch.autograd.Function):
         grad_x, grad_dt = torch.empty_like(x), torch.empty_like(x)
         grad_b, grad_c = torch.empty_like(b), torch.empty_like(c)
         grad_a_t = torch.zeros(x.shape[0], *a_t.shape, dtype=x.dtype)  # one (N, D) per sequence
-        numba.set_num_threads(_cpu_threads())
+        numba.set_num_threads(kernel_threads())
         _backward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), grad_y.contiguous().numpy(),
                       grad_dt.numpy(), grad_x.numpy(), grad_a_t.numpy(), grad_b.numpy(), grad_c.numpy())
         return grad_x, grad_dt, grad_a_t.sum(0).t(), grad_b, grad_c
@@ -235,7 +236,7 @@ def conv_silu(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> tor
     batch, frames, double = xz.shape
     out = torch.empty(batch, frames, double // 2)
     xz_, taps, bias_ = _cpu_float32(xz, weight[:, 0].t(), bias)
-    numba.set_num_threads(_cpu_threads())
+    numba.set_num_threads(kernel_threads())
     _conv_silu_cpu(xz_, taps, bias_, out.numpy())
     return out
 
@@ -251,7 +252,7 @@ def gated_scan(x: torch.Tensor, xz: torch.Tensor, proj: torch.Tensor, dt_weight:
     dt_weight (D, R), A (D, N)."""
     y = torch.empty(x.shape)
     arrays = _cpu_float32(x, xz, proj, dt_weight.t(), dt_bias, A.t(), D)
-    numba.set_num_threads(_cpu_threads())
+    numba.set_num_threads(kernel_threads())
     _gated_scan_cpu(*arrays, y.numpy())
     return y
 

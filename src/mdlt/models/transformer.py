@@ -195,10 +195,10 @@ class Attention(nn.Module):
 
 def feedforward(block: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """A block's position-wise ReLU layer (torch's names: linear1, dropout, linear2)."""
-    # On rows (N·T, d): linear1's output is then a tensor of its own, not a view, so the in-place ReLU
+    # On rows (N·T, d): linear1's output is then a tensor of its own, not a view, so an in-place ReLU
     # saves that output's memory without autograd copying it back into a base in the backward pass.
-    hidden = F.relu(block.linear1(x.flatten(0, -2)), inplace=True)                           # (N·T, hidden)
-    return block.linear2(block.dropout(hidden)).view(x.shape)
+    hidden = block.dropout.after_relu(block.linear1(x.flatten(0, -2)))                       # (N·T, hidden)
+    return block.linear2(hidden).view(x.shape)
 
 
 class EncoderBlock(nn.Module):
