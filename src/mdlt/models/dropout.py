@@ -76,6 +76,7 @@ def _relu_dropout_cpu(x, draws, threshold, scale, out):  # pragma: no cover - co
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _relu_dropout_backward_cpu(out, grad, scale, grad_x):  # pragma: no cover - compiled
+    """grad_x = grad * scale where the output is above zero (a positive unit that was kept), else 0."""
     for i in numba.prange(out.shape[0]):
         for j in range(out.shape[1]):
             grad_x[i, j] = grad[i, j] * scale if out[i, j] > 0 else np.float32(0.0)

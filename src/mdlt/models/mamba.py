@@ -98,7 +98,7 @@ class MambaMixer(nn.Module):
 
     def _forward_cpu_no_grad(self, u: torch.Tensor) -> torch.Tensor:
         """`forward` without autograd (training's rollout passes): the same sums, the elementwise work
-        between the four matrix products in two numba kernels (models/scan.py); equal to rounding."""
+        between its three matrix products in two numba kernels (models/scan.py); equal to rounding."""
         xz = self.in_proj(u)                                                           # (B, T, 2 di)
         x = conv_silu(xz, self.conv1d.weight, self.conv1d.bias)                        # (B, T, di)
         y = gated_scan(x, xz, self.x_proj(x), self.dt_proj.weight, self.dt_proj.bias, -torch.exp(self.A_log),
