@@ -30,10 +30,11 @@ class Dropout(nn.Module):
             raise ValueError(f"dropout must be in [0, 1), got {p!r}")
         self.p = p
         self._dropped = round(p * 65536)                  # integers below -32768 + this are dropped
+        self._kept_from = self._dropped - 32768           # the smallest int16 draw that keeps its element
         self._scale = 65536 / (65536 - self._dropped)
 
     def _draws(self, x: torch.Tensor) -> torch.Tensor:
-        """One int16 per element of x, uniform, from torch's generator: dropped below -32768 + _dropped."""
+        """One int16 per element of x, uniform, from torch's generator: dropped below _kept_from."""
         n = x.numel()
         draws = torch.empty((n + 3) // 4, dtype=torch.int64).random_(-2**63, 2**63 - 1)  # 4 lanes per draw
         return draws.view(torch.int16)[:n].view(x.shape)
@@ -43,14 +44,14 @@ class Dropout(nn.Module):
             return x
         if x.device.type != "cpu":
             return F.dropout(x, self.p, training=True)
-        keep = (self._draws(x) >= self._dropped - 32768).to(x.dtype).mul_(self._scale)
+        keep = (self._draws(x) >= self._kept_from).to(x.dtype).mul_(self._scale)
         return x * keep
 
     def after_relu(self, x: torch.Tensor) -> torch.Tensor:
         """self(relu(x)) for a fresh x (rows, columns), such as a layer's output: it may be overwritten."""
         if not self.training or self._dropped == 0 or x.device.type != "cpu" or x.dtype != torch.float32:
             return self(F.relu(x, inplace=True))
-        return _ReLUDropout.apply(x, self._draws(x), self._dropped - 32768, self._scale)
+        return _ReLUDropout.apply(x, self._draws(x), self._kept_from, self._scale)
 
     def extra_repr(self) -> str:
         return f"p={self.p}"

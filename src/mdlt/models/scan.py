@@ -80,6 +80,17 @@ def _softplus(v: np.float32) -> np.float32:
     return max(v, np.float32(0.0)) + np.float32(2.0) * u * series
 
 
+@numba.njit(fastmath=True, cache=True, inline="always")
+def _scan_frame(h, delta, drive, a_t, b_t, c_t, row):  # pragma: no cover - compiled
+    """One frame: h (N, D) <- exp(Δ A) ⊙ h + drive B_t, then row (D,) += C_t · h; b_t, c_t (N,)."""
+    for n in range(h.shape[0]):
+        hn, an = h[n], a_t[n]
+        bn, cn = b_t[n], c_t[n]
+        for d in range(h.shape[1]):
+            hn[d] = _exp_nonpositive(delta[d] * an[d]) * hn[d] + drive[d] * bn
+            row[d] += hn[d] * cn
+
+
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _forward_cpu(dt, x, a_t, b, c, y):  # pragma: no cover - compiled
     """y (B, T, D) from dt, x (B, T, D), a_t = A transposed (N, D), b, c (B, T, N); one sequence per task."""
@@ -93,12 +104,7 @@ def _forward_cpu(dt, x, a_t, b, c, y):  # pragma: no cover - compiled
             for d in range(width):
                 drive[d] = delta[d] * x[s, t, d]
                 row[d] = 0.0
-            for n in range(states):
-                hn, an = h[n], a_t[n]
-                bn, cn = b[s, t, n], c[s, t, n]
-                for d in range(width):
-                    hn[d] = _exp_nonpositive(delta[d] * an[d]) * hn[d] + drive[d] * bn
-                    row[d] += hn[d] * cn
+            _scan_frame(h, delta, drive, a_t, b[s, t], c[s, t], row)
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
@@ -165,7 +171,7 @@ def _conv_silu_cpu(xz, w_t, bias, out):  # pragma: no cover - compiled
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _gated_scan_cpu(x, xz, proj, dt_w_t, dt_bias, a_t, d_skip, y):  # pragma: no cover - compiled
     """y (B, T, D) = (scan + D x) * SiLU(z): Δ = softplus(proj[..., :R] @ dt_w_t + dt_bias), B and C the
-    next 2 N columns of proj (B, T, R + 2N), z = xz[..., D:]; the scan as _forward_cpu's."""
+    next 2 N columns of proj (B, T, R + 2N), z = xz[..., D:]; the scan's frames as _forward_cpu's."""
     batch, frames, width = x.shape
     rank, states = dt_w_t.shape[0], a_t.shape[0]
     for s in numba.prange(batch):
@@ -183,12 +189,7 @@ def _gated_scan_cpu(x, xz, proj, dt_w_t, dt_bias, a_t, d_skip, y):  # pragma: no
                 delta[d] = _softplus(delta[d])
                 drive[d] = delta[d] * xs[d]
                 row[d] = d_skip[d] * xs[d]
-            for n in range(states):
-                hn, an = h[n], a_t[n]
-                bn, cn = p[rank + n], p[rank + states + n]
-                for d in range(width):
-                    hn[d] = _exp_nonpositive(delta[d] * an[d]) * hn[d] + drive[d] * bn
-                    row[d] += hn[d] * cn
+            _scan_frame(h, delta, drive, a_t, p[rank:rank + states], p[rank + states:], row)
             for d in range(width):
                 gate = xz[s, t, width + d]
                 row[d] *= gate * _sigmoid(gate)
