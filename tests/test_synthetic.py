@@ -115,39 +115,6 @@ def test_pieces_of_a_genre_are_produced_unlike_each_other(tmp_path: Path) -> Non
     assert brightness_spread > 3 * plain_brightness  # Hz of spectral centroid
 
 
-def test_breakdowns_drop_the_drums_and_the_voice_sings_in_phrases() -> None:
-    """`breaks`: sections after the intro without drums, the rest as it was; `voice`: a line sung from
-    the second section on, in phrases with rests, at a pitch in its register."""
-    from mdlt.data.synthetic_music import Production, _voice_line, genre_style, plan_piece, render_mix
-
-    sr = 22050
-    plan = plan_piece("mBR3", np.random.default_rng(1), (20.0, 20.0))
-    style = genre_style("BR")
-
-    def mix(production: Production) -> np.ndarray:
-        return render_mix(plan, style, sr, np.random.default_rng(2), production, np.random.default_rng(3))
-
-    plain, broken = mix(Production()), mix(Production(breaks=1.0))
-    section = 16 * plan.beat_period
-    intro = int((plan.first_beat + section) * sr)
-    assert np.array_equal(plain[:intro], broken[:intro])  # the intro is never a breakdown
-    (harmonic, percussive), (broken_harmonic, broken_percussive) = (
-        [np.sqrt(np.mean(part**2)) for part in librosa.effects.hpss(y[intro:])] for y in (plain, broken))
-    assert broken_percussive < 0.2 * percussive  # the drums are out
-    assert broken_harmonic > 0.4 * harmonic  # the chords and the bass play on
-
-    line = _voice_line(plan, (0, 2, 3, 5, 7, 8, 10), (0, 5, 3, 4), len(plain), sr, np.random.default_rng(4))
-    assert np.abs(line[: intro - sr // 10]).max() < 1e-3 * np.abs(line).max()  # silent in the intro (a 40-ms attack)
-    frame = 1024
-    rms = np.sqrt(np.mean(line[: len(line) // frame * frame].reshape(-1, frame) ** 2, axis=1))[intro // frame :]
-    sung = rms > 0.1 * rms.max()
-    assert 0.3 < sung.mean() < 0.8, sung.mean()  # phrases with rests between them
-    f0 = librosa.yin(line[intro:].astype(np.float32), fmin=100, fmax=1000, sr=sr, frame_length=2 * frame, hop_length=frame)
-    voiced = f0[: len(sung)][sung[: len(f0)]]
-    low, high = librosa.midi_to_hz([55 + plan.key - 1, 55 + plan.key + 7 + 11 + 1])
-    assert low < np.median(voiced) < high, (np.median(voiced), low, high)
-
-
 def _arm_speed(poses: np.ndarray) -> np.ndarray:
     """Summed angular speed (rad/s) of the right shoulder, elbow and wrist rotations, per frame step."""
     speed = 0.0

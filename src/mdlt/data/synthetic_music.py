@@ -131,19 +131,14 @@ class Production:
     noise_db: float = 0.0        # coloured noise this many dB below the music's RMS (0: none)
     noise_colour: float = 0.0    # its one-pole low-pass coefficient (0: white, towards 1: darker)
     peak: float = 0.9            # peak level of the finished piece
-    voice: float = 0.0           # level of a sung line: vowels on a pitch with vibrato and glides (0: none)
-    breaks: float = 0.0          # chance that a section after the intro is a breakdown without drums
-    pad: bool = False            # chords held as a pad (slow attack, no decay) instead of struck each bar
-    humanise_ms: float = 0.0     # σ of the drums' timing (ms), as played rather than sequenced; their level
-                                 # varies too (0: on the grid, every hit alike)
 
 
 PLAIN = Production()
 
 
 def draw_production(rng: np.random.Generator) -> Production:
-    """One piece's production: timbre, mix and level differ in every piece; the lead line, the voice,
-    breakdowns, a pad, played drums, the low-pass, saturation and noise are each in 40-50 % of them."""
+    """One piece's production: timbre, mix and level differ in every piece; the lead line, low-pass,
+    saturation and noise are each in 40-50 % of them."""
     def sometimes(p: float, low: float, high: float) -> float:
         value = float(rng.uniform(low, high))  # drawn either way, so one effect's absence moves no other draw
         return value if rng.uniform() < p else 0.0
@@ -160,11 +155,6 @@ def draw_production(rng: np.random.Generator) -> Production:
         noise_db=sometimes(0.5, 12.0, 35.0),
         noise_colour=float(rng.uniform(0.0, 0.95)),
         peak=float(rng.uniform(0.3, 0.95)),
-        # Drawn after the rest, so that the draws above are those of the set before these were added.
-        voice=sometimes(0.5, 0.15, 0.5),
-        breaks=sometimes(0.4, 0.3, 0.6),
-        pad=bool(rng.uniform() < 0.4),
-        humanise_ms=sometimes(0.5, 4.0, 15.0),
     )
 
 
@@ -203,68 +193,6 @@ def _lead_note(freq: float, n: int, sr: int, ratio: float) -> np.ndarray:
     return np.sin(phase + index * np.sin(ratio * phase)) * envelope
 
 
-# Sung vowels a, e, i, o, u: (centre, bandwidth) in Hz of the first three formants, and their levels.
-_VOWELS = (
-    ((800, 80), (1150, 90), (2900, 120)),
-    ((400, 70), (1600, 80), (2700, 100)),
-    ((270, 60), (2140, 90), (2950, 100)),
-    ((450, 70), (800, 80), (2830, 100)),
-    ((325, 50), (700, 60), (2530, 170)),
-)
-_FORMANT_LEVELS = np.array([1.0, 0.5, 0.25])
-
-
-def _voice_line(plan: MusicPlan, scale: tuple[int, ...], progression: tuple[int, ...], n: int, sr: int,
-                rng: np.random.Generator) -> np.ndarray:
-    """A sung line from the second section on, `n` samples, peak 1: phrases of one or two bars with as
-    long a rest between, a vowel on a chord tone per one or two beats, legato with glides, vibrato.
-
-    Additive harmonics of the pitch under the vowel's formant envelope, with the envelope moving from
-    vowel to vowel, unlike the lead line's frequency modulation; louder in intense sections."""
-    rate = 200  # control frames per second: pitch, vowel and loudness are smooth at this rate
-    m = int(np.ceil(n / sr * rate)) + 1
-    pitch = np.full(m, np.nan)  # MIDI
-    vowel = np.zeros(m, dtype=int)
-    sung = np.zeros(m)
-    register = 55 + plan.key + int(rng.choice([0, 5, 7]))  # tenor to alto
-    phrase_bars = int(rng.choice([1, 2]))
-    beat = plan.beat_period
-    n_bars = int((plan.seconds - plan.first_beat) / (4 * beat)) + 1
-    for bar in range(4, n_bars):
-        if (bar // phrase_bars) % 2:
-            continue  # a rest between phrases
-        degree = progression[bar % 4]
-        start = plan.first_beat + 4 * bar * beat
-        position = 0
-        while position < 4:
-            length = min(int(rng.choice([1, 2])), 4 - position)
-            i0, i1 = (int((start + k * beat) * rate) for k in (position, position + length))
-            pitch[i0:i1] = register + scale[(degree + int(rng.choice([0, 2, 4]))) % 7]
-            vowel[i0:i1] = rng.integers(len(_VOWELS))
-            sung[i0:i1] = 1.0
-            position += length
-    if not sung.any():
-        return np.zeros(n)
-    known = np.flatnonzero(~np.isnan(pitch))  # hold the pitch through the rests, so glides start from a note
-    pitch = np.interp(np.arange(m), known, pitch[known])
-    times = np.arange(m) / rate
-    vibrato = 0.35 * np.sin(2 * np.pi * float(rng.uniform(5.0, 6.5)) * times)  # semitones
-    pitch = gaussian_filter1d(pitch, sigma=0.03 * rate) + vibrato  # 30 ms glides between notes
-    loudness = gaussian_filter1d(sung, sigma=0.02 * rate) * (0.4 + plan.intensity_at(times)) / 1.4
-    formants = gaussian_filter1d(np.array(_VOWELS, dtype=np.float64)[vowel], sigma=0.04 * rate, axis=0)  # (m, 3, 2)
-
-    f0 = _midi_hz(pitch)
-    samples = np.arange(n) / sr
-    phase = 2 * np.pi * np.cumsum(np.interp(samples, times, f0)) / sr
-    line = np.zeros(n)
-    for h in range(1, int(5000 / f0.max()) + 1):
-        # The glottal source falls as 1/h; the vocal tract's resonances lift the harmonics near formants.
-        offset = (h * f0[:, None] - formants[:, :, 0]) / formants[:, :, 1]
-        gain = (0.02 + (_FORMANT_LEVELS / (1.0 + offset**2)).sum(axis=1)) / h * loudness
-        line += np.interp(samples, times, gain) * np.sin(h * phase)
-    return line / np.abs(line).max()
-
-
 def render_music(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Generator) -> np.ndarray:
     """The piece, plainly produced, as float32 mono samples in [-1, 1]."""
     return master(render_mix(plan, style, sr, rng), PLAIN, sr, rng)
@@ -292,44 +220,29 @@ def render_mix(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gener
             m = min(len(sample), len(audio) - i)
             audio[i : i + m] += gain * sample[:m]
 
-    def hit(sample: np.ndarray, start: float, gain: float) -> None:
-        """A drum hit, played (off the grid, its level varied) when the production is humanised."""
-        if production.humanise_ms:
-            start += float(production_rng.normal(0.0, production.humanise_ms / 1000))
-            gain *= float(np.clip(production_rng.normal(1.0, 0.15), 0.6, 1.3))
-        place(sample, max(start, 0.0), gain)
-
-    # Breakdowns: sections after the intro whose drums drop out, the rest playing on.
-    n_sections = len(plan.section_intensity)
-    breakdown = [False] + [bool(production_rng.uniform() < production.breaks) for _ in range(n_sections - 1)] \
-        if production.breaks else [False] * n_sections
     bar_len = int(round(16 * step * sr))
-    chord_len = bar_len + int(0.25 * sr) if production.pad else bar_len  # a pad overlaps the next bar's attack
     note_len = int(2 * step * sr * 0.9)
     chords: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for bar in range(n_bars):
         bar_start = plan.first_beat + bar * 16 * step
         level = float(plan.intensity_at(np.array([bar_start + 1e-6]))[0])
-        drum_steps = () if breakdown[min(bar // 4, n_sections - 1)] else range(16)
-        for s in drum_steps:
+        for s in range(16):
             t0 = bar_start + s * step
             if s % 4 == 0:  # a kick on every beat, accented where the genre's pattern has one
-                hit(drums["kick"], t0, production.drums * (1.0 if style.kick[s] == "x" else 0.8))
+                place(drums["kick"], t0, production.drums * (1.0 if style.kick[s] == "x" else 0.8))
             if style.snare[s] == "x" and level > 0.4:
-                hit(drums["snare"], t0, production.drums * 0.5 * level)
+                place(drums["snare"], t0, production.drums * 0.5 * level)
             if style.hat[s] == "x" and level > 0.6:
-                hit(drums["hat"], t0, production.drums * 0.6 * level)
+                place(drums["hat"], t0, production.drums * 0.6 * level)
         degree = progression[bar % 4]
         root = 48 + plan.key + scale[degree]
         # Chords: a triad on the scale degree, one swell per bar, louder when intense.
         if degree not in chords:  # the progression has four chords: render each once
             chord = sum(
-                _tone(float(_midi_hz(60 + plan.key + scale[(degree + k) % 7] + 12 * ((degree + k) // 7))), chord_len, sr, style)
+                _tone(float(_midi_hz(60 + plan.key + scale[(degree + k) % 7] + 12 * ((degree + k) // 7))), bar_len, sr, style)
                 for k in (0, 2, 4)
             )
-            t = np.arange(chord_len)
-            envelope = (np.minimum(1.0, np.minimum(t, chord_len - t) / (0.25 * sr)) if production.pad
-                        else np.minimum(1.0, t / (0.05 * sr)) * np.exp(-t / (sr * 2.0)))
+            envelope = np.minimum(1.0, np.arange(bar_len) / (0.05 * sr)) * np.exp(-np.arange(bar_len) / (sr * 2.0))
             bass = _tone(float(_midi_hz(root - 12)), note_len, sr, style)
             chords[degree] = (chord * envelope, bass * np.exp(-np.arange(note_len) / (0.15 * sr)))
         chord, bass = chords[degree]
@@ -347,8 +260,6 @@ def render_mix(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gener
                                   production.lead_ratio)
                 place(note, bar_start + 4 * beat * step, production.lead * level)
     audio = audio[:n]
-    if production.voice:
-        audio += production.voice * _voice_line(plan, scale, progression, n, sr, production_rng)
     # Master gain follows the section intensity (smoothed), so loudness tracks the sections.
     # (smoothed at 200 Hz and interpolated: a 50 ms kernel at the audio rate would be slow.)
     coarse = np.arange(0.0, plan.seconds + 0.01, 0.005)
