@@ -137,7 +137,6 @@ stages:
       - train.pose_offset
       - train.tempogram_dropout
       - train.velocity_weight
-      - train.balance_joints
     outs:
       - data/models/${item.variant}-${item.fold}:
           persist: true

@@ -202,7 +202,5 @@ train:
                             # 0.5 measured in docs/pipeline.md: helps MDLT-T, not MDLT-M)
   velocity_weight: 100.0    # weight of the squared error of frame-to-frame changes, added to the L2 loss (0 = the
                             # paper): halves the jitter of models that follow the frame features (docs/pipeline.md)
-  balance_joints: false     # each joint's error in units of its spread over the training dances (false: radians,
-                            # every joint alike, the paper); src/mdlt/train/__init__.py, docs/pipeline.md
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

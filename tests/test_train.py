@@ -23,8 +23,8 @@ from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
-from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, joint_weights,
-                        precision, rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
+from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, precision,
+                        rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
 
 K = 8
 # Tiny models with the paper's audio gains (1, 1): these tests are on the training loop, not on the gains.
@@ -162,29 +162,6 @@ def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() 
     predicted[0, 3, 1] = 9.0                                            # padding: never counted
     expected = window_loss(predicted, target, valid).item() + 100.0 * change ** 2 / (2 * 4)
     assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(expected, rel=1e-5)
-
-
-def test_balanced_joints_weigh_each_joints_error_by_its_spread_around_the_circle() -> None:
-    # Joint spreads 0.4, 0.2, 0.1 and 0.1 rad; joint 3 lies across ±π, where a plain std would be ~π.
-    t = torch.linspace(0, 2 * math.pi, 2001)[:-1]
-    poses = torch.stack([0.4 * math.sqrt(2) * t.sin(), 0.2 * math.sqrt(2) * t.cos(), 0.5 + 0.1 * math.sqrt(2) * t.sin(),
-                         torch.remainder(math.pi + 0.1 * math.sqrt(2) * t.cos() + math.pi, 2 * math.pi) - math.pi], 1)
-    weights = joint_weights(poses)
-    variances = torch.tensor([0.16, 0.04, 0.01, 0.01])
-    assert torch.allclose(weights, variances.mean() / variances, rtol=1e-3)
-    # An error of one spread on each joint costs the same on every joint.
-    valid = torch.ones(1, 1, dtype=torch.bool)
-    costs = [window_loss(torch.zeros(1, 1, 4).index_fill(2, torch.tensor([j]), float(variances[j].sqrt())),
-                         torch.zeros(1, 1, 4), valid, weights=weights).item() for j in range(4)]
-    assert costs == pytest.approx([costs[0]] * 4, rel=1e-3)
-    # The velocity term is weighed the same way; all-ones weights are the plain loss.
-    predicted, target = torch.randn(2, 5, 4), torch.randn(2, 5, 4)
-    valid = torch.ones(2, 5, dtype=torch.bool)
-    assert window_loss(predicted, target, valid, 100.0, torch.ones(4)).item() == pytest.approx(
-        window_loss(predicted, target, valid, 100.0).item(), rel=1e-6)
-    doubled = window_loss(predicted, target, valid, 100.0, torch.tensor([1.0, 1.0, 1.0, 3.0])).item()
-    only_q4 = window_loss(predicted[..., 3:], target[..., 3:], valid, 100.0).item() / 4
-    assert doubled == pytest.approx(window_loss(predicted, target, valid, 100.0).item() + 2 * only_q4, rel=1e-5)
 
 
 PAGE_FAULTS = """

@@ -35,11 +35,6 @@
   frame-to-frame changes against the true ones (wrapped), over pairs of real frames. A model that
   follows the frame features frame by frame jitters (docs/pipeline.md); this pulls it towards the
   dance's own smoothness within each training window.
-* Balanced joints (`balance_joints`, off in the paper's setting): the loss weighs each joint's squared
-  error by σ̄² / σ_j², σ_j its spread over the fold's training dances and σ̄² the mean of the four
-  variances, so that every joint's error counts in units of how much that joint moves. In radians the
-  shoulder lift, which moves most, dominates the loss and the elbow and wrist, which move a fifth as
-  much, are left near their mean (docs/pipeline.md).
 * Precision (`precision`, float32 in the paper's setting and by default): bfloat16 runs the step's
   forward passes under torch.autocast, so matrix products take bfloat16 inputs (float32 sums) while
   the weights, Adam, the loss, the pose head, the residual streams and MDLT-M's scan stay float32.
@@ -72,8 +67,8 @@
 from mdlt.train.config import TrainConfig
 from mdlt.train.data import TrackSet, Windows, draw_window_ends, drop_tempogram, gather_windows, load_fold, sample_windows
 from mdlt.train.loop import keep_freed_memory, mean_scores, train_fold, validate
-from mdlt.train.objective import joint_weights, precision, rollout_inputs, start_at_pose, window_loss
+from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
 
 __all__ = ["TrackSet", "TrainConfig", "Windows", "draw_window_ends", "drop_tempogram", "gather_windows", "load_fold",
-           "joint_weights", "keep_freed_memory", "mean_scores", "precision", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
+           "keep_freed_memory", "mean_scores", "precision", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
            "validate", "window_loss"]

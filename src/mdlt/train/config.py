@@ -36,8 +36,6 @@ class TrainConfig:
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
                                   # (see module docstring; 0 = the paper)
     velocity_weight: float = 100.0  # weight of the loss on frame-to-frame changes (module docstring; 0 = the paper)
-    balance_joints: bool = False  # each joint's error in units of its spread over the training dances
-                                  # (module docstring; False = the paper: radians, every joint alike)
     start_at_pose: bool = True    # a fresh model outputs the training mean pose (module docstring; False = the paper)
     val_generation: str = "crossfade"  # MDLT-T's generation in validation, which picks best.pt (the paper: sliding)
     log_every: int = 10           # steps between logged (smoothed) training losses
@@ -65,7 +63,7 @@ class TrainConfig:
         for key in ("threads", "val_threads"):
             if not isinstance(getattr(self, key), int) or getattr(self, key) < 0:
                 raise ValueError(f"params.yaml: train.{key} must be an integer >= 0, got {getattr(self, key)!r}")
-        for key in ("start_at_pose", "rollout_dropout", "balance_joints"):
+        for key in ("start_at_pose", "rollout_dropout"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"params.yaml: train.{key} must be true or false, got {getattr(self, key)!r}")
         if self.precision not in PRECISIONS:

@@ -26,7 +26,7 @@ from mdlt.metrics import aje, fid_paper
 from mdlt.models import build_model, resolve_device
 from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
-from mdlt.train.objective import joint_weights, precision, rollout_inputs, start_at_pose, window_loss
+from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
 from mdlt.train.resume import code_fingerprint, fresh_folder, rng_state, set_rng_state, truncate_live
 
 
@@ -76,7 +76,6 @@ class FoldData:
     train_set: TrackSet
     validation_set: TrackSet    # the select pieces, then the test pieces
     tempogram: torch.Tensor     # (438,) bool, the tempogram's columns
-    joint_weights: torch.Tensor  # (4,) the loss's per-joint weights from the training poses (objective.joint_weights)
 
 
 def load_fold_data(pairs_path: str | Path, folds_path: str | Path, fold: int, variant: str, model_config: Any,
@@ -96,7 +95,7 @@ def load_fold_data(pairs_path: str | Path, folds_path: str | Path, fold: int, va
     # Selection and test pieces are generated in one batch: a step of the batch costs about 1.25 times
     # one of either alone (measured), against twice for two runs.
     validation_set = TrackSet.from_table(table, chosen["select"] + chosen["test"], normaliser, columns)
-    return FoldData(chosen, normaliser, train_set, validation_set, tempogram, joint_weights(train_set.poses))
+    return FoldData(chosen, normaliser, train_set, validation_set, tempogram)
 
 
 @dataclass
@@ -150,8 +149,7 @@ def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldDat
     with precision(device, config.precision):
         prev = rollout_inputs(model, batch, config.rollout_passes, config.rollout_dropout)
         predicted = model(batch.audio, prev, batch.valid, batch.start)
-    weights = data.joint_weights.to(device) if config.balance_joints else None
-    loss = window_loss(predicted.float(), batch.target, batch.valid, config.velocity_weight, weights)
+    loss = window_loss(predicted.float(), batch.target, batch.valid, config.velocity_weight)
     optimiser.zero_grad(set_to_none=True)
     loss.backward()
     optimiser.step()

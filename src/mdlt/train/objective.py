@@ -47,29 +47,15 @@ def rollout_inputs(model: nn.Module, batch: Windows, passes: int, dropout: bool 
     return prev
 
 
-def joint_weights(poses: torch.Tensor) -> torch.Tensor:
-    """(4,) loss weights that measure each joint's error in units of its spread over `poses` (F, 4):
-    σ̄² / σ_j², with σ̄² the mean of the joints' variances, so a joint that moves little is learnt as
-    much as one that moves much (`train.balance_joints`); the spread is circular, as angles wrap."""
-    mean = torch.atan2(poses.sin().mean(0), poses.cos().mean(0))
-    variance = (torch.remainder(poses - mean + math.pi, 2 * math.pi) - math.pi).square().mean(0).clamp(min=1e-6)
-    return variance.mean() / variance
-
-
 def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
-                velocity_weight: float = 0.0, weights: torch.Tensor | None = None) -> torch.Tensor:
+                velocity_weight: float = 0.0) -> torch.Tensor:
     """Mean squared error over the real frames and the 4 joints (targets already wrapped; see module),
-    plus `velocity_weight` times that of the frame-to-frame changes over pairs of real frames; each
-    joint's squared errors times `weights` (4,) when given (`joint_weights`), else all alike."""
+    plus `velocity_weight` times that of the frame-to-frame changes over pairs of real frames."""
     joints = predicted.shape[-1]
-
-    def over_joints(squared: torch.Tensor) -> torch.Tensor:  # (B, K, 4) -> (B, K)
-        return squared.sum(-1) if weights is None else squared @ weights
-
-    loss = (over_joints((predicted - target).square()) * valid).sum() / (valid.sum() * joints)
+    loss = ((predicted - target).square().sum(-1) * valid).sum() / (valid.sum() * joints)
     if velocity_weight:
         pairs = valid[:, 1:] & valid[:, :-1]                                                  # (B, K-1)
         true_change = torch.remainder(target.diff(dim=1) + math.pi, 2 * math.pi) - math.pi  # across ±π too
-        error = (over_joints((predicted.diff(dim=1) - true_change).square()) * pairs).sum()
+        error = ((predicted.diff(dim=1) - true_change).square().sum(-1) * pairs).sum()
         loss = loss + velocity_weight * error / (pairs.sum().clamp(min=1) * joints)
     return loss
