@@ -5,8 +5,10 @@ form): a pop song with a formant-synthesised "vocal", a four-on-the-floor electr
 speeds up half way, a plucked 3/4 waltz without drums that swells, and a noisy, clipped mix as from a
 phone. Then, as `mdlt dance` does (offline, within the arm's limits, smoothed, safety-filtered), each checkpoint
 dances to each clip, and the script reports the motion's range (each joint's standard deviation as a
-share of the training dances') and the share of frames the UR3 safety filter changed, with the same
-figures on the fold's own test pieces (music of the training generator) for comparison.
+share of the training dances'), its beat-scale swing (the same after a 2-s moving mean is taken
+off: the motion on the scale of beats, without the moves from section to section) and the share of
+frames the UR3 safety filter changed, with the same figures on the fold's own test pieces (music of
+the training generator) and for those pieces' true dances, for comparison.
 
     python experiments/other_music.py [--models data/models] [--out data/experiments/other_music]
 """
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import soundfile as sf
+from scipy.ndimage import uniform_filter1d
 
 from mdlt.checkpoint import load_checkpoint
 from mdlt.dance import DanceConfig, dance
@@ -150,13 +153,38 @@ def make_clips(folder: Path) -> dict[str, Path]:
     return paths
 
 
-def motion_figures(checkpoint_path: Path, song: Path, training_std: np.ndarray, config: DanceConfig,
-                   robot: RobotConfig) -> dict:
+SWING_SECONDS = 2.0  # the beat-scale motion: what is left after a moving mean over this long
+
+
+def swing(arm: np.ndarray, fps: float) -> np.ndarray:
+    """(T, J) angles less their centred moving mean over SWING_SECONDS: the motion on the scale of
+    beats, without the slow moves of the arm's centre from section to section."""
+    return arm - uniform_filter1d(arm, size=int(SWING_SECONDS * fps), axis=0, mode="nearest")
+
+
+def training_spread(pairs, tracks: list[str], fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The training dances' std per joint: of the angles, and of their beat-scale swing (per track)."""
+    arms = [g[list(ANGLE_COLUMNS)].to_numpy() for _, g in pairs[pairs["track"].isin(tracks)].groupby("track")]
+    return np.concatenate(arms).std(axis=0), np.concatenate([swing(a, fps) for a in arms]).std(axis=0)
+
+
+def motion_figures(arm: np.ndarray, fps: float, spread: tuple[np.ndarray, np.ndarray]) -> dict:
+    """The motion's range and its beat-scale swing, each joint's std as a share of the training dances'."""
+    return {"range": (arm.std(axis=0) / spread[0]).round(3).tolist(),
+            "swing": (swing(arm, fps).std(axis=0) / spread[1]).round(3).tolist()}
+
+
+def danced(checkpoint_path: Path, song: Path, spread: tuple[np.ndarray, np.ndarray], config: DanceConfig,
+           robot: RobotConfig) -> dict:
     made = dance(song, checkpoint_path, config, robot, progress=False)
     arm = made.table[list(ANGLE_COLUMNS)].to_numpy()
-    return {"range": (arm.std(axis=0) / training_std).round(3).tolist(),
+    return {**motion_figures(arm, made.fps, spread),
             "filter_share": made.safety.frames_changed / made.safety.frames,
             "filter_max_deg": float(np.degrees(made.safety.max_deviation))}
+
+
+def _percent(shares) -> str:
+    return " ".join(f"{100 * s:.0f} %" for s in shares)
 
 
 def main() -> None:
@@ -171,28 +199,34 @@ def main() -> None:
     clips = make_clips(args.out)
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}
+    fps = project.features.fps  # the pairs table's frame rate
     rows = []
     for run in sorted(p for p in args.models.iterdir() if (p / "best.pt").is_file()):
         checkpoint = load_checkpoint(run / "best.pt")
-        trained = pairs[pairs["track"].isin(checkpoint.train_tracks)]
-        training_std = trained[list(ANGLE_COLUMNS)].to_numpy().std(axis=0)
+        spread = training_spread(pairs, checkpoint.train_tracks, fps)
         test = json.loads((run / "run.json").read_text())["test_tracks"]
+        for t in test:  # the true dance of each test piece: how much of the training range one piece spans
+            truth = pairs[pairs["track"] == t][list(ANGLE_COLUMNS)].to_numpy()
+            rows.append({"run": run.name, "variant": checkpoint.variant, "music": f"true dance {t}",
+                         **motion_figures(truth, fps, spread), "filter_share": 0.0, "filter_max_deg": 0.0})
         songs = {**{f"test piece {t}": music[t] for t in test}, **clips}
         for name, song in songs.items():
             rows.append({"run": run.name, "variant": checkpoint.variant, "music": name,
-                         **motion_figures(run / "best.pt", song, training_std, config, robot)})
+                         **danced(run / "best.pt", song, spread, config, robot)})
             print(json.dumps(rows[-1]), flush=True)
     (args.out / "figures.json").write_text(json.dumps(rows, indent=1) + "\n")
-    print("| variant | music | joint std / training dances' (q1 q2 q3 q4), mean over folds | frames the filter changed | largest change |")
-    print("|---|---|---|---|---|")
+    print("| variant | music | joint std / training dances' (q1 q2 q3 q4), mean over folds | beat-scale swing, the same "
+          "| frames the filter changed | largest change |")
+    print("|---|---|---|---|---|---|")
     for variant in ("transformer", "mamba"):
-        for music_name in ["test pieces", *CLIPS]:
-            mine = [r for r in rows if r["variant"] == variant and (r["music"] == music_name or
-                    (music_name == "test pieces" and r["music"].startswith("test piece")))]
+        for music_name in ["true dances of the test pieces", "test pieces", *CLIPS]:
+            prefix = {"test pieces": "test piece ", "true dances of the test pieces": "true dance "}.get(music_name)
+            mine = [r for r in rows if r["variant"] == variant and
+                    (r["music"].startswith(prefix) if prefix else r["music"] == music_name)]
             if not mine:
                 continue
-            share = np.mean([r["range"] for r in mine], axis=0)
-            print(f"| {variant} | {music_name} | {' '.join(f'{100 * s:.0f} %' for s in share)} | "
+            print(f"| {variant} | {music_name} | {_percent(np.mean([r['range'] for r in mine], axis=0))} | "
+                  f"{_percent(np.mean([r['swing'] for r in mine], axis=0))} | "
                   f"{100 * np.mean([r['filter_share'] for r in mine]):.1f} % | "
                   f"{max(r['filter_max_deg'] for r in mine):.1f}° |")
 
