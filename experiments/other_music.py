@@ -1,9 +1,10 @@
 """How the trained models dance to music the embedded generator did not make (issue: motion that dances).
 
-Synthesises four 22-s clips by means unlike `mdlt.data.synthetic` (its own drums, instruments and
+Synthesises five 22-s clips by means unlike `mdlt.data.synthetic` (its own drums, instruments and
 form): a pop song with a formant-synthesised "vocal", a four-on-the-floor electronic track that
-speeds up half way, a plucked 3/4 waltz without drums that swells, and a noisy, clipped mix as from a
-phone. Then, as `mdlt dance` does (offline, within the arm's limits, smoothed, safety-filtered), each checkpoint
+speeds up half way, a plucked 3/4 waltz without drums that swells, a noisy, clipped mix as from a
+phone, and a pop song in sections (a quiet verse without drums, a loud chorus, the verse again).
+Then, as `mdlt dance` does (offline, within the arm's limits, smoothed, safety-filtered), each checkpoint
 dances to each clip, and the script reports the motion's range (each joint's standard deviation as a
 share of the training dances'), its beat-scale swing (the same after a 2-s moving mean is taken
 off: the motion on the scale of beats, without the moves from section to section) and the share of
@@ -139,8 +140,33 @@ def noisy_phone_mix(rng: np.random.Generator) -> np.ndarray:
     return np.clip(2.5 * mix, -0.8, 0.8)  # a loud, clipped phone recording
 
 
+def verse_and_chorus(rng: np.random.Generator) -> np.ndarray:
+    """Pop in sections, as the generator's pieces have them: a quiet verse of pad and "vocal" without
+    drums, a loud chorus with kick and clap, then the verse again (104 bpm)."""
+    n, beat = int(SECONDS * RATE), 60 / 104
+    t = np.arange(n) / RATE
+    chorus = (t >= 7.5) & (t < 15.0)
+    track = np.zeros(n)
+    kick = np.sin(2 * np.pi * 60 * np.arange(int(0.25 * RATE)) / RATE) * _envelope(int(0.25 * RATE), 0.002, 0.08)
+    clap = rng.standard_normal(int(0.2 * RATE)) * _envelope(int(0.2 * RATE), 0.001, 0.04)
+    chords = [(52, 55, 59), (48, 52, 55), (55, 59, 62), (50, 54, 57)]  # Em C G D
+    for b in range(int(SECONDS / beat)):
+        if 7.5 <= b * beat < 15.0:
+            _place(track, kick, b * beat, 0.8)
+            _place(track, clap, b * beat, 0.35 if b % 2 == 1 else 0.0)
+        if b % 4 == 0:
+            pad = sum(_saw(440 * 2 ** ((m - 69) / 12), int(4 * beat * RATE), rng) for m in chords[(b // 4) % 4])
+            _place(track, pad * _envelope(len(pad), 0.3, 3.0), b * beat, 0.12)
+    melody = 196 * 2 ** (rng.choice([0, 3, 5, 7, 10], size=int(SECONDS / beat)) / 12)
+    f0 = np.pad(np.repeat(melody, int(beat * RATE))[:n], (0, max(0, n - len(melody) * int(beat * RATE))), mode="edge")
+    voice = _vowel(f0[:n] * (1 + 0.01 * np.sin(2 * np.pi * 5.0 * t)), [(640, 80), (1190, 100), (2390, 150)])
+    track += 0.4 * voice / (np.abs(voice).max() + 1e-9)
+    level = np.interp(t, [0, 7.3, 7.5, 15.0, 15.2, SECONDS], [0.3, 0.3, 1.0, 1.0, 0.3, 0.3])
+    return track * level
+
+
 CLIPS = {"pop-vocal": pop_with_vocal, "electronic-speeding-up": electronic_speeding_up,
-         "waltz-swelling": waltz_swelling, "noisy-phone-mix": noisy_phone_mix}
+         "waltz-swelling": waltz_swelling, "noisy-phone-mix": noisy_phone_mix, "verse-and-chorus": verse_and_chorus}
 
 
 def make_clips(folder: Path) -> dict[str, Path]:
