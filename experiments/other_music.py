@@ -145,23 +145,23 @@ def verse_and_chorus(rng: np.random.Generator) -> np.ndarray:
     drums, a loud chorus with kick and clap, then the verse again (104 bpm)."""
     n, beat = int(SECONDS * RATE), 60 / 104
     t = np.arange(n) / RATE
-    chorus = (t >= 7.5) & (t < 15.0)
+    start, end = 7.5, 15.0  # the chorus, seconds
     track = np.zeros(n)
     kick = np.sin(2 * np.pi * 60 * np.arange(int(0.25 * RATE)) / RATE) * _envelope(int(0.25 * RATE), 0.002, 0.08)
     clap = rng.standard_normal(int(0.2 * RATE)) * _envelope(int(0.2 * RATE), 0.001, 0.04)
     chords = [(52, 55, 59), (48, 52, 55), (55, 59, 62), (50, 54, 57)]  # Em C G D
     for b in range(int(SECONDS / beat)):
-        if 7.5 <= b * beat < 15.0:
+        if start <= b * beat < end:
             _place(track, kick, b * beat, 0.8)
             _place(track, clap, b * beat, 0.35 if b % 2 == 1 else 0.0)
         if b % 4 == 0:
             pad = sum(_saw(440 * 2 ** ((m - 69) / 12), int(4 * beat * RATE), rng) for m in chords[(b // 4) % 4])
             _place(track, pad * _envelope(len(pad), 0.3, 3.0), b * beat, 0.12)
-    melody = 196 * 2 ** (rng.choice([0, 3, 5, 7, 10], size=int(SECONDS / beat)) / 12)
-    f0 = np.pad(np.repeat(melody, int(beat * RATE))[:n], (0, max(0, n - len(melody) * int(beat * RATE))), mode="edge")
-    voice = _vowel(f0[:n] * (1 + 0.01 * np.sin(2 * np.pi * 5.0 * t)), [(640, 80), (1190, 100), (2390, 150)])
+    melody = 196 * 2 ** (rng.choice([0, 3, 5, 7, 10], size=int(SECONDS / beat)) / 12)  # a note per beat
+    f0 = melody[np.minimum(np.arange(n) // int(beat * RATE), len(melody) - 1)]  # the last note held to the end
+    voice = _vowel(f0 * (1 + 0.01 * np.sin(2 * np.pi * 5.0 * t)), [(640, 80), (1190, 100), (2390, 150)])
     track += 0.4 * voice / (np.abs(voice).max() + 1e-9)
-    level = np.interp(t, [0, 7.3, 7.5, 15.0, 15.2, SECONDS], [0.3, 0.3, 1.0, 1.0, 0.3, 0.3])
+    level = np.interp(t, [0, start - 0.2, start, end, end + 0.2, SECONDS], [0.3, 0.3, 1.0, 1.0, 0.3, 0.3])
     return track * level
 
 
