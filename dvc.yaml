@@ -137,6 +137,7 @@ stages:
       - train.pose_offset
       - train.tempogram_dropout
       - train.velocity_weight
+      - train.swing_weight.${item.variant}
     outs:
       - data/models/${item.variant}-${item.fold}:
           persist: true

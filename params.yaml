@@ -202,5 +202,8 @@ train:
                             # 0.5 measured in docs/pipeline.md: helps MDLT-T, not MDLT-M)
   velocity_weight: 100.0    # weight of the squared error of frame-to-frame changes, added to the L2 loss (0 = the
                             # paper): halves the jitter of models that follow the frame features (docs/pipeline.md)
+  swing_weight:             # per variant: weight of the squared error of each window's per-joint standard deviation,
+    transformer: 0.0        # added to the loss (0 = the paper): asks for the dance's amplitude where L2 alone settles
+    mamba: 3.0              # on the mean of the dances the music allows (docs/pipeline.md)
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

@@ -129,6 +129,7 @@ class Side:
     context: int
     train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(
         rollout_passes=1, pose_offset=0.0, velocity_weight=0.0))  # the paper's step
+    swing_weight: float = 0.0     # train.swing_weight of the side's variant (the paper's step: 0)
     glibc_defaults: bool = False  # step under glibc's initial allocator settings, not mdlt.train's
     precision: str = "float32"    # train.precision: bfloat16 runs the forward passes under autocast
 
@@ -141,7 +142,8 @@ class Side:
         with precision(device, self.precision):  # as mdlt.train's step
             prev = rollout_inputs(self.model, batch, self.train.rollout_passes, self.train.rollout_dropout)
             predicted = self.model(batch.audio, prev, batch.valid, batch.start)
-        loss = window_loss(predicted.float(), batch.target, batch.valid, self.train.velocity_weight)
+        loss = window_loss(predicted.float(), batch.target, batch.valid, self.train.velocity_weight,
+                           self.swing_weight)
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
         self.optimiser.step()
@@ -154,7 +156,7 @@ def project_side(label: str, variant: str, config, device: torch.device, train: 
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)   # as mdlt.train
     side = Side(label, model, optimiser, config.context, precision=precision)
     if train is not None:
-        side.train = train
+        side.train, side.swing_weight = train, train.swing_weight.of(variant)
     return side
 
 

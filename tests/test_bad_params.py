@@ -30,6 +30,19 @@ def test_train_counts_must_be_integers(key: str, value: object) -> None:
         ProjectConfig.from_params({"train": {key: value}})
 
 
+
+@pytest.mark.parametrize(("value", "message"), [
+    (3.0, r"train\.swing_weight must be a mapping, got 3\.0"),
+    ({"mamba": -1}, r"train\.swing_weight\.mamba must be >= 0, got -1"),
+    ({"mamba": True}, r"train\.swing_weight\.mamba must be a finite number"),
+    ({"mdlt_m": 3}, r"train\.swing_weight: unknown key\(s\) mdlt_m; known: mamba, transformer"),
+])
+def test_the_swing_weight_is_a_weight_per_variant(value: object, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        ProjectConfig.from_params({"train": {"swing_weight": value}})
+    weights = ProjectConfig.from_params({"train": {"swing_weight": {"transformer": 1}}}).train.swing_weight
+    assert (weights.of("transformer"), weights.of("mamba")) == (1.0, 0.0)  # a variant left out: no swing loss
+
 @pytest.mark.parametrize(("values", "message"), [
     ({"bogus": 1}, r"data\.synthetic: unknown key\(s\) bogus"), ({"seed": 1.5}, r"data\.synthetic\.seed"),
     ({"pieces": 2.5}, r"data\.synthetic\.pieces"), ({"seconds": [10, float("inf")]}, r"data\.synthetic\.seconds"),

@@ -15,14 +15,14 @@ from mdlt.audio import FeatureConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
 from mdlt.project import ProjectConfig
-from mdlt.train import train_fold
+from mdlt.train import VariantWeights, train_fold
 
 ROOT = Path(__file__).resolve().parents[1]
 
 # The published method (paper/mdlt.tex, SPEC §5), written out here independently of the command.
 PAPER_TRAIN = {"steps": 250_000, "eval_every": 1000, "batch_size": 16, "lr": 1e-4, "rollout_passes": 1,
                "pose_offset": 0.0, "velocity_weight": 0.0, "tempogram_dropout": 0.0, "start_at_pose": False,
-               "val_generation": "sliding"}
+               "val_generation": "sliding", "swing_weight": VariantWeights(transformer=0.0, mamba=0.0)}
 PAPER_TRANSFORMER = {"d_model": 128, "encoder_layers": 6, "decoder_layers": 6, "heads": 8, "feedforward": 2048,
                      "dropout": 0.1, "context": 20, "causal_encoder": False, "causal_cross_attention": False,
                      "position_init_std": 1.0, "frame_gain": 1.0, "tempogram_gain": 1.0}

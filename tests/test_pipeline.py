@@ -74,8 +74,8 @@ def test_every_training_setting_that_changes_a_run_reruns_its_stage() -> None:
     from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 
     listed = set(yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["train"]["params"])
-    missing = [f"train.{f.name}" for f in fields(TrainConfig)
-               if f.name not in RESUMABLE_CHANGES and f"train.{f.name}" not in listed]
+    missing = [f"train.{f.name}" for f in fields(TrainConfig)  # per-variant settings: the run's variant's
+               if f.name not in RESUMABLE_CHANGES and not {f"train.{f.name}", f"train.{f.name}.${{item.variant}}"} & listed]
     assert not missing, f"dvc.yaml's train stage does not depend on {missing}"
     assert "model.${item.variant}" in listed
 

@@ -23,8 +23,8 @@ from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
-from mdlt.train import (TrackSet, TrainConfig, draw_window_ends, drop_tempogram, gather_windows, precision,
-                        rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
+from mdlt.train import (TrackSet, TrainConfig, VariantWeights, draw_window_ends, drop_tempogram, gather_windows,
+                        precision, rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
 
 K = 8
 # Tiny models with the paper's audio gains (1, 1): these tests are on the training loop, not on the gains.
@@ -162,6 +162,28 @@ def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() 
     predicted[0, 3, 1] = 9.0                                            # padding: never counted
     expected = window_loss(predicted, target, valid).item() + 100.0 * change ** 2 / (2 * 4)
     assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(expected, rel=1e-5)
+
+
+
+def test_swing_loss_scores_each_windows_spread_not_its_place_across_pi() -> None:
+    # Window 0: true q1 goes 3.0, 3.1, -3.13, across +π (3.153 unwrapped); frame 3 is padding.
+    # Window 1: true q2 swings by ±0.1 (std 0.1).
+    target = torch.zeros(2, 4, 4)
+    target[0, :, 0] = torch.tensor([3.0, 3.1, -3.13, 0.0])
+    target[1, :, 1] = torch.tensor([0.1, -0.1, 0.1, -0.1])
+    valid = torch.tensor([[True, True, True, False], [True, True, True, True]])
+    predicted = target.clone()
+    predicted[0, :3, 0] = torch.tensor([3.0, 3.1, 3.1 + 2 * math.pi - 6.23]) - 0.5  # the true swing, lower
+    predicted[0, 3, 0] = 7.0                                                         # padding: never counted
+    predicted[1, :, 1] = 0.0                                                         # no swing at all
+    def swing(p: torch.Tensor) -> float:
+        return window_loss(p, target, valid, swing_weight=30.0).item() - window_loss(p, target, valid).item()
+    # Only window 1's q2 misses its spread, by 0.1: one of 2 windows x 4 joints.
+    assert swing(predicted) == pytest.approx(30.0 * 0.1 ** 2 / 8, rel=1e-2)  # 1e-4 rad: the sqrt guard
+    predicted[1, :, 1] = 3 * target[1, :, 1]                                         # three times the swing
+    assert swing(predicted) == pytest.approx(30.0 * 0.2 ** 2 / 8, rel=1e-3)
+    predicted[1, :, 1] = -target[1, :, 1] + 0.4                                      # mirrored and moved
+    assert swing(predicted) == pytest.approx(0.0, abs=1e-6)
 
 
 PAGE_FAULTS = """
@@ -319,6 +341,16 @@ def test_the_same_run_writes_the_same_bytes(data, tmp_path: Path) -> None:
         assert (tmp_path / "a" / file).read_bytes() == (tmp_path / "b" / file).read_bytes(), file
 
 
+
+def test_each_variant_trains_with_its_own_swing_weight(data, tmp_path: Path) -> None:
+    def trained(variant: str, swing: VariantWeights) -> dict[str, torch.Tensor]:
+        out = tmp_path / f"{variant}-{swing.mamba}"
+        _train(data, out, variant, TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2, "swing_weight": swing}))
+        return load_checkpoint(out / "last.pt", variant).state_dict
+    for variant, moved in (("mamba", True), ("transformer", False)):  # only MDLT-M's weight changes
+        a, b = trained(variant, VariantWeights(mamba=0.0)), trained(variant, VariantWeights(mamba=50.0))
+        assert any(not torch.equal(a[k], b[k]) for k in a) == moved, variant
+
 def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_path: Path) -> None:
     _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2}), fold=2)
     checkpoint = load_checkpoint(tmp_path / "best.pt", "mamba")
@@ -370,6 +402,10 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
         TrainConfig(tempogram_dropout=1.0)
     with pytest.raises(ValueError, match="train.velocity_weight must be >= 0"):
         TrainConfig(velocity_weight=-1.0)
+    with pytest.raises(ValueError, match="train.swing_weight.mamba must be >= 0, got -0.5"):
+        VariantWeights(mamba=-0.5)
+    with pytest.raises(ValueError, match="train.swing_weight must map transformer and mamba to weights, got 3.0"):
+        TrainConfig(swing_weight=3.0)
     with pytest.raises(ValueError, match="train.precision must be one of float32, bfloat16, got 'float16'"):
         TrainConfig(precision="float16")
     assert not (tmp_path / "m").exists()  # nothing written for a refused run

@@ -35,6 +35,12 @@
   frame-to-frame changes against the true ones (wrapped), over pairs of real frames. A model that
   follows the frame features frame by frame jitters (docs/pipeline.md); this pulls it towards the
   dance's own smoothness within each training window.
+* Swing loss (`swing_weight`, per variant, 0 in the paper's setting): adds the weighted squared error
+  of each window's per-joint standard deviation over its real frames against the true one's
+  (unwrapped across ±π). Where the music allows several dances (a genre's own swing direction), L2
+  alone predicts their mean, which hardly moves; this term asks for the dance's amplitude whatever its
+  direction. The weight is per variant because the spread of a 120-frame window (MDLT-M) is about
+  five times that of a 20-frame one (MDLT-T); chosen on selection pieces (docs/pipeline.md).
 * Precision (`precision`, float32 in the paper's setting and by default): bfloat16 runs the step's
   forward passes under torch.autocast, so matrix products take bfloat16 inputs (float32 sums) while
   the weights, Adam, the loss, the pose head, the residual streams and MDLT-M's scan stay float32.
@@ -64,11 +70,11 @@
     loop.py       train_fold: prepare, resume or start, step, validate, checkpoint
 """
 
-from mdlt.train.config import TrainConfig
+from mdlt.train.config import TrainConfig, VariantWeights
 from mdlt.train.data import TrackSet, Windows, draw_window_ends, drop_tempogram, gather_windows, load_fold, sample_windows
 from mdlt.train.loop import keep_freed_memory, mean_scores, train_fold, validate
 from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
 
-__all__ = ["TrackSet", "TrainConfig", "Windows", "draw_window_ends", "drop_tempogram", "gather_windows", "load_fold",
-           "keep_freed_memory", "mean_scores", "precision", "rollout_inputs", "sample_windows", "start_at_pose", "train_fold",
-           "validate", "window_loss"]
+__all__ = ["TrackSet", "TrainConfig", "VariantWeights", "Windows", "draw_window_ends", "drop_tempogram",
+           "gather_windows", "load_fold", "keep_freed_memory", "mean_scores", "precision", "rollout_inputs",
+           "sample_windows", "start_at_pose", "train_fold", "validate", "window_loss"]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from mdlt.models.transformer import check_generation
 
@@ -11,6 +11,25 @@ RESUMABLE_CHANGES = ("steps", "eval_every", "device", "threads", "val_threads", 
 
 
 PRECISIONS = ("float32", "bfloat16")
+
+
+@dataclass(frozen=True)
+class VariantWeights:
+    """A loss weight per model variant (`params.yaml: train.swing_weight`): each variant's training
+    window differs (MDLT-T 20 frames, MDLT-M 120), and so does the size of a term measured over it."""
+
+    transformer: float = 0.0
+    mamba: float = 0.0
+
+    def __post_init__(self) -> None:
+        for variant in ("transformer", "mamba"):
+            value = getattr(self, variant)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value:
+                raise ValueError(f"params.yaml: train.swing_weight.{variant} must be >= 0, got {value!r}")
+
+    def of(self, variant: str) -> float:
+        """The weight for `variant` (transformer or mamba)."""
+        return getattr(self, variant)
 
 
 @dataclass(frozen=True)
@@ -36,6 +55,9 @@ class TrainConfig:
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
                                   # (see module docstring; 0 = the paper)
     velocity_weight: float = 100.0  # weight of the loss on frame-to-frame changes (module docstring; 0 = the paper)
+    swing_weight: VariantWeights = field(default_factory=lambda: VariantWeights(mamba=3.0))
+                                  # per variant: weight of the loss on each window's per-joint spread
+                                  # (module docstring; 0 = the paper)
     start_at_pose: bool = True    # a fresh model outputs the training mean pose (module docstring; False = the paper)
     val_generation: str = "crossfade"  # MDLT-T's generation in validation, which picks best.pt (the paper: sliding)
     log_every: int = 10           # steps between logged (smoothed) training losses
@@ -58,6 +80,9 @@ class TrainConfig:
             raise ValueError(f"params.yaml: train.tempogram_dropout must be in [0, 1), got {self.tempogram_dropout!r}")
         if not isinstance(self.velocity_weight, (int, float)) or not 0 <= self.velocity_weight:
             raise ValueError(f"params.yaml: train.velocity_weight must be >= 0, got {self.velocity_weight!r}")
+        if not isinstance(self.swing_weight, VariantWeights):
+            raise ValueError(f"params.yaml: train.swing_weight must map transformer and mamba to weights, "
+                             f"got {self.swing_weight!r}")
         if not 0 <= self.loss_smoothing < 1:
             raise ValueError(f"params.yaml: train.loss_smoothing must be in [0, 1), got {self.loss_smoothing!r}")
         for key in ("threads", "val_threads"):

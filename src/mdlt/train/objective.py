@@ -47,15 +47,28 @@ def rollout_inputs(model: nn.Module, batch: Windows, passes: int, dropout: bool 
     return prev
 
 
+def window_spread(angles: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Each window's standard deviation over its real frames, per joint: (B, K, J) -> (B, J)."""
+    mask = valid[..., None].to(angles.dtype)                                                # (B, K, 1)
+    frames = mask.sum(1).clamp(min=1)                                                       # (B, 1)
+    mean = (angles * mask).sum(1) / frames                                                  # (B, J)
+    variance = ((angles - mean[:, None]).square() * mask).sum(1) / frames
+    return (variance + 1e-8).sqrt()  # + 1e-8: a finite gradient where a window stands still
+
+
 def window_loss(predicted: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
-                velocity_weight: float = 0.0) -> torch.Tensor:
+                velocity_weight: float = 0.0, swing_weight: float = 0.0) -> torch.Tensor:
     """Mean squared error over the real frames and the 4 joints (targets already wrapped; see module),
-    plus `velocity_weight` times that of the frame-to-frame changes over pairs of real frames."""
+    plus `velocity_weight` times that of the frame-to-frame changes over pairs of real frames,
+    plus `swing_weight` times the squared error of each window's per-joint spread (`window_spread`)."""
     joints = predicted.shape[-1]
     loss = ((predicted - target).square().sum(-1) * valid).sum() / (valid.sum() * joints)
+    true_change = torch.remainder(target.diff(dim=1) + math.pi, 2 * math.pi) - math.pi      # across ±π too
     if velocity_weight:
         pairs = valid[:, 1:] & valid[:, :-1]                                                  # (B, K-1)
-        true_change = torch.remainder(target.diff(dim=1) + math.pi, 2 * math.pi) - math.pi  # across ±π too
         error = ((predicted.diff(dim=1) - true_change).square().sum(-1) * pairs).sum()
         loss = loss + velocity_weight * error / (pairs.sum().clamp(min=1) * joints)
+    if swing_weight:
+        unwrapped = torch.cat([target[:, :1], target[:, :1] + true_change.cumsum(dim=1)], dim=1)  # (B, K, J)
+        loss = loss + swing_weight * (window_spread(predicted, valid) - window_spread(unwrapped, valid)).square().mean()
     return loss
