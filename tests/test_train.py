@@ -341,7 +341,6 @@ def test_the_same_run_writes_the_same_bytes(data, tmp_path: Path) -> None:
         assert (tmp_path / "a" / file).read_bytes() == (tmp_path / "b" / file).read_bytes(), file
 
 
-
 def test_each_variant_trains_with_its_own_swing_weight(data, tmp_path: Path) -> None:
     def trained(variant: str, swing: VariantWeights) -> dict[str, torch.Tensor]:
         out = tmp_path / f"{variant}-{swing.mamba}"
@@ -350,6 +349,7 @@ def test_each_variant_trains_with_its_own_swing_weight(data, tmp_path: Path) -> 
     for variant, moved in (("mamba", True), ("transformer", False)):  # only MDLT-M's weight changes
         a, b = trained(variant, VariantWeights(mamba=0.0)), trained(variant, VariantWeights(mamba=50.0))
         assert any(not torch.equal(a[k], b[k]) for k in a) == moved, variant
+
 
 def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_path: Path) -> None:
     _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2}), fold=2)

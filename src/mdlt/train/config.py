@@ -16,10 +16,11 @@ PRECISIONS = ("float32", "bfloat16")
 @dataclass(frozen=True)
 class VariantWeights:
     """A loss weight per model variant (`params.yaml: train.swing_weight`): each variant's training
-    window differs (MDLT-T 20 frames, MDLT-M 120), and so does the size of a term measured over it."""
+    window differs (MDLT-T 20 frames, MDLT-M 120), and so does the size of a term measured over it.
+    A variant left out of the mapping keeps its default (= params.yaml)."""
 
-    transformer: float = 0.0
-    mamba: float = 0.0
+    transformer: float = 0.0  # MDLT-T (the paper: 0)
+    mamba: float = 3.0        # MDLT-M (the paper: 0)
 
     def __post_init__(self) -> None:
         for variant in ("transformer", "mamba"):
@@ -55,7 +56,7 @@ class TrainConfig:
     tempogram_dropout: float = 0.0  # share of training windows whose tempogram is replaced by a constant
                                   # (see module docstring; 0 = the paper)
     velocity_weight: float = 100.0  # weight of the loss on frame-to-frame changes (module docstring; 0 = the paper)
-    swing_weight: VariantWeights = field(default_factory=lambda: VariantWeights(mamba=3.0))
+    swing_weight: VariantWeights = field(default_factory=VariantWeights)
                                   # per variant: weight of the loss on each window's per-joint spread
                                   # (module docstring; 0 = the paper)
     start_at_pose: bool = True    # a fresh model outputs the training mean pose (module docstring; False = the paper)
