@@ -142,7 +142,7 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     """`generate_poses` (what bench/dance.py compares): offline = the recipe on the whole file then
     `generate`; live = the stream, same length; `dance` exports the offline poses through the filter."""
     from mdlt.dance import DanceConfig, dance, generate_poses, load_dance_checkpoint
-    from mdlt.generate import generate
+    from mdlt.generate import generate, torch_threads
     from mdlt.metrics import aje
     from mdlt.robot.safety import limit_trajectory
 
@@ -157,7 +157,8 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     assert offline.latency_s is None and live.latency_s.shape == (421,) and live.generation_s == 0.0
     assert offline.duration_s == pytest.approx(SONG_SECONDS, abs=1e-3) == live.duration_s
     np.testing.assert_array_equal(offline.features, features_from_signal(load_audio(song, recipe), recipe))
-    expected = generate(model, [normaliser.transform(offline.features)], device="cpu", progress=False)[0]
+    with torch_threads(config.threads):  # as generate_poses runs: another thread count rounds otherwise
+        expected = generate(model, [normaliser.transform(offline.features)], device="cpu", progress=False)[0]
     np.testing.assert_allclose(offline.poses, expected, atol=1e-6)
     # Live features differ from offline ones near the live edge (docs/robot.md), and so do the poses
     # (0.11 rad with this untrained model), but they follow the same music.
