@@ -39,8 +39,9 @@
   of each window's per-joint standard deviation over its real frames against the true one's
   (unwrapped across ±π). Where the music allows several dances (a genre's own swing direction), L2
   alone predicts their mean, which hardly moves; this term asks for the dance's amplitude whatever its
-  direction. The weight is per variant because the spread of a 120-frame window (MDLT-M) is about
-  five times that of a 20-frame one (MDLT-T); chosen on selection pieces (docs/pipeline.md).
+  direction. The weight is per variant because the spread's square, what the term measures, is about
+  five times as large over a 120-frame window (MDLT-M) as over a 20-frame one (MDLT-T); chosen on
+  selection pieces (docs/pipeline.md).
 * Precision (`precision`, float32 in the paper's setting and by default): bfloat16 runs the step's
   forward passes under torch.autocast, so matrix products take bfloat16 inputs (float32 sums) while
   the weights, Adam, the loss, the pose head, the residual streams and MDLT-M's scan stay float32.
