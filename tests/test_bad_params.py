@@ -30,7 +30,6 @@ def test_train_counts_must_be_integers(key: str, value: object) -> None:
         ProjectConfig.from_params({"train": {key: value}})
 
 
-
 @pytest.mark.parametrize(("value", "message"), [
     (3.0, r"train\.swing_weight must be a mapping, got 3\.0"),
     ({"mamba": -1}, r"train\.swing_weight\.mamba must be >= 0, got -1"),
@@ -42,6 +41,7 @@ def test_the_swing_weight_is_a_weight_per_variant(value: object, message: str) -
         ProjectConfig.from_params({"train": {"swing_weight": value}})
     weights = ProjectConfig.from_params({"train": {"swing_weight": {"transformer": 1}}}).train.swing_weight
     assert (weights.of("transformer"), weights.of("mamba")) == (1.0, 3.0)  # a variant left out keeps its default
+
 
 @pytest.mark.parametrize(("values", "message"), [
     ({"bogus": 1}, r"data\.synthetic: unknown key\(s\) bogus"), ({"seed": 1.5}, r"data\.synthetic\.seed"),

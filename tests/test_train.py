@@ -164,7 +164,6 @@ def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() 
     assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(expected, rel=1e-5)
 
 
-
 def test_swing_loss_scores_each_windows_spread_not_its_place_across_pi() -> None:
     # Window 0: true q1 goes 3.0, 3.1, -3.13, across +π (3.153 unwrapped); frame 3 is padding.
     # Window 1: true q2 swings by ±0.1 (std 0.1).
