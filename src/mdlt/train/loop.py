@@ -136,10 +136,10 @@ def resume_or_start(out: Path, run: dict, variant: str, model: nn.Module, optimi
     return Progress()
 
 
-def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldData, config: TrainConfig,
-               context: int, generator: torch.Generator, device: torch.device, swing_weight: float = 0.0) -> float:
-    """One optimisation step on a batch of training windows (`swing_weight`: the variant's); the batch's loss."""
-    batch: Windows = sample_windows(data.train_set, config.batch_size, context, generator)
+def train_step(model: nn.Module, variant: str, optimiser: torch.optim.Optimizer, data: FoldData,
+               config: TrainConfig, generator: torch.Generator, device: torch.device) -> float:
+    """One optimisation step of `variant`'s `model` on a batch of training windows; the batch's loss."""
+    batch: Windows = sample_windows(data.train_set, config.batch_size, model.context, generator)
     if config.tempogram_dropout:
         drop_tempogram(batch, data.tempogram, config.tempogram_dropout, generator)
     batch = batch.to(device)
@@ -149,7 +149,8 @@ def train_step(model: nn.Module, optimiser: torch.optim.Optimizer, data: FoldDat
     with precision(device, config.precision):
         prev = rollout_inputs(model, batch, config.rollout_passes, config.rollout_dropout)
         predicted = model(batch.audio, prev, batch.valid, batch.start)
-    loss = window_loss(predicted.float(), batch.target, batch.valid, config.velocity_weight, swing_weight)
+    loss = window_loss(predicted.float(), batch.target, batch.valid, config.velocity_weight,
+                       config.swing_weight.of(variant))
     optimiser.zero_grad(set_to_none=True)
     loss.backward()
     optimiser.step()
@@ -208,8 +209,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
                disable=not progress, dynamic_ncols=True)
     try:
         while state.step < config.steps:
-            value = train_step(model, optimiser, data, config, model_config.context, generator, device,
-                               config.swing_weight.of(variant))
+            value = train_step(model, variant, optimiser, data, config, generator, device)
             state.step += 1
             state.smoothed = value if state.smoothed is None else (
                 config.loss_smoothing * state.smoothed + (1 - config.loss_smoothing) * value)
