@@ -41,6 +41,8 @@ ARMS = {
     "swing10": {"train.swing_weight.transformer": 10.0, "train.swing_weight.mamba": 10.0},
     "swing_t30": {"train.swing_weight.transformer": 30.0},
     "swing_m6": {"train.swing_weight.mamba": 6.0},
+    # Longer training than `make repro` affords (docs/pipeline.md, "Longer training"):
+    "steps1000": {"train.steps": 1000, "train.eval_every": 250},
 }
 COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
 
