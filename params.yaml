@@ -132,6 +132,11 @@ dance:
                             # the paper); offline only, not --stream. Chosen on selection pieces: docs/pipeline.md
   dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
                             # limits and feeds that pose back (0 = off, the paper); offline and --stream
+  widening:                 # then widens the arm's slow moves (its centre) about the song's mean, the motion on the scale
+                            # of beats kept, less where `limit_fraction` of the limits requires; offline only, not --stream
+    floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
+    seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
+    max_gain: 4.0           # the slow moves scaled by at most this; docs/pipeline.md
   beat_easing: 0.5          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
                             # on a beat half its own), halved per song until it adds no frame beyond `limit_fraction` of
                             # the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
@@ -163,6 +168,11 @@ evaluate:
   dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
                             # limits and feeds that pose back (0 = off, the paper); an inference setting, chosen on
                             # selection pieces (docs/pipeline.md)
+  widening:                 # then widens the arm's slow moves (its centre) about the piece's mean, the motion on the
+                            # scale of beats kept, less where the UR3's limits require; the report also scores it not widened
+    floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
+    seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
+    max_gain: 4.0           # the slow moves scaled by at most this; chosen on selection pieces (docs/pipeline.md)
   beat_easing: 0.5          # then re-times the angles within each beat so the arm slows into the music's beats (the
                             # features' `beat`), halved per piece until it adds no frame beyond the UR3's limits; 0 = off,
                             # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased

@@ -11,12 +11,13 @@ off: the motion on the scale of beats, without the moves from section to section
 frames the UR3 safety filter changed, with the same figures on the fold's own test pieces (music of
 the training generator) and for those pieces' true dances, for comparison.
 
-    python experiments/other_music.py [--models data/models] [--out data/experiments/other_music]
+    python experiments/other_music.py [--models data/models] [--out data/experiments/other_music] [--widening-floor 0]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -219,9 +220,12 @@ def main() -> None:
     parser.add_argument("--pairs", type=Path, default=Path("data/pairs/synthetic.parquet"))
     parser.add_argument("--raw", type=Path, default=Path("data/raw/synthetic"))
     parser.add_argument("--out", type=Path, default=Path("data/experiments/other_music"))
+    parser.add_argument("--widening-floor", type=float, help="dance.widening.floor instead of params.yaml's (0: off)")
     args = parser.parse_args()
     project = ProjectConfig.load()
     config, robot = project.dance, project.robot
+    if args.widening_floor is not None:
+        config = dataclasses.replace(config, widening=dataclasses.replace(config.widening, floor=args.widening_floor))
     clips = make_clips(args.out)
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}

@@ -52,11 +52,12 @@ def print_table(rows: list[dict], settings: list[str], shown=SHOWN) -> None:
     print(table.groupby(["variant", *settings])[list(shown)].mean().to_string())
 
 
-def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config):
+def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config,
+                        variants=("transformer", "mamba")):
     """For each variant and fold, the selection pieces generated as `evaluate` generates them with the
     pipeline's best.pt: (variant, fold, checkpoint, evaluate's result on them, and by track their true
     angles, music beats and generated angles)."""
-    for variant in ("transformer", "mamba"):
+    for variant in variants:
         for fold in folds:
             checkpoint = load_checkpoint(f"{models}/{variant}-{fold}/best.pt")
             tracks = sorted(checkpoint.select_tracks)

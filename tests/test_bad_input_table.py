@@ -68,7 +68,8 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     good = torch.load(files["model"], weights_only=True)
     for name, change in (("mismatched", lambda c: c["model_config"].update(d_model=32)),
                          ("nan-weights", lambda c: next(iter(c["state_dict"].values())).fill_(float("nan"))),
-                         ("string-config", lambda c: c.update(model_config="d_model: 16"))):
+                         ("string-config", lambda c: c.update(model_config="d_model: 16")),
+                         ("nan-spread", lambda c: c.update(dance_spread=[0.4, float("nan"), 0.1, 0.2]))):
         tampered = copy.deepcopy(good)
         change(tampered)
         torch.save(tampered, root / f"{name}.pt")
@@ -176,6 +177,7 @@ ROWS = [
     (["dance", "{song}", "--model", "{root}/text.pt", "--out", "{out}/d.csv"], "text.pt"),
     (["dance", "{song}", "--model", "{root}/mismatched.pt", "--out", "{out}/d.csv"], "weights do not fit its model config"),
     (["dance", "{song}", "--model", "{root}/nan-weights.pt", "--out", "{out}/d.csv"], "weights hold NaN"),
+    (["dance", "{song}", "--model", "{root}/nan-spread.pt", "--out", "{out}/d.csv"], "dance_spread must be 4 finite"),
     (["evaluate", "--model", "{root}/string-config.pt", "--pairs", "{features}"], "model_config must be a mapping"),
     (["dance", "{song}", "--model", "{model}", "--out", "{out}/d.txt"], "d.txt"),
     (["dance", "{song}", "--model", "{model}", "--out", "{out}/d.csv", "--urscript", "{song}"], "refusing to overwrite"),

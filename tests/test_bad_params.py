@@ -52,6 +52,17 @@ def test_synthetic_section_is_checked(values: dict, message: str) -> None:
         ProjectConfig.from_params({"data": {"synthetic": values}})
 
 
+@pytest.mark.parametrize(("section", "values", "message"), [
+    ("evaluate", {"floor": -0.5}, r"params\.yaml: evaluate\.widening: widening needs floor >= 0"),
+    ("dance", {"max_gain": 0.5}, r"params\.yaml: dance\.widening: widening needs .* max_gain >= 1"),
+    ("dance", {"seconds": 0}, r"dance\.widening: widening needs .* seconds > 0"),
+    ("evaluate", {"gain": 2}, r"evaluate\.widening: unknown key"),
+])
+def test_widening_is_checked_where_it_is(section: str, values: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        ProjectConfig.from_params({section: {"widening": values}})
+
+
 def test_model_info_gives_one_line_for_a_negative_width(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     params = tmp_path / "params.yaml"
     params.write_text((Path(__file__).resolve().parents[1] / "params.yaml").read_text()

@@ -13,7 +13,7 @@ import soundfile as sf
 import torch
 
 from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio
-from mdlt.checkpoint import Checkpoint, save_checkpoint
+from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.cli import main
 from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 from mdlt.models import MambaConfig, TransformerConfig, build_model
@@ -181,3 +181,25 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
     np.testing.assert_allclose(eased.poses[beats], made.poses[beats], atol=1e-6)  # each beat keeps its pose
     between = np.setdiff1d(np.arange(beats[0], beats[-1]), beats)
     assert np.abs(eased.poses[between] - made.poses[between]).max() > 1e-4       # the timing between them moved
+
+
+def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, tmp_path) -> None:
+    from mdlt.dance import DanceConfig, dance
+    from mdlt.generate import WideningConfig
+
+    # The untrained model with its output layer scaled down hardly moves, as a trained one on unlike music.
+    quiet = load_checkpoint(checkpoints["mamba"])
+    quiet.state_dict["head.weight"] = 0.02 * quiet.state_dict["head.weight"]
+    quiet.dance_spread = [0.4, 0.5, 0.1, 0.2]  # as training writes it: its dances' spread per joint
+    path = save_checkpoint(quiet, tmp_path / "quiet.pt")
+    own = DanceConfig(device="cpu", beat_easing=0.0, widening=WideningConfig(0.0))
+    widened = dataclasses.replace(own, widening=WideningConfig(0.8, 1.0, 100.0))
+    made = {config.widening.floor: dance(song, path, config, progress=False) for config in (own, widened)}
+    q = {floor: m.table[["q1", "q2", "q3", "q4"]].to_numpy() for floor, m in made.items()}
+    assert np.linalg.norm(q[0.0].std(axis=0)) < 0.1 * np.linalg.norm(quiet.dance_spread)
+    assert np.linalg.norm(q[0.8].std(axis=0)) == pytest.approx(0.8 * np.linalg.norm(quiet.dance_spread), rel=1e-3)
+    assert made[0.8].safety.frames_changed == 0  # widened within the limits: nothing left for the filter
+    # A checkpoint from before the spread was kept says that it dances unwidened.
+    with pytest.warns(UserWarning, match="predates dance.widening"):
+        old = dance(song, checkpoints["mamba"], widened, progress=False)
+    np.testing.assert_array_equal(old.table.to_numpy(), dance(song, checkpoints["mamba"], own, progress=False).table.to_numpy())

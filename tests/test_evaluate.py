@@ -13,17 +13,19 @@ import torch
 
 from mdlt import metrics
 from mdlt.audio import FeatureConfig, Normaliser
-from mdlt.checkpoint import Checkpoint, save_checkpoint
+from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.project import ProjectConfig
 from mdlt.cli import main as cli_main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, read_table, write_table
 from mdlt.baselines import mean_pose, nearest_neighbour, random_dance
 from mdlt.evaluate import EvalConfig, evaluate_files
 from mdlt.folds import write_folds
-from mdlt.generate import generate
+from mdlt.generate import WideningConfig, arm_dynamics, dance_spread, generate, widen_slow_moves
+from mdlt.robot import RobotConfig
 from mdlt.models import build_model, read_model_config
 
 FPS = 60
+NOT_WIDENED = WideningConfig(floor=0.0)
 TINY_TRANSFORMER = {"d_model": 16, "encoder_layers": 1, "decoder_layers": 1, "heads": 2, "feedforward": 32,
                     "dropout": 0.0, "context": 8, "max_positions": 400}
 TRACKS = [f"m{g}{i}" for g in ("BR", "HO") for i in range(3)]
@@ -90,8 +92,8 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def evaluated(files: dict[str, Path]) -> dict:
     out, angles = files["root"] / "eval.json", files["root"] / "eval.parquet"
     evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out,  # the model as generated:
-                   angles_out=angles, config=EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0),  # raw:
-                   progress=False)  # smoothing, dynamics and easing have their own tests
+                   angles_out=angles, config=EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0, widening=NOT_WIDENED),
+                   progress=False)  # raw: smoothing, dynamics, widening and easing have their own tests
     return {"result": json.loads(out.read_text()), "angles": read_table(angles, "angles")}
 
 
@@ -216,7 +218,7 @@ def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], cap
 
 
 def test_generation_within_the_arm_dynamics_is_scored_feasible(files: dict[str, Path], evaluated: dict) -> None:
-    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.8, beat_easing=0.0)
+    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.8, beat_easing=0.0, widening=NOT_WIDENED)
     result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
                             progress=False)
     raw, kept = evaluated["result"]["methods"]["model"]["all"], result["methods"]["model"]["all"]
@@ -226,7 +228,7 @@ def test_generation_within_the_arm_dynamics_is_scored_feasible(files: dict[str, 
 
 
 def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, Path], evaluated: dict) -> None:
-    config = EvalConfig(smoothing_s=0.05, dynamics_fraction=0.0, beat_easing=0.0)
+    config = EvalConfig(smoothing_s=0.05, dynamics_fraction=0.0, beat_easing=0.0, widening=NOT_WIDENED)
     result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
                             progress=False)
     methods = result["methods"]
@@ -237,7 +239,7 @@ def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, P
 
 
 def test_beat_easing_is_scored_beside_the_models_own_timing(files: dict[str, Path], evaluated: dict) -> None:
-    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=1.0)
+    config = EvalConfig(smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=1.0, widening=NOT_WIDENED)
     angles = files["root"] / "eased.parquet"
     result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
                             angles_out=angles, progress=False)
@@ -257,3 +259,38 @@ def test_beat_easing_is_scored_beside_the_models_own_timing(files: dict[str, Pat
         np.testing.assert_allclose(eased[eased["track"] == track][pick].to_numpy()[beats],
                                    made[made["track"] == track][pick].to_numpy()[beats], atol=1e-6)
 
+
+
+def test_widening_is_scored_beside_the_models_own_amplitude(files: dict[str, Path]) -> None:
+    # The untrained model jitters over more than the training dances' spread (a motion wide enough stays
+    # as it is); with its output layer scaled down it hardly moves, as a trained one on unlike music.
+    quiet = load_checkpoint(files["model"])
+    quiet.state_dict["head.weight"] = 0.02 * quiet.state_dict["head.weight"]
+    quiet_path = save_checkpoint(quiet, files["root"] / "quiet.pt")
+    made = {}
+    for floor in (0.0, 0.8):
+        config = EvalConfig(smoothing_s=0.05, dynamics_fraction=0.0, beat_easing=0.0,
+                            widening=WideningConfig(floor, 1.0, 100.0))
+        made[floor] = files["root"] / f"widened-{floor}.parquet"
+        result = evaluate_files(quiet_path, files["pairs"], folds_path=files["folds"], fold=1, config=config,
+                                angles_out=made[floor], progress=False)
+        if floor:
+            methods = result["methods"]
+            assert methods["model_not_widened"]["all"]["aje"] == pytest.approx(plain["aje"])
+            assert methods["model"]["all"]["aje"] != pytest.approx(plain["aje"])
+            assert result["config"]["widening"] == {"floor": 0.8, "seconds": 1.0, "max_gain": 100.0}
+        else:
+            plain = result["methods"]["model"]["all"]
+            assert "model_not_widened" not in result["methods"]
+    # The headline is each piece's own generation widened to the training dances' spread, within the
+    # UR3's limits (widen_slow_moves' own behaviour has its tests in test_generate.py).
+    pairs = read_table(files["pairs"], "pairs")
+    train = [g.sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy() for _, g in
+             pairs[pairs["track"].isin(result["train_tracks"])].groupby("track")]
+    limits = arm_dynamics(RobotConfig(), 1.0, FPS)
+    widened, own = read_table(made[0.8], "angles"), read_table(made[0.0], "angles")
+    for track in ("mBR1", "mHO1"):
+        new, old = (t[t["track"] == track][list(ANGLE_COLUMNS)].to_numpy(np.float64) for t in (widened, own))
+        expected = widen_slow_moves(old, dance_spread(train), config.widening, FPS, limits)
+        np.testing.assert_allclose(new, expected, atol=1e-6)
+        assert np.linalg.norm(new.std(axis=0)) > 1.2 * np.linalg.norm(old.std(axis=0))

@@ -261,3 +261,74 @@ def test_generation_within_dynamics_keeps_every_frame_reachable_and_feeds_it_bac
         (alone,) = generate(model, pieces[:1], device="cpu", progress=False, dynamics=limits.per_frame(fps))
         np.testing.assert_allclose(generate(model, pieces[:1], device="cpu", progress=False, teacher_poses=[alone],
                                             dynamics=limits.per_frame(fps))[0], alone, atol=1e-5)
+
+
+def _slow_and_beats(fps: float = 60.0, seconds: float = 20.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A small move of the arm's centre (period 10 s) and a swing on 120-bpm beats, joints in proportion 1:2:0.5:0.5."""
+    t = np.arange(int(fps * seconds)) / fps
+    slow = 0.05 * np.sin(2 * np.pi * t / 10)[:, None] * np.array([1.0, 2.0, 0.5, 0.5])
+    beats = 0.05 * np.sin(2 * np.pi * 2 * t)[:, None] * np.ones(4)
+    return slow + beats + 0.3, slow, beats
+
+
+def test_widening_scales_the_slow_moves_to_the_floor_and_keeps_the_beats() -> None:
+    from mdlt.generate import WideningConfig, widen_slow_moves
+
+    poses, slow, beats = _slow_and_beats()
+    spread = np.array([0.4, 0.5, 0.1, 0.2])
+    widened = widen_slow_moves(poses, spread, WideningConfig(0.8, 1.0, 100.0), 60.0)
+    assert np.linalg.norm(widened.std(axis=0)) == pytest.approx(0.8 * np.linalg.norm(spread), rel=1e-9)
+    added = widened - poses
+    # What is added is the slow move, in the joints' proportions; the swing on the beats is as it was.
+    for j in range(4):
+        assert np.corrcoef(added[:, j], slow[:, j])[0, 1] > 0.99  # (the Gaussian's edges: not quite 1)
+    def at_two_hertz(q: np.ndarray) -> np.ndarray:  # each joint's amplitude on the beats' frequency
+        return np.abs(np.fft.rfft(np.hanning(len(q))[:, None] * (q - q.mean(axis=0)), axis=0))[40]  # 40 / 20 s
+
+    assert (at_two_hertz(added) < 1e-3 * at_two_hertz(poses)).all()
+    np.testing.assert_allclose(added.std(axis=0) / added.std(axis=0)[0], [1.0, 2.0, 0.5, 0.5], rtol=0.02)
+    # The gain is capped: at most 4 times the slow move, so less spread than the floor asks here.
+    capped = widen_slow_moves(poses, spread, WideningConfig(0.8, 1.0, 4.0), 60.0)
+    assert np.linalg.norm(poses.std(axis=0)) < np.linalg.norm(capped.std(axis=0)) < 0.8 * np.linalg.norm(spread)
+    moving = np.abs(added[:, 1]) > 1e-3
+    ratio = (capped - poses)[moving, 1] / added[moving, 1]  # the same slow move, scaled by less
+    assert np.abs(np.diff(ratio)).max() < 1e-9 and 0 < ratio[0] < 1
+    # The arm starts and ends where it did, at rest: the widening fades in and out.
+    np.testing.assert_allclose(widened[[0, -1]], poses[[0, -1]], atol=1e-12)
+    np.testing.assert_allclose(np.diff(widened[:3], axis=0), np.diff(poses[:3], axis=0), atol=1e-4)
+    # A motion wide enough, floor 0, or a piece of one frame: unchanged.
+    for config, angles in ((WideningConfig(0.8), 10 * poses), (WideningConfig(0.0), poses), (WideningConfig(0.8), poses[:1])):
+        assert widen_slow_moves(angles, spread, config, 60.0) is angles
+    with pytest.raises(ValueError, match="widening"):
+        WideningConfig(floor=-0.1)
+    with pytest.raises(ValueError, match="widening"):
+        WideningConfig(max_gain=0.5)
+
+
+def test_widening_adds_no_frame_beyond_the_arms_limits_and_keeps_angles_on_the_circle() -> None:
+    from mdlt.generate import WideningConfig, frames_beyond, widen_slow_moves
+
+    poses, slow, _ = _slow_and_beats()
+    spread, config = np.array([0.4, 0.5, 0.1, 0.2]), WideningConfig(0.8, 1.0, 100.0)
+    free = widen_slow_moves(poses, spread, config, 60.0)
+    step, free_step = (np.abs(np.diff(q, axis=0)).max(axis=0) for q in (poses, free))
+    # Room for part of the gain: the excess is halved until no frame passes the largest step.
+    room = (step + 0.5 * (free_step - step), np.ones(4))
+    held = widen_slow_moves(poses, spread, config, 60.0, room)
+    assert frames_beyond(free, room) > 0 and frames_beyond(held, room) == 0
+    assert np.linalg.norm(poses.std(axis=0)) < np.linalg.norm(held.std(axis=0)) < np.linalg.norm(free.std(axis=0))
+    # No room for an eighth of it: left as it was.
+    assert widen_slow_moves(poses, spread, config, 60.0, (step + 0.01 * (free_step - step), np.ones(4))) is poses
+    # A joint turning through ±π is widened as if it did not: the same motion, wrapped.
+    turned = poses + np.array([np.pi - 0.3, 0, 0, 0])
+    wrapped = widen_slow_moves(np.angle(np.exp(1j * turned)), spread, config, 60.0)
+    assert np.abs(wrapped).max() <= np.pi
+    np.testing.assert_allclose(np.angle(np.exp(1j * (wrapped - free - [np.pi - 0.3, 0, 0, 0]))), 0, atol=1e-9)
+
+
+def test_dance_spread_is_taken_on_the_circle() -> None:
+    from mdlt.generate import dance_spread
+
+    poses, _, _ = _slow_and_beats()
+    turned = np.angle(np.exp(1j * (poses + np.pi - 0.3)))  # every joint crosses ±π
+    np.testing.assert_allclose(dance_spread([turned[:600], turned[600:]]), poses.std(axis=0), rtol=1e-6)

@@ -22,6 +22,7 @@ from mdlt.cli import main
 from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
+from mdlt.generate import dance_spread
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
 from mdlt.train import (TrackSet, TrainConfig, VariantWeights, draw_window_ends, drop_tempogram, gather_windows,
                         precision, rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
@@ -363,6 +364,10 @@ def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_p
     np.testing.assert_array_equal(normaliser.high, fitted.high)
     everything = Normaliser.fit_tracks(table, TRACKS)   # test track mHO2 has the widest feature range
     assert np.abs(normaliser.high - everything.high).max() > 1.0
+    # So is the spread `mdlt dance` widens to: the training dances' (float32 rounding apart).
+    dances = [table[table["track"] == t][list(ANGLE_COLUMNS)].to_numpy() for t in train_tracks]
+    np.testing.assert_allclose(checkpoint.dance_spread, dance_spread(dances), rtol=1e-5)
+    assert np.abs(np.asarray(checkpoint.dance_spread) - dance_spread([table[list(ANGLE_COLUMNS)].to_numpy()])).max() > 1e-3
 
 
 def test_device_auto_resolves_and_unavailable_cuda_is_refused(data, tmp_path: Path) -> None:

@@ -16,11 +16,14 @@ dicts), so it loads with `torch.load(weights_only=True)`: a downloaded checkpoin
     optimizer     optimiser state (None in exported checkpoints)
     rng           random generator states {"torch", "numpy", "python"} for an exact resume (or None)
     metrics       validation metrics at this step, e.g. {"aje": 0.41}
+    dance_spread  each joint's spread over the training dances (rad, `mdlt.generate.dance_spread`): what
+                  `mdlt.generate.widen_slow_moves` widens to (empty in files from before it)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +37,7 @@ from mdlt.models import build_model, read_model_config
 
 FORMAT_VERSION = 1
 # Fields newer files have and older files of the same format lack (they take the defaults).
-_ADDED_LATER = {"select_tracks", "selection"}
+_ADDED_LATER = {"select_tracks", "selection", "dance_spread"}
 
 
 @dataclass
@@ -53,6 +56,7 @@ class Checkpoint:
     optimizer: dict[str, Any] | None = None
     rng: dict[str, Any] | None = None
     metrics: dict[str, float] = field(default_factory=dict)
+    dance_spread: list[float] = field(default_factory=list)
 
     def build_model(self, device: str | torch.device = "cpu") -> nn.Module:
         """The model with these weights, in eval mode, on `device`."""
@@ -116,6 +120,11 @@ def load_checkpoint(path: str | Path, variant: str | None = None) -> Checkpoint:
         raise ValueError(f"{path}: the checkpoint's state_dict must hold tensors only")
     if not all(torch.isfinite(t).all() for t in weights.values() if t.is_floating_point()):
         raise ValueError(f"{path}: the checkpoint's weights hold NaN or infinite values")
+    spread = data.get("dance_spread", [])
+    joints = data["model_config"].get("pose_dim", 4)
+    if not (isinstance(spread, list) and all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0 for x in spread)
+            and len(spread) in (0, joints)):
+        raise ValueError(f"{path}: the checkpoint's dance_spread must be {joints} finite numbers >= 0, got {spread!r}")
     checkpoint = Checkpoint(**{n: data[n] for n in names if n in data})
     # Generation became an inference setting: older files name it in the model config; drop it.
     checkpoint.model_config = {k: v for k, v in checkpoint.model_config.items() if k != "generation"}

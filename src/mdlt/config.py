@@ -33,7 +33,13 @@ def read_section(cls: type[T], values: Any, where: str, ignore: tuple[str, ...] 
     if unknown:
         raise ValueError(f"params.yaml: {where}: unknown key(s) {', '.join(map(str, unknown))}; "
                          f"known: {', '.join(sorted([*known, *ignore]))}")
-    return cls(**{name: _typed(values[name], hints[name], f"{where}.{name}") for name in known if name in values})
+    typed = {name: _typed(values[name], hints[name], f"{where}.{name}") for name in known if name in values}
+    try:
+        return cls(**typed)
+    except ValueError as err:  # a section's own check; name where it is, unless it does
+        if str(err).startswith("params.yaml"):
+            raise
+        raise ValueError(f"params.yaml: {where}: {err}") from err
 
 
 def _typed(value: Any, hint: Any, key: str) -> Any:

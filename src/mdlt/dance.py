@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +30,8 @@ from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
-from mdlt.generate import arm_dynamics, ease_into_beats, generate, set_generation, smooth, torch_threads
+from mdlt.generate import (WideningConfig, arm_dynamics, ease_into_beats, generate, set_generation, smooth, torch_threads,
+                           widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -67,8 +70,11 @@ class DanceConfig:
     smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
     dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
                                     # acceleration limits, feeding that pose back (offline and --stream); 0 = off
+    widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves widened
+                              # to a share of the training dances' spread (mdlt.generate.widen_slow_moves), less
+                              # where `limit_fraction` of the limits requires; offline only (not --stream)
     beat_easing: float = 0.5  # re-times the angles within each beat so the arm slows into the song's beats, after
-                              # smoothing, at most this strength and less where `limit_fraction` of the limits
+                              # widening, at most this strength and less where `limit_fraction` of the limits
                               # requires (mdlt.generate.ease_into_beats); offline only (not --stream); 0 = off
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
@@ -153,14 +159,16 @@ class Generated:
 
 def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
                    stream: bool = False, progress: bool = True, chunk_seconds: float = CHUNK_SECONDS,
-                   robot: RobotConfig = RobotConfig()) -> Generated:
+                   robot: RobotConfig = RobotConfig(), spread: Sequence[float] = ()) -> Generated:
     """The poses `mdlt dance` generates for `song` before its safety filter, offline or live (`stream`).
 
     Offline: the whole file through `load_audio` and the recipe, normalised, then `mdlt.generate.generate`;
     live: `mdlt.stream.stream_dance` with `config.stream`. Either runs on `config.threads` torch threads
     on `config.device`; both give 1 + samples // hop frames. Offline, a song longer than twice
     `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks. Both keep
-    `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating.
+    `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating. Offline,
+    the angles are then smoothed, widened to `config.widening.floor` of `spread` (the checkpoint's
+    `dance_spread`; not widened without one) and eased into the beats.
     """
     song = Path(song)
     dynamics = arm_dynamics(robot, config.dynamics_fraction, recipe.fps)
@@ -182,6 +190,8 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         poses = smooth(poses, config.smoothing_s * recipe.fps)  # offline only: it needs the frames ahead
         beats = beat_frames(raw[:, list(recipe.columns).index("beat")])
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
+        if len(spread):  # offline only: it needs the whole song
+            poses = widen_slow_moves(poses, np.asarray(spread), config.widening, recipe.fps, limits)
         poses = ease_into_beats(poses, beats, config.beat_easing, limits)  # offline only: needs the next beat
         return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
 
@@ -198,7 +208,10 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     model = checkpoint.build_model("cpu")
     set_generation(model, config.generation)
     made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds,
-                          robot)
+                          robot, checkpoint.dance_spread)
+    if config.widening.floor and not checkpoint.dance_spread and not stream:
+        warnings.warn(f"{checkpoint_path}: the checkpoint predates dance.widening (no dance_spread); the dance is "
+                      "not widened (retrain, or set dance.widening.floor 0 to silence this)", stacklevel=2)
     limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
     return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,

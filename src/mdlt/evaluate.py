@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,8 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import arm_dynamics, ease_into_beats, generate, smooth, torch_threads
+from mdlt.generate import (WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate, smooth, torch_threads,
+                           widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
 
@@ -59,8 +60,10 @@ class EvalConfig:
     smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
     dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
                                     # acceleration limits, feeding that pose back (mdlt.generate); 0 = off
+    widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves
+                                # widened to a share of the training dances' spread (mdlt.generate.widen_slow_moves)
     beat_easing: float = 0.5    # re-times the generated angles within each beat so the arm slows into the music's
-                                # beats (mdlt.generate.ease_into_beats), after smoothing, at most this strength and
+                                # beats (mdlt.generate.ease_into_beats), after widening, at most this strength and
                                 # less where the UR3's limits require; 0 = off (the paper)
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
@@ -139,9 +142,9 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
 def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
                  beats: dict[str, np.ndarray], tracks: list[str], train_tracks: list[str], fps: float,
                  config: EvalConfig, robot_config: RobotConfig, progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
-    """Every method's angles of `tracks`: the model in each generation mode (smoothed and eased into
-    the `beats`; the headline mode also without the easing and without either), the baselines and the
-    ground truth; and the modes, the headline first."""
+    """Every method's angles of `tracks`: the model in each generation mode (smoothed, widened and eased
+    into the `beats`; the headline mode also without the widening, without the easing and as generated),
+    the baselines and the ground truth; and the modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
     dynamics = arm_dynamics(robot_config, config.dynamics_fraction, fps)
@@ -150,16 +153,23 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
                                generation=mode, dynamics=dynamics) for mode in modes}
     sigma = config.smoothing_s * fps
     smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
-    limits = arm_dynamics(robot_config, 1.0, fps)  # the easing adds no frame beyond the UR3's limits
-    eased = {mode: [ease_into_beats(q, beats[t], config.beat_easing, limits) for t, q in zip(tracks, smoothed[mode])]
-             for mode in modes}
+    limits = arm_dynamics(robot_config, 1.0, fps)  # widening and easing add no frame beyond the UR3's limits
     train_angles = [true[t] for t in train_tracks]
+    spread = np.asarray(checkpoint.dance_spread) if checkpoint.dance_spread else dance_spread(train_angles)
+    widened = {mode: [widen_slow_moves(q, spread, config.widening, fps, limits) for q in smoothed[mode]]
+               for mode in modes}
+
+    def eased(angles: list[np.ndarray]) -> list[np.ndarray]:
+        return [ease_into_beats(q, beats[t], config.beat_easing, limits) for t, q in zip(tracks, angles)]
+
     lengths = [len(true[t]) for t in tracks]
     methods = {
-        "model": eased[modes[0]],
-        **{f"model_{mode}": eased[mode] for mode in modes[1:]},
-        **({"model_not_eased": smoothed[modes[0]]} if config.beat_easing else {}),  # the model's own timing
-        **({"model_unsmoothed": runs[modes[0]]} if sigma or config.beat_easing else {}),  # as generated
+        "model": eased(widened[modes[0]]),
+        **{f"model_{mode}": eased(widened[mode]) for mode in modes[1:]},
+        **({"model_not_widened": eased(smoothed[modes[0]])} if config.widening.floor else {}),  # its own amplitude
+        **({"model_not_eased": widened[modes[0]]} if config.beat_easing else {}),  # the model's own timing
+        **({"model_unsmoothed": runs[modes[0]]}  # as generated
+           if sigma or config.beat_easing or config.widening.floor else {}),
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
         "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
         "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,

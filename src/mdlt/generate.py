@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from mdlt.baselines import mean_pose
+from mdlt.metrics import wrap_angle
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 from mdlt.models.transformer import check_generation
 from mdlt.robot.safety import Limits
@@ -133,15 +136,87 @@ def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
         tau[inside] = start + length * (x - alpha * np.sin(2 * np.pi * x) / (2 * np.pi))
         return np.stack([np.interp(tau, t, unwrapped[:, j]) for j in range(unwrapped.shape[1])], axis=1)
 
-    def beyond(q: np.ndarray) -> int:  # frames past the largest step or change of step
-        max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
-        return (int(np.any(np.abs(np.diff(q, axis=0)) > max_step, axis=1).sum())
-                + int(np.any(np.abs(np.diff(q, 2, axis=0)) > max_change, axis=1).sum()))
-
-    allowed = beyond(unwrapped) if dynamics is not None else 0
+    allowed = frames_beyond(unwrapped, dynamics)
     for alpha in strength / 2.0 ** np.arange(4):
         out = eased(alpha)
-        if dynamics is None or beyond(out) <= allowed:
+        if frames_beyond(out, dynamics) <= allowed:
+            return np.angle(np.exp(1j * out)).astype(poses.dtype)
+    return poses
+
+
+def frames_beyond(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None) -> int:
+    """Frames of the unwrapped angles (T, J) past the largest step or change of step per joint of
+    `dynamics` (`arm_dynamics`), the arm at rest before the first frame and after the last (as the
+    safety filter plays it); 0 without."""
+    if dynamics is None:
+        return 0
+    max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
+    resting = np.concatenate([poses[:1], poses, poses[-1:]])
+    return (int(np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1).sum())
+            + int(np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1).sum()))
+
+
+@dataclass(frozen=True)
+class WideningConfig:
+    """`widen_slow_moves`' settings (params.yaml `evaluate.widening`, `dance.widening`)."""
+
+    floor: float = 0.8      # the arm's spread is widened to at least this share of the training dances'; 0 = off
+    seconds: float = 1.0    # σ (s) of the Gaussian that takes the slow moves (the arm's centre) from the motion
+    max_gain: float = 4.0   # the slow moves are scaled by at most this factor
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.floor < float("inf") and 0 < self.seconds < float("inf") and 1 <= self.max_gain < float("inf")):
+            raise ValueError(f"widening needs floor >= 0, seconds > 0 and max_gain >= 1 (finite), got {self}")
+
+
+def dance_spread(dances: Sequence[np.ndarray]) -> np.ndarray:
+    """Each joint's spread (J,) over every frame of `dances` (each (T, J), radians): the root mean
+    square of its wrapped distance from the joint's circular mean (`mdlt.baselines.mean_pose`)."""
+    frames = np.concatenate([np.asarray(d, np.float64) for d in dances])
+    return np.sqrt(np.mean(wrap_angle(frames - mean_pose([frames])) ** 2, axis=0))
+
+
+def widen_slow_moves(poses: np.ndarray, spread: np.ndarray, config: WideningConfig, fps: float,
+                     dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Joint angles (T, J) with their slow moves scaled up until the arm's spread reaches `config.floor`
+    of `spread` (the training dances', `dance_spread`); floor 0: unchanged.
+
+    The slow moves are a zero-phase Gaussian of σ = `config.seconds` of the (unwrapped) angles less its
+    mean: the drift of the arm's centre from section to section. What is left, the motion on the scale
+    of beats, is kept as it is; so are the first and the last frame, the widening fading in and out
+    over 2σ (the arm starts and ends where and as it did). The spread is all joints' together (the
+    square root of the summed variances), so the joints keep their proportions. A model trained to the
+    mean of the dances the music allows moves its centre less than any one of them: this gives back
+    amplitude, not timing or direction. The gain is at least 1 (a motion wide enough stays as it is) and
+    at most `config.max_gain`. With `dynamics` (`arm_dynamics`), the gain's excess over 1 is halved, up
+    to three times, until the widening puts no more frames beyond them than the angles had; else the
+    angles are left as they are. An offline inference setting: it needs the whole piece.
+    """
+    n = len(poses)
+    if config.floor == 0 or n < 2:
+        return poses
+    from scipy.ndimage import gaussian_filter1d
+
+    sigma = config.seconds * fps
+    unwrapped = np.unwrap(np.asarray(poses, np.float64), axis=0)
+    slow = gaussian_filter1d(unwrapped, sigma, axis=0, mode="nearest")
+    ramp = max(1, min(n // 2, round(2 * sigma)))
+    fade = np.ones(n)
+    fade[:ramp] = np.sin(0.5 * np.pi * np.arange(ramp) / ramp) ** 2
+    fade[n - ramp:] = np.minimum(fade[n - ramp:], fade[:ramp][::-1])
+    moves = (slow - slow.mean(axis=0)) * fade[:, None]
+    # The spread² of poses + e·moves is V + 2e·C + e²·M (V, M: the summed variances of the poses and the
+    # moves, C: their summed covariance); the excess gain e that meets the floor solves it.
+    own, added = unwrapped - unwrapped.mean(axis=0), moves - moves.mean(axis=0)
+    v, c, m = (float(np.sum(a * b)) / n for a, b in ((own, own), (own, added), (added, added)))
+    target = (config.floor * np.linalg.norm(spread)) ** 2
+    if m <= 1e-12 or v >= target:
+        return poses
+    excess = min((-c + np.sqrt(c**2 + m * (target - v))) / m, config.max_gain - 1)
+    allowed = frames_beyond(unwrapped, dynamics)
+    for e in excess / 2.0 ** np.arange(4):
+        out = unwrapped + e * moves
+        if frames_beyond(out, dynamics) <= allowed:
             return np.angle(np.exp(1j * out)).astype(poses.dtype)
     return poses
 

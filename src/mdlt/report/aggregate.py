@@ -154,6 +154,7 @@ def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfi
     out["smoothing_s"] = {v: rs[0].get("config", {}).get("smoothing_s", 0.0) for v, rs in results.items()}
     out["dynamics_fraction"] = {v: rs[0].get("config", {}).get("dynamics_fraction", 0.0) for v, rs in results.items()}
     out["beat_easing"] = {v: rs[0].get("config", {}).get("beat_easing", 0.0) for v, rs in results.items()}
+    out["widening_floor"] = {v: (rs[0].get("config", {}).get("widening") or {}).get("floor", 0.0) for v, rs in results.items()}
     for v, rs in results.items():  # the same checkpoints generated another way (an inference setting)
         for method in sorted(m for m in rs[0]["methods"] if m.startswith("model_")):
             if all(method in r["methods"] for r in rs):

@@ -136,26 +136,26 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
     header = ["method", *(METRIC_NAMES[m] for m in SUMMARY_METRICS)]
     sources = []
     for v in variants:
-        smoothing = (metrics.get("smoothing_s") or {}).get(v)
-        dynamics = (metrics.get("dynamics_fraction") or {}).get(v)
-        kept = f"within {100 * dynamics:g} % of the arm's limits" if dynamics else ""
-        setting = [metrics["generation"][v]] if v == "transformer" else []
-        setting += [kept] if kept else []
-        easing = (metrics.get("beat_easing") or {}).get(v)
-        eased = f"eased into the beats ({easing:g})" if easing else ""
-        if smoothing:
-            setting.append(f"smoothed σ {smoothing:g} s")
-        setting += [eased] if eased else []
+        def setting_of(name: str) -> Any:
+            return (metrics.get(name) or {}).get(v)
+
+        dynamics, floor, easing = setting_of("dynamics_fraction"), setting_of("widening_floor"), setting_of("beat_easing")
+        kept = [f"within {100 * dynamics:g} % of the arm's limits"] if dynamics else []
+        # What each inference setting adds after generation, in order; a row "not X" lacks one, "unsmoothed" all.
+        after = {"smoothed": f"smoothed σ {setting_of('smoothing_s'):g} s" if setting_of("smoothing_s") else "",
+                 "widened": f"widened to {floor:g} of the training dances' spread" if floor else "",
+                 "eased": f"eased into the beats ({easing:g})" if easing else ""}
+        setting = [*([metrics["generation"][v]] if v == "transformer" else []), *kept, *filter(None, after.values())]
         sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         for key in (k for k in metrics if k.startswith(v + "_")):
             other = key.removeprefix(v + "_")
-            named = "unsmoothed and not eased" if other == "unsmoothed" and eased else other.replace("_", " ")
-            setting = named + (f", {kept}" if kept else "")
-            if smoothing and other != "unsmoothed":
-                setting += f", smoothed σ {smoothing:g} s"
-            if eased and other not in ("unsmoothed", "not_eased"):
-                setting += f", {eased}"
-            sources.append((f"{VARIANT_NAMES[v]} ({setting}, same checkpoints)", metrics[key]))
+            lacks = {"unsmoothed": set(after), "not_widened": {"widened"}, "not_eased": {"eased"}}.get(other, set())
+            named = other.replace("_", " ")
+            if other == "unsmoothed":  # "unsmoothed, not widened and not eased"
+                parts = ["unsmoothed", *(f"not {name}" for name in ("widened", "eased") if after[name])]
+                named = " and ".join([", ".join(parts[:-1]), parts[-1]]) if len(parts) > 1 else parts[0]
+            setting = [named, *kept, *(label for name, label in after.items() if label and name not in lacks)]
+            sources.append((f"{VARIANT_NAMES[v]} ({', '.join(setting)}, same checkpoints)", metrics[key]))
     sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]
     sources.append((METHOD_NAMES["ground_truth"] + " (reference)", metrics["ground_truth"]))
     return header, [[name, *(_pm(m["all"][k]) for k in SUMMARY_METRICS)] for name, m in sources]
@@ -235,6 +235,13 @@ def _results(metrics, variants, dataset) -> list[tuple]:
                             f"not for `{dataset}`."))
     blocks.append(("h", 2, "All metrics, models and baselines (all genres)"))
     blocks.append(("table", *_methods_table(metrics, variants)))
+    floor = max((metrics.get("widening_floor") or {}).values(), default=0.0)
+    if floor:
+        blocks.append(("p", f"The generated dances' slow moves, the arm's centre from section to section, are widened "
+                            f"after generation until the arm spreads over {floor:g} of the training dances' range "
+                            "(`evaluate.widening`): a model trained to the mean of the dances the music allows moves "
+                            "less than any of them. It scales the models' own moves, not their timing or direction; "
+                            "their own amplitude is the \"not widened\" row."))
     blocks.append(("h", 2, "Where the models stand against the baselines"))
     table, sentences = _standing(metrics, variants)
     blocks.append(("table", *table))

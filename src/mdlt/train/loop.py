@@ -20,7 +20,7 @@ from tqdm import tqdm
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.fileio import atomic_path
-from mdlt.generate import generate, torch_threads
+from mdlt.generate import dance_spread, generate, torch_threads
 from mdlt.baselines import mean_pose
 from mdlt.metrics import aje, fid_paper
 from mdlt.models import build_model, resolve_device
@@ -194,6 +194,8 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     selection = "select" if chosen["select"] else "last"
     state = resume_or_start(out, run, variant, model, optimiser, generator, config.steps)
 
+    spread = dance_spread([data.train_set.poses.numpy()]).tolist()  # what generation may widen to
+
     def checkpoint(path: Path, extra: dict[str, float]) -> None:
         save_checkpoint(Checkpoint(
             variant=variant, model_config=run["model_config"],
@@ -201,6 +203,7 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
             normaliser=run["normaliser"], features=run["features"], train_tracks=list(chosen["train"]),
             select_tracks=list(chosen["select"]), selection=selection, step=state.step,
             optimizer=optimiser.state_dict(), rng=rng_state(generator), metrics={**state.metrics, **extra},
+            dance_spread=spread,
         ), path)
 
     # save_dvc_exp=False: outside `dvc exp run`, dvclive would otherwise commit an experiment to git.
