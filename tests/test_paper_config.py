@@ -71,9 +71,9 @@ def test_every_switch_of_the_paper_command_has_the_papers_value() -> None:
     # All of the training side trains (no selection set): the paper's figure is its own selection rule.
     assert paper.folds.select_per_genre == 0
     assert (paper.evaluate.generation, paper.evaluate.smoothing_s, paper.evaluate.dynamics_fraction,
-            paper.evaluate.beat_easing) == (("sliding",), 0.0, 0.0, 0.0)
+            paper.evaluate.beat_easing, paper.evaluate.widening.floor) == (("sliding",), 0.0, 0.0, 0.0, 0.0)
     assert (paper.dance.generation, paper.dance.smoothing_s, paper.dance.dynamics_fraction,
-            paper.dance.beat_easing) == ("sliding", 0.0, 0.0, 0.0)
+            paper.dance.beat_easing, paper.dance.widening.floor) == ("sliding", 0.0, 0.0, 0.0, 0.0)
 
 
 def test_the_default_is_not_the_paper() -> None:
