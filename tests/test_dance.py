@@ -14,6 +14,7 @@ import torch
 
 from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from mdlt.generate import WideningConfig
 from mdlt.cli import main
 from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 from mdlt.models import MambaConfig, TransformerConfig, build_model
@@ -42,7 +43,8 @@ def make_checkpoint(path: Path, variant: str, song: Path) -> Path:
     recipe = FeatureConfig()
     normaliser = Normaliser.fit(features_from_signal(load_audio(song, recipe), recipe))
     save_checkpoint(Checkpoint(variant, dataclasses.asdict(config), build_model(variant, config).state_dict(),
-                               normaliser.to_dict(), dataclasses.asdict(recipe)), path)
+                               normaliser.to_dict(), dataclasses.asdict(recipe),
+                               dance_spread=[0.4, 0.5, 0.1, 0.2]), path)  # as training writes its dances' spread
     return path
 
 
@@ -148,7 +150,8 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0)  # as `generate` gives
+    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0,  # as `generate` gives
+                         widening=WideningConfig(0.0))
     model.generation = config.generation  # as `dance` sets it (an inference setting)
     offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
     live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
@@ -185,12 +188,10 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
 
 def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, tmp_path) -> None:
     from mdlt.dance import DanceConfig, dance
-    from mdlt.generate import WideningConfig
 
     # The untrained model with its output layer scaled down hardly moves, as a trained one on unlike music.
     quiet = load_checkpoint(checkpoints["mamba"])
     quiet.state_dict["head.weight"] = 0.02 * quiet.state_dict["head.weight"]
-    quiet.dance_spread = [0.4, 0.5, 0.1, 0.2]  # as training writes it: its dances' spread per joint
     path = save_checkpoint(quiet, tmp_path / "quiet.pt")
     own = DanceConfig(device="cpu", beat_easing=0.0, widening=WideningConfig(0.0))
     widened = dataclasses.replace(own, widening=WideningConfig(0.8, 1.0, 100.0))
@@ -200,6 +201,7 @@ def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, t
     assert np.linalg.norm(q[0.8].std(axis=0)) == pytest.approx(0.8 * np.linalg.norm(quiet.dance_spread), rel=1e-3)
     assert made[0.8].safety.frames_changed == 0  # widened within the limits: nothing left for the filter
     # A checkpoint from before the spread was kept says that it dances unwidened.
+    old = save_checkpoint(dataclasses.replace(quiet, dance_spread=[]), tmp_path / "old.pt")
     with pytest.warns(UserWarning, match="predates dance.widening"):
-        old = dance(song, checkpoints["mamba"], widened, progress=False)
-    np.testing.assert_array_equal(old.table.to_numpy(), dance(song, checkpoints["mamba"], own, progress=False).table.to_numpy())
+        unwidened = dance(song, old, widened, progress=False)
+    np.testing.assert_array_equal(unwidened.table.to_numpy(), made[0.0].table.to_numpy())

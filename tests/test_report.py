@@ -244,3 +244,12 @@ def test_the_methods_table_says_which_rows_are_eased_into_the_beats(report: dict
     assert "MDLT-T (sliding, smoothed σ 0.083 s, eased into the beats (0.5), same checkpoints)" in names
     assert "MDLT-T (not eased, smoothed σ 0.083 s, same checkpoints)" in names
     assert "MDLT-T (unsmoothed and not eased, same checkpoints)" in names
+    # With the widening, each row says which of the three settings it lacks.
+    metrics["widening_floor"] = {"transformer": 0.8, "mamba": 0.8}
+    metrics["transformer_not_widened"] = metrics["transformer_sliding"]
+    names = [row[0] for row in _methods_table(metrics, ["transformer", "mamba"])[1]]
+    widened = "widened to 0.8 of the training dances' spread"
+    assert f"MDLT-T (crossfade, smoothed σ 0.083 s, {widened}, eased into the beats (0.5))" in names
+    assert "MDLT-T (not widened, smoothed σ 0.083 s, eased into the beats (0.5), same checkpoints)" in names
+    assert f"MDLT-T (not eased, smoothed σ 0.083 s, {widened}, same checkpoints)" in names
+    assert "MDLT-T (unsmoothed, not widened and not eased, same checkpoints)" in names

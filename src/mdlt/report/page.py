@@ -136,15 +136,13 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
     header = ["method", *(METRIC_NAMES[m] for m in SUMMARY_METRICS)]
     sources = []
     for v in variants:
-        def setting_of(name: str) -> Any:
-            return (metrics.get(name) or {}).get(v)
-
-        dynamics, floor, easing = setting_of("dynamics_fraction"), setting_of("widening_floor"), setting_of("beat_easing")
-        kept = [f"within {100 * dynamics:g} % of the arm's limits"] if dynamics else []
+        of = {name: (metrics.get(name) or {}).get(v)
+              for name in ("dynamics_fraction", "smoothing_s", "widening_floor", "beat_easing")}
+        kept = [f"within {100 * of['dynamics_fraction']:g} % of the arm's limits"] if of["dynamics_fraction"] else []
         # What each inference setting adds after generation, in order; a row "not X" lacks one, "unsmoothed" all.
-        after = {"smoothed": f"smoothed σ {setting_of('smoothing_s'):g} s" if setting_of("smoothing_s") else "",
-                 "widened": f"widened to {floor:g} of the training dances' spread" if floor else "",
-                 "eased": f"eased into the beats ({easing:g})" if easing else ""}
+        after = {"smoothed": f"smoothed σ {of['smoothing_s']:g} s" if of["smoothing_s"] else "",
+                 "widened": f"widened to {of['widening_floor']:g} of the training dances' spread" if of["widening_floor"] else "",
+                 "eased": f"eased into the beats ({of['beat_easing']:g})" if of["beat_easing"] else ""}
         setting = [*([metrics["generation"][v]] if v == "transformer" else []), *kept, *filter(None, after.values())]
         sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
         for key in (k for k in metrics if k.startswith(v + "_")):
