@@ -80,6 +80,8 @@ def test_song_to_csv_and_urscript(song, checkpoints, tmp_path, capsys) -> None:
     assert "real time" in printed
     table = pd.read_csv(out)
     _check_trajectory(table)
+    share = table[["q1", "q2", "q3", "q4"]].to_numpy().std(axis=0) / [0.4, 0.5, 0.1, 0.2]  # the checkpoint's spread
+    assert "the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in share) + " of the training dances' range" in printed
     program = parse_program(script.read_text())
     np.testing.assert_array_equal(program["servoj"], table[list(JOINT_NAMES)].to_numpy())
     np.testing.assert_array_equal(program["movej"], table[list(JOINT_NAMES)].iloc[0].to_numpy())
@@ -200,8 +202,10 @@ def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, t
     assert np.linalg.norm(q[0.0].std(axis=0)) < 0.1 * np.linalg.norm(quiet.dance_spread)
     assert np.linalg.norm(q[0.8].std(axis=0)) == pytest.approx(0.8 * np.linalg.norm(quiet.dance_spread), rel=1e-3)
     assert made[0.8].safety.frames_changed == 0  # widened within the limits: nothing left for the filter
+    np.testing.assert_allclose(made[0.8].range_share, q[0.8].std(axis=0) / quiet.dance_spread, rtol=1e-9)
     # A checkpoint from before the spread was kept says that it dances unwidened.
     old = save_checkpoint(dataclasses.replace(quiet, dance_spread=[]), tmp_path / "old.pt")
     with pytest.warns(UserWarning, match="predates dance.widening"):
         unwidened = dance(song, old, widened, progress=False)
     np.testing.assert_array_equal(unwidened.table.to_numpy(), made[0.0].table.to_numpy())
+    assert unwidened.range_share is None and "training dances' range" not in unwidened.summary()

@@ -100,6 +100,8 @@ class Dance:
     features_s: float  # wall time of the feature extraction (offline) or of the whole stream
     generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
     latency_s: np.ndarray | None = None  # per frame, with stream
+    range_share: np.ndarray | None = None  # each joint's std as a share of the training dances' spread (the
+                                           # checkpoint's dance_spread; None without one)
 
     @property
     def joints(self) -> np.ndarray:
@@ -115,6 +117,9 @@ class Dance:
         else:
             lines.append(f"streamed (features and generation) in {total:.1f} s {speed}; latency per frame: "
                          f"median {1000 * np.median(self.latency_s):.0f} ms, worst {1000 * self.latency_s.max():.0f} ms")
+        if self.range_share is not None:
+            lines.append("the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in self.range_share)
+                         + " of the training dances' range (q1..q4, std against std)")
         lines.append(self.safety.summary())
         return "\n".join(lines)
 
@@ -214,8 +219,10 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
                       "not widened (retrain, or set dance.widening.floor 0 to silence this)", stacklevel=2)
     limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
+    spread = np.asarray(checkpoint.dance_spread, np.float64)
+    share = safe.std(axis=0) / np.maximum(spread, 1e-12) if len(spread) else None
     return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,
-                 made.generation_s, made.latency_s)
+                 made.generation_s, made.latency_s, share)
 
 
 def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
