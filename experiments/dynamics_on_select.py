@@ -17,11 +17,10 @@ import numpy as np
 
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
-from mdlt.evaluate import score_track, summarise
 from mdlt.generate import arm_dynamics, generate, smooth, torch_threads
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
-from smoothing_on_select import by_track, print_table, scored_row  # the sibling script, scored the same way
+from smoothing_on_select import by_track, print_table, scored_row, summarised  # the sibling script, scored the same way
 
 
 def main() -> None:
@@ -55,8 +54,7 @@ def main() -> None:
                                         dynamics=dynamics)
                     for sigma in (0.0, config.smoothing_s * fps):
                         angles = {t: smooth(q.astype(np.float64), sigma) for t, q in zip(tracks, made)}
-                        per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
-                        summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                        summary = summarised(angles, true, beats, fps, config, robot, wrists)
                         rows.append(scored_row(variant, fold, {"fraction": fraction, "sigma": sigma}, summary))
                 print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
     print_table(rows, ["fraction", "sigma"])

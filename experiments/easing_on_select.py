@@ -20,12 +20,12 @@ import numpy as np
 
 from mdlt.baselines import random_dance
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.evaluate import score_track, summarise
-from mdlt.generate import arm_dynamics, ease_into_beats
+from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 # The sibling script's helpers: the same generation, scoring and tables.
-from smoothing_on_select import SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row
+from smoothing_on_select import (SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row,
+                                 summarised)
 
 SHOWN = (*SHOWN, "over_velocity")
 
@@ -38,7 +38,9 @@ def main() -> None:
     parser.add_argument("--strengths", type=float, nargs="+", default=[0, 0.2, 0.3, 0.5, 1])
     args = parser.parse_args()
     project = ProjectConfig.load()
-    config = dataclasses.replace(project.evaluate, generation=("crossfade",), beat_easing=0.0)
+    # Not widened: as the table in docs/pipeline.md was measured, before the widening existed.
+    config = dataclasses.replace(project.evaluate, generation=("crossfade",), beat_easing=0.0,
+                                 widening=WideningConfig(floor=0.0))
     robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")
@@ -57,8 +59,7 @@ def main() -> None:
                 # alone brings.
                 for method, made in (("model", generated), ("random_dance", random)):
                     angles = {t: ease_into_beats(q, beats[t], strength, limits) for t, q in made.items()}
-                    per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
-                    summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                    summary = summarised(angles, true, beats, fps, config, robot, wrists)
                     name = strength if method == "model" else f"random_dance eased {strength:g}"
                     rows.append(scored_row(variant, fold, {"strength": name}, summary, SHOWN))
             print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)

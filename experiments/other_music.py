@@ -5,11 +5,12 @@ form): a pop song with a formant-synthesised "vocal", a four-on-the-floor electr
 speeds up half way, a plucked 3/4 waltz without drums that swells, a noisy, clipped mix as from a
 phone, and a pop song in sections (a quiet verse without drums, a loud chorus, the verse again).
 Then, as `mdlt dance` does (offline, within the arm's limits, smoothed, widened, eased,
-safety-filtered), each checkpoint dances to each clip, and the script reports the motion's range (each joint's standard deviation as a
-share of the training dances'), its beat-scale swing (the same after a 2-s moving mean is taken
-off: the motion on the scale of beats, without the moves from section to section) and the share of
-frames the UR3 safety filter changed, with the same figures on the fold's own test pieces (music of
-the training generator) and for those pieces' true dances, for comparison.
+safety-filtered), each checkpoint dances to each clip, and the script reports the motion's range
+(each joint's standard deviation as a share of the training dances'), its beat-scale swing (the
+same after a 2-s moving mean is taken off: the motion on the scale of beats, without the moves from
+section to section) and the share of frames the UR3 safety filter changed, with the same figures on
+the fold's own test pieces (music of the training generator) and for those pieces' true dances, for
+comparison.
 
     python experiments/other_music.py [--models data/models] [--out data/experiments/other_music] [--widening-floor 0]
 """

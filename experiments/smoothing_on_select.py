@@ -18,7 +18,7 @@ import pandas as pd
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import evaluate, score_track, summarise
-from mdlt.generate import smooth
+from mdlt.generate import WideningConfig, smooth
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 
@@ -27,6 +27,14 @@ SHOWN = ("aje", "over_acceleration", "jerk", "bas", "fid_k", "div_k")
 
 def by_track(table: pd.DataFrame, columns: list[str]) -> dict[str, np.ndarray]:
     return {str(t): rows.sort_values("frame")[columns].to_numpy(np.float64) for t, rows in table.groupby("track")}
+
+
+def summarised(angles: dict[str, np.ndarray], true: dict[str, np.ndarray], beats: dict[str, np.ndarray], fps: float,
+               config, robot, wrists) -> dict:
+    """`evaluate`'s summary of the angles (by track) against the true ones of the same tracks."""
+    tracks = sorted(angles)
+    per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
+    return summarise(per_track, angles, true, tracks, fps, config, wrists)
 
 
 def scored_row(variant: str, fold: int, setting: dict, summary: dict, shown=SHOWN) -> dict:
@@ -76,7 +84,9 @@ def main() -> None:
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0, 1, 2, 3, 5, 8], help="frames")
     args = parser.parse_args()
     project = ProjectConfig.load()
-    config = dataclasses.replace(project.evaluate, generation=("crossfade",), smoothing_s=0.0, beat_easing=0.0)
+    # Not widened: as the table in docs/pipeline.md was measured, before the widening existed.
+    config = dataclasses.replace(project.evaluate, generation=("crossfade",), smoothing_s=0.0, beat_easing=0.0,
+                                 widening=WideningConfig(floor=0.0))
     robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")
@@ -88,8 +98,7 @@ def main() -> None:
             rows += reference_rows(variant, fold, result, "sigma_frames")
             for sigma in args.sigmas:
                 angles = {t: smooth(q, sigma) for t, q in generated.items()}
-                per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
-                summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                summary = summarised(angles, true, beats, fps, config, robot, wrists)
                 rows.append(scored_row(variant, fold, {"sigma_frames": sigma}, summary))
             print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
     print_table(rows, ["sigma_frames"])

@@ -19,12 +19,12 @@ import dataclasses
 import numpy as np
 
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.evaluate import score_track, summarise
 from mdlt.generate import WideningConfig, arm_dynamics, dance_spread, ease_into_beats, widen_slow_moves
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 # The sibling script's helpers: the same generation, scoring and tables.
-from smoothing_on_select import SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row
+from smoothing_on_select import (SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row,
+                                 summarised)
 
 SHOWN = (*SHOWN, "over_velocity")
 
@@ -62,8 +62,7 @@ def main() -> None:
             for widening in args.settings:
                 angles = {t: ease_into_beats(widen_slow_moves(q, spread, widening, fps, limits), beats[t],
                                              project.evaluate.beat_easing, limits) for t, q in generated.items()}
-                per_track = {t: score_track(angles[t], true[t], beats[t], fps, config, robot) for t in tracks}
-                summary = summarise(per_track, angles, true, tracks, fps, config, wrists)
+                summary = summarised(angles, true, beats, fps, config, robot, wrists)
                 spread_share = np.mean([np.linalg.norm(angles[t].std(axis=0)) / np.linalg.norm(spread) for t in tracks])
                 name = f"{widening.floor:g},{widening.seconds:g},{widening.max_gain:g}"
                 rows.append({**scored_row(variant, fold, {"widening": name}, summary, SHOWN), "spread": spread_share})
