@@ -319,6 +319,7 @@ def test_resume_after_a_stop_equals_an_uninterrupted_run(data, tmp_path: Path) -
     assert _train(data, tmp_path / "parts", config=half)["step"] == 15
     resumed = _train(data, tmp_path / "parts")
     assert resumed["resumed_from"] == 15 and resumed["step"] == whole["step"] == 30
+    assert "resumed_from" not in json.loads((tmp_path / "parts" / "summary.json").read_text())  # history, not result
     a, b = (load_checkpoint(tmp_path / name / "last.pt").state_dict for name in ("whole", "parts"))
     for key in a:
         torch.testing.assert_close(b[key], a[key], atol=1e-6, rtol=0)
@@ -337,7 +338,13 @@ def test_the_same_run_writes_the_same_bytes(data, tmp_path: Path) -> None:
     config = TrainConfig(**{**FAST.__dict__, "steps": 4, "eval_every": 2})
     for name in ("a", "b"):
         _train(data, tmp_path / name, "mamba", config)
-    for file in ("best.pt", "last.pt", "run.json", "summary.json"):
+    # `dvc repro` after a change elsewhere in the package re-runs the stage on the finished folder: it
+    # continues the run, with nothing left to train, and must leave the bytes a fresh run writes.
+    assert _train(data, tmp_path / "a", "mamba", config)["resumed_from"] == 4
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert {"best.pt", "last.pt", "run.json", "summary.json"} <= {str(f) for f in files}
+    assert files == sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
+    for file in files:  # the whole folder, which DVC hashes: dvclive's files too
         assert (tmp_path / "a" / file).read_bytes() == (tmp_path / "b" / file).read_bytes(), file
 
 

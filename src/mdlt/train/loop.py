@@ -252,11 +252,13 @@ def validation_round(model: nn.Module, data: FoldData, config: TrainConfig, devi
 
 
 def write_summary(out: Path, variant: str, fold_name: str, selection: str, state: Progress) -> dict[str, Any]:
-    """`out`/summary.json: the run's end, its best.pt and the paper's figure."""
+    """`out`/summary.json: the run's end, its best.pt and the paper's figure; returned with
+    `resumed_from`, the step this call continued from (None: from the start). That is left out of the
+    file, so a finished run continued by `dvc repro` writes the bytes a fresh run writes."""
     best = load_checkpoint(out / "best.pt", variant)
-    summary = {"variant": variant, "fold": fold_name, "step": state.step, "resumed_from": state.resumed,
-               "selection": selection, "best_step": best.step, "best_select_aje": best.metrics.get("aje"),
+    summary = {"variant": variant, "fold": fold_name, "step": state.step, "selection": selection,
+               "best_step": best.step, "best_select_aje": best.metrics.get("aje"),
                "paper_aje": state.paper["aje"], "paper_step": state.paper["step"]}
     with atomic_path(out / "summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1) + "\n")
-    return summary
+    return {**summary, "resumed_from": state.resumed}
