@@ -163,14 +163,51 @@ stages:
     outs:
       - data/eval/${item.variant}-${item.fold}.json
       - data/eval/${item.variant}-${item.fold}.parquet
+  other_music:
+    # Music the embedded generator did not make, for dance_range below.
+    cmd: python stages/other_music.py --out data/raw/other_music
+    deps:
+      - stages/other_music.py
+      - src/mdlt
+    params:
+      - other_music.seconds
+      - other_music.sample_rate
+      - other_music.seed
+    outs:
+      - data/raw/other_music
+  dance_range:
+    # Each fold's best checkpoint dances to that music as `mdlt dance` does: the arm's range and the safety
+    # filter's share, beside the same of its test pieces (the evaluate stage's angles) and their true dances.
+    matrix:
+      variant: [transformer, mamba]
+      fold: ${train.folds}
+    cmd: >-
+      python stages/dance_range.py --model data/models/${item.variant}-${item.fold}/best.pt
+      --clips data/raw/other_music --pairs data/pairs/${dataset}.parquet
+      --generated data/eval/${item.variant}-${item.fold}.parquet --out data/dance_range/${item.variant}-${item.fold}.json
+    deps:
+      - stages/dance_range.py
+      - src/mdlt
+      - data/models/${item.variant}-${item.fold}/best.pt
+      - data/raw/other_music
+      - data/pairs/${dataset}.parquet
+      - data/eval/${item.variant}-${item.fold}.parquet
+    params:
+      - dance
+      - robot
+      - other_music.swing_seconds
+      - other_music.jobs
+    outs:
+      - data/dance_range/${item.variant}-${item.fold}.json
   report:
     cmd: >-
       python stages/report.py --evals data/eval --models data/models --pairs data/pairs/${dataset}.parquet
-      --audio data/raw/${dataset}/audio --out reports
+      --audio data/raw/${dataset}/audio --dance-range data/dance_range --out reports
     deps:
       - stages/report.py
       - src/mdlt
       - data/eval
+      - data/dance_range
       - data/models
       - data/pairs/${dataset}.parquet
       - data/raw/${dataset}

@@ -137,8 +137,8 @@ dance:
     floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
     seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
     max_gain: 4.0           # the slow moves scaled by at most this; docs/pipeline.md
-  beat_easing: 0.5          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
-                            # on a beat half its own), halved per song until it adds no frame beyond `limit_fraction` of
+  beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
+                            # on a beat a tenth of its own), halved per song until it adds no frame beyond `limit_fraction` of
                             # the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
   urscript:
     lookahead_time: 0.1     # s, servoj smoothing horizon (UR range 0.03-0.2): longer is smoother but lags more
@@ -173,11 +173,21 @@ evaluate:
     floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
     seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
     max_gain: 4.0           # the slow moves scaled by at most this; chosen on selection pieces (docs/pipeline.md)
-  beat_easing: 0.5          # then re-times the angles within each beat so the arm slows into the music's beats (the
+  beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the music's beats (the
                             # features' `beat`), halved per piece until it adds no frame beyond the UR3's limits; 0 = off,
                             # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased
   device: auto              # generation device: auto (cuda if available), cpu, cuda
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
+
+# Music the embedded generator did not make (src/mdlt/data/other_music.py): five synthesised clips that each
+# trained model dances to as `mdlt dance` does (the dance section's settings), to measure how far the arm moves
+# and how much the safety filter changes (src/mdlt/dance_range.py); the report shows them.
+other_music:
+  seconds: 22.0             # length of each clip
+  sample_rate: 44100        # Hz of the written clips
+  seed: 100                 # clip k is drawn from seed + k
+  swing_seconds: 2.0        # the beat-scale swing: the motion less its centred moving mean over this long
+  jobs: 0                   # worker processes over the clips while dancing; 0 = all cores
 
 # The report (src/mdlt/report.py): reports/index.md, index.html, metrics.json, plots and a robot video.
 report:

@@ -8,7 +8,7 @@ scores every version as `evaluate` does, beside the truth and the random dance o
 random dance also eased the same way (what the easing brings without the model). The `test` pieces
 are not touched.
 
-    python experiments/easing_on_select.py [--models data/models] [--folds 0 1 2] [--strengths 0 0.2 0.3 0.5 1]
+    python experiments/easing_on_select.py [--models data/models] [--folds 0 1 2] [--strengths 0 0.2 0.3 0.5 1] [--widened]
 """
 
 from __future__ import annotations
@@ -36,11 +36,13 @@ def main() -> None:
     parser.add_argument("--pairs", default="data/pairs/synthetic.parquet")
     parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--strengths", type=float, nargs="+", default=[0, 0.2, 0.3, 0.5, 1])
+    parser.add_argument("--widened", action="store_true",
+                        help="ease the widened angles, as evaluate does now (default: not widened, as the first "
+                             "table in docs/pipeline.md was measured, before the widening existed)")
     args = parser.parse_args()
     project = ProjectConfig.load()
-    # Not widened: as the table in docs/pipeline.md was measured, before the widening existed.
-    config = dataclasses.replace(project.evaluate, generation=("crossfade",), beat_easing=0.0,
-                                 widening=WideningConfig(floor=0.0))
+    widening = project.evaluate.widening if args.widened else WideningConfig(floor=0.0)
+    config = dataclasses.replace(project.evaluate, generation=("crossfade",), beat_easing=0.0, widening=widening)
     robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")

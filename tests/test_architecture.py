@@ -26,7 +26,7 @@ LAYERS = [
     ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
     ["mdlt.train", "mdlt.train.*"],
     ["mdlt.evaluate"],
-    ["mdlt.report", "mdlt.report.*", "mdlt.stream", "mdlt.dance"],                                          # what users see
+    ["mdlt.report", "mdlt.report.*", "mdlt.stream", "mdlt.dance", "mdlt.dance_range"],                     # what users see
     ["mdlt.project", "mdlt.cli", "mdlt.cli.*"],                                                          # the whole tree, the command
 ]
 # (module, imported module) pairs allowed inside functions, with the reason.

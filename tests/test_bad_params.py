@@ -139,6 +139,9 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("dance", "dynamics_fraction", -0.1, r"0 <= dance\.dynamics_fraction <= 1"),
     ("evaluate", "beat_easing", 1.5, r"evaluate: need .*0 <= beat_easing <= 1"),
     ("dance", "beat_easing", -0.2, r"0 <= dance\.beat_easing <= 1"),
+    ("other_music", "seconds", 1, r"params\.yaml: other_music: seconds must be 4 to 600"),
+    ("other_music", "swing", 2, r"other_music: unknown key\(s\) swing"),
+    ("other_music", "jobs", -2, r"params\.yaml: other_music: jobs must be 0 \(all cores\) or more"),
     ("report", "video_fps", 2.5, r"report\.video_fps must be an integer"),
 ])
 def test_every_section_names_a_bad_key(where: str, key: str, value: object, message: str) -> None:

@@ -126,6 +126,7 @@ def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistp
     params["model"]["transformer"].update(d_model=16, heads=2, feedforward=32, encoder_layers=1, decoder_layers=1)
     params["model"]["mamba"].update(d_model=16, layers=1)
     params["report"]["video_seconds"] = 1.0
+    params["other_music"].update(seconds=5.0, swing_seconds=1.0)
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     _run(["dvc", "repro"], project)
 
@@ -138,3 +139,8 @@ def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistp
     assert set(metrics) >= {"transformer", "mamba"}
     index = (project / "reports" / "index.md").read_text()
     assert "fold all-4: selection none (best.pt: last); test mJS4" in index, index[:2500]
+    # Each run danced to the five other clips; the report shows them beside the test pieces.
+    ranges = json.loads((project / "data" / "dance_range" / "mamba-1.json").read_text())
+    assert [(r["kind"], r["music"]) for r in ranges["rows"]][-2:] == [("test piece", "mJS4"), ("true dance", "mJS4")]
+    assert len([r for r in ranges["rows"] if r["kind"] == "other music"]) == 5
+    assert "| MDLT-M | waltz-swelling |" in index and "| MDLT-T | true dances |" in index

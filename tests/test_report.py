@@ -85,12 +85,23 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict:
             # the paper's selection figure of the run (lowest test AJE over training): 0.05 below the result
             (live.parents[2] / "summary.json").write_text(json.dumps({"paper_aje": AJE["model"][variant][fold] - 0.05}))
     (evals / "mamba-7.json").write_text("{}")  # a stale result of a fold not configured: ignored
+    ranges = root / "dance_range"
+    ranges.mkdir()
+    for variant, scale in (("transformer", 0.2), ("mamba", 0.4)):
+        for fold in (0, 1):
+            rows = [{"music": clip, "kind": "other music", "range": [scale + 0.1 * fold + k / 10] * 4,
+                     "swing": [0.5] * 4, "filter_share": 0.01 * (fold + k), "filter_max_deg": 1.0 + fold + k}
+                    for k, clip in enumerate(("waltz", "pop"))]
+            for k, track in enumerate(TRACK_FRAMES):  # two test pieces per fold
+                rows.append({"music": track, "kind": "test piece", "range": [0.6 + 0.2 * k] * 4, "swing": [0.4] * 4})
+                rows.append({"music": track, "kind": "true dance", "range": [1.0 + fold] * 4, "swing": [1.0] * 4})
+            (ranges / f"{variant}-{fold}.json").write_text(json.dumps({"variant": variant, "rows": rows}))
     robot = RobotConfig(render=RenderConfig(width=64, height=64))
     config = ReportConfig(video_seconds=1.5, video_fps=12)
     out = root / "reports"
     metrics = write_report(evals, models, root / "pairs.parquet", audio, out, "synthetic", "aistpp-all", [0, 1],
-                           config, robot, progress=False)
-    return {"metrics": metrics, "out": out, "evals": evals}
+                           config, robot, progress=False, dance_range_dir=ranges)
+    return {"metrics": metrics, "out": out, "evals": evals, "ranges": ranges}
 
 
 def test_metrics_json_holds_mean_and_std_across_folds(report: dict) -> None:
@@ -182,7 +193,7 @@ def test_video_has_the_expected_length_and_sound(report: dict) -> None:
     images = [np.frombuffer(f, np.uint8).reshape(64, 128, 3).astype(int) for f in reader]
     assert max(np.abs(image[:, :64] - image[:, 64:]).mean() for image in images) > 1.0  # two different arms
     assert {p.name for p in (report["out"] / "media").glob("*.png")} == {"angles_mBR1.png", "beats_mBR1.png",
-                                                                        "learning_curves.png"}
+                                                                        "learning_curves.png", "dance_range.png"}
 
 
 def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None:
@@ -226,8 +237,8 @@ def test_mdlt_report_writes_what_the_stage_writes(report: dict, tmp_path: Path) 
                       "robot:\n  render:\n    width: 64\n    height: 64\n")
     out = tmp_path / "reports"
     assert main(["report", "--evals", str(report["evals"]), "--models", str(root / "models"), "--pairs",
-                 str(root / "pairs.parquet"), "--audio", str(root / "audio"), "--out", str(out),
-                 "--params", str(params)]) == 0
+                 str(root / "pairs.parquet"), "--audio", str(root / "audio"), "--dance-range", str(report["ranges"]),
+                 "--out", str(out), "--params", str(params)]) == 0
     assert json.loads((out / "metrics.json").read_text()) == json.loads((report["out"] / "metrics.json").read_text())
     assert (out / "index.md").read_text() == (report["out"] / "index.md").read_text()
 
@@ -253,3 +264,27 @@ def test_the_methods_table_says_which_rows_are_eased_into_the_beats(report: dict
     assert "MDLT-T (not widened, smoothed σ 0.083 s, eased into the beats (0.5), same checkpoints)" in names
     assert f"MDLT-T (not eased, smoothed σ 0.083 s, {widened}, same checkpoints)" in names
     assert "MDLT-T (unsmoothed, not widened and not eased, same checkpoints)" in names
+
+
+def test_the_report_shows_how_far_the_arm_moves_on_other_music(report: dict, tmp_path: Path) -> None:
+    from mdlt.report import load_dance_ranges
+
+    rows = {r["music"]: r for r in report["metrics"]["dance_range"]["transformer"]}
+    assert list(rows) == ["true dances", "test pieces", "waltz", "pop"]  # the references first, the clips in order
+    assert rows["waltz"]["range"] == pytest.approx([0.25] * 4)  # the mean over folds of 0.2 and 0.3
+    assert rows["pop"]["filter_share"] == pytest.approx(0.015) and rows["pop"]["filter_max_deg"] == 3.0  # the worst
+    assert rows["test pieces"]["range"] == pytest.approx([0.7] * 4)  # over a fold's pieces, then over folds
+    assert rows["true dances"]["range"] == pytest.approx([1.5] * 4) and "filter_share" not in rows["true dances"]
+    text = (report["out"] / "index.md").read_text()
+    assert "## Music the embedded generator did not make" in text
+    assert "| MDLT-T | waltz | 25 · 25 · 25 · 25 % | 50 · 50 · 50 · 50 % | 0.5 % | 2.0° |" in text
+    assert "| MDLT-M | true dances | 150 · 150 · 150 · 150 % | 100 · 100 · 100 · 100 % |  |  |" in text
+    assert ("**MDLT-M**: on the other music the shoulder joints (q1, q2) move over 45–55 % of the training "
+            "dances' range (the test pieces' true dances: 150 % and 150 %)") in text
+    assert "at most 2.0 % of a clip's frames in any fold, by at most 3.0°" in text
+    assert "](media/dance_range.png)" in text and (report["out"] / "media" / "dance_range.png").stat().st_size > 10_000
+    (tmp_path / "transformer-0.json").write_text(json.dumps({"variant": "mamba", "rows": []}))
+    with pytest.raises(ValueError, match="transformer-0.json: expected the transformer figures"):
+        load_dance_ranges(tmp_path, [0], ("transformer",))
+    with pytest.raises(FileNotFoundError, match="transformer-2.json: no dance range"):
+        load_dance_ranges(report["ranges"], [0, 2])

@@ -73,7 +73,7 @@ class DanceConfig:
     widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves widened
                               # to a share of the training dances' spread (mdlt.generate.widen_slow_moves), less
                               # where `limit_fraction` of the limits requires; offline only (not --stream)
-    beat_easing: float = 0.5  # re-times the angles within each beat so the arm slows into the song's beats, after
+    beat_easing: float = 0.9  # re-times the angles within each beat so the arm slows into the song's beats, after
                               # widening, at most this strength and less where `limit_fraction` of the limits
                               # requires (mdlt.generate.ease_into_beats); offline only (not --stream); 0 = off
     urscript: URScriptConfig = field(default_factory=URScriptConfig)

@@ -62,7 +62,7 @@ class EvalConfig:
                                     # acceleration limits, feeding that pose back (mdlt.generate); 0 = off
     widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves
                                 # widened to a share of the training dances' spread (mdlt.generate.widen_slow_moves)
-    beat_easing: float = 0.5    # re-times the generated angles within each beat so the arm slows into the music's
+    beat_easing: float = 0.9    # re-times the generated angles within each beat so the arm slows into the music's
                                 # beats (mdlt.generate.ease_into_beats), after widening, at most this strength and
                                 # less where the UR3's limits require; 0 = off (the paper)
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda

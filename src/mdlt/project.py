@@ -22,6 +22,7 @@ from mdlt.config import DATASETS, read_section
 from mdlt.dance import DanceConfig
 from mdlt.data.download import AistppSource, DataSource, PhantomDanceSource
 from mdlt.data.fetch import FetchConfig
+from mdlt.data.other_music import OtherMusicConfig
 from mdlt.data.synthetic import SynthConfig
 from mdlt.evaluate import EvalConfig
 from mdlt.folds import PROTOCOLS, FoldsConfig
@@ -33,7 +34,7 @@ from mdlt.train import TrainConfig
 from mdlt.workers import resolve_jobs
 
 SECTIONS = ("dataset", "protocol", "data", "features", "retarget", "robot", "folds", "model", "train",
-            "dance", "evaluate", "report")
+            "dance", "evaluate", "other_music", "report")
 SOURCES: dict[str, type] = {"synthetic": SynthConfig, "aistpp": AistppSource, "phantomdance": PhantomDanceSource}
 FEATURE_RUN_KEYS = ("jobs", "chunk_seconds")  # keys of `features:` that say how the recipe runs, not what it computes
 DEFAULT_FPS = {"synthetic": 60.0, "aistpp": 60.0, "phantomdance": 30.0}  # features.fps (PhantomDance: the paper's)
@@ -77,6 +78,7 @@ class ProjectConfig:
     train_folds: tuple[int, ...] = (0, 1, 2)      # train.folds: the folds the pipeline trains
     dance: DanceConfig = DanceConfig()
     evaluate: EvalConfig = EvalConfig()
+    other_music: OtherMusicConfig = OtherMusicConfig()
     report: ReportConfig = ReportConfig()
 
     @property
@@ -124,6 +126,7 @@ class ProjectConfig:
             train=read_section(TrainConfig, train, "train", ignore=("folds",)), train_folds=tuple(train_folds),
             dance=read_section(DanceConfig, params.get("dance"), "dance"),
             evaluate=read_section(EvalConfig, params.get("evaluate"), "evaluate"),
+            other_music=read_section(OtherMusicConfig, params.get("other_music"), "other_music"),
             report=read_section(ReportConfig, params.get("report"), "report"),
         )
 

@@ -3,8 +3,8 @@
 The DVC stages in `stages/` are shims over the same subcommands (`stage`): one argument definition,
 one library call, whether a stage runs under `dvc repro` or a user runs `mdlt <command>` by hand.
 
-    data.py     check-params, download, synth, fetch, features, retarget, show-pose, sync, folds, inspect
-    models.py   model-info, train, evaluate, report, dance
+    data.py     check-params, download, synth, synth-other, fetch, features, retarget, show-pose, sync, folds, inspect
+    models.py   model-info, train, evaluate, dance-range, report, dance
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ USER_ERRORS = (ValueError, FileNotFoundError, NotImplementedError, IsADirectoryE
                PermissionError)
 # The subcommand each DVC stage runs.
 STAGE_COMMANDS = {"params": "check-params", "download": "download", "features": "features", "retarget": "retarget",
-                  "sync": "sync", "folds": "folds", "train": "train", "evaluate": "evaluate", "report": "report"}
+                  "sync": "sync", "folds": "folds", "train": "train", "evaluate": "evaluate", "other_music": "synth-other",
+                  "dance_range": "dance-range", "report": "report"}
 
 
 def build_parser() -> argparse.ArgumentParser:

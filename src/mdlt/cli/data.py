@@ -68,6 +68,22 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _add_synth_other(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("synth-other", help="synthesise five clips unlike the embedded generator's music (WAV)")
+    p.add_argument("--out", required=True, type=Path, help="output folder (replaced whole)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="its other_music section, if the file exists (default: params.yaml)")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.data.other_music import write_other_music
+        from mdlt.project import ProjectConfig
+
+        paths = write_other_music(args.out, ProjectConfig.load(args.params, required=False).other_music)
+        print(f"wrote {len(paths)} clips to {args.out}: {', '.join(paths)}")
+
+    p.set_defaults(func=run)
+
+
 def _add_fetch(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("fetch", help="bring AIST++ or PhantomDance into a raw data folder (as the download stage does)")
     p.add_argument("dataset", choices=("aistpp", "phantomdance"))
@@ -304,5 +320,5 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-COMMANDS = (_add_check_params, _add_download, _add_synth, _add_fetch, _add_features, _add_retarget, _add_show_pose,
+COMMANDS = (_add_check_params, _add_download, _add_synth, _add_synth_other, _add_fetch, _add_features, _add_retarget, _add_show_pose,
             _add_sync, _add_folds, _add_inspect)

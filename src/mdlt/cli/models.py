@@ -28,7 +28,8 @@ def _train_line(summary: dict, out: Path) -> str:
     """One line on a finished training run (`mdlt.train.train_fold`'s summary)."""
     chosen = (f"best select AJE {summary['best_select_aje']:.4f} rad at step {summary['best_step']}"
               if summary["selection"] == "select" else f"no selection set: the last checkpoint (step {summary['best_step']})")
-    return f"{summary['variant']} {summary['fold']}: step {summary['step']}, {chosen} -> {out}/best.pt"
+    resumed = f" (continued from step {summary['resumed_from']})" if summary.get("resumed_from") is not None else ""
+    return f"{summary['variant']} {summary['fold']}: step {summary['step']}{resumed}, {chosen} -> {out}/best.pt"
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -98,6 +99,8 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", type=Path, default=Path("data/models"), help="folder of <variant>-<fold>/live/")
     p.add_argument("--pairs", type=Path, help="the pairs parquet (default: data/pairs/<dataset>.parquet)")
     p.add_argument("--audio", type=Path, help="the music folder (default: data/raw/<dataset>/audio)")
+    p.add_argument("--dance-range", type=Path,
+                   help="folder of the dance_range results <variant>-<fold>.json (default: none, section omitted)")
     p.add_argument("--out", type=Path, default=Path("reports"))
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="dataset, protocol, train.folds, report")
 
@@ -108,8 +111,32 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
         config = ProjectConfig.load(args.params)
         metrics = write_report(args.evals, args.models, args.pairs or Path(f"data/pairs/{config.dataset}.parquet"),
                                args.audio or Path(f"data/raw/{config.dataset}/audio"), args.out, config.dataset,
-                               config.protocol, list(config.train_folds), config.report, config.robot)
+                               config.protocol, list(config.train_folds), config.report, config.robot,
+                               dance_range_dir=args.dance_range)
         print(summary_text(metrics, args.out))
+
+    p.set_defaults(func=run)
+
+
+def _add_dance_range(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dance-range", help="how far a checkpoint's dance moves on other music, and the filter's share")
+    p.add_argument("--model", required=True, type=Path, help="a trained checkpoint (best.pt)")
+    p.add_argument("--clips", required=True, type=Path, help="a folder of .wav clips (mdlt synth-other)")
+    p.add_argument("--pairs", required=True, type=Path, help="the pairs parquet the checkpoint was trained on")
+    p.add_argument("--generated", required=True, type=Path,
+                   help="the checkpoint's generated test pieces (the angles parquet of mdlt evaluate --angles)")
+    p.add_argument("--out", required=True, type=Path, help="the figures, as JSON")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"),
+                   help="dance, robot and other_music sections, if the file exists (default: params.yaml)")
+
+    def run(args: argparse.Namespace) -> None:
+        from mdlt.dance_range import dance_range_files, format_rows
+        from mdlt.project import ProjectConfig
+
+        project = ProjectConfig.load(args.params, required=False)
+        result = dance_range_files(args.model, args.clips, args.pairs, args.generated, args.out, project.dance,
+                                   project.robot, project.other_music)
+        print(format_rows(result["rows"]))
 
     p.set_defaults(func=run)
 
@@ -150,4 +177,4 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-COMMANDS = (_add_model_info, _add_train, _add_evaluate, _add_report, _add_dance)
+COMMANDS = (_add_model_info, _add_train, _add_evaluate, _add_report, _add_dance_range, _add_dance)

@@ -31,9 +31,9 @@ import numpy as np
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import EvalConfig
 from mdlt.fileio import atomic_path, check_output_folder
-from mdlt.report.aggregate import (PAPER, VARIANT_NAMES, ReportConfig, aggregate, load_evaluations,
-                                   load_paper_selection)
-from mdlt.report.figures import find_audio, plot_angles, plot_beats, plot_learning_curves
+from mdlt.report.aggregate import (PAPER, VARIANT_NAMES, ReportConfig, aggregate, aggregate_dance_ranges,
+                                   load_dance_ranges, load_evaluations, load_paper_selection)
+from mdlt.report.figures import find_audio, plot_angles, plot_beats, plot_dance_range, plot_learning_curves
 from mdlt.report.page import report_blocks, to_html, to_markdown, summary_text
 from mdlt.robot import RobotConfig
 from mdlt.robot.video import write_video
@@ -49,14 +49,19 @@ def _read_angles(path: Path, track: str) -> np.ndarray:
 
 def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str | Path, audio_dir: str | Path,
                  out_dir: str | Path, dataset: str, protocol: str, folds: list[int],
-                 config: ReportConfig = ReportConfig(), robot_config=None, progress: bool = True) -> dict[str, Any]:
-    """Aggregate the fold results and write metrics.json, index.md, index.html and media/ (see module)."""
+                 config: ReportConfig = ReportConfig(), robot_config=None, progress: bool = True,
+                 dance_range_dir: str | Path | None = None) -> dict[str, Any]:
+    """Aggregate the fold results (and the dance_range results in `dance_range_dir`, if given) and
+    write metrics.json, index.md, index.html and media/ (see module)."""
     evals_dir, models_dir, out_dir = Path(evals_dir), Path(models_dir), Path(out_dir)
-    check_output_folder(out_dir, "the report folder", {"the evaluations": evals_dir, "the models": models_dir,
-                                                       "the pairs table": pairs_path, "the music": audio_dir})
+    inputs = {"the evaluations": evals_dir, "the models": models_dir, "the pairs table": pairs_path, "the music": audio_dir,
+              "the dance ranges": dance_range_dir}
+    check_output_folder(out_dir, "the report folder", {k: p for k, p in inputs.items() if p is not None})
     results = load_evaluations(evals_dir, folds)
     variants = list(results)
     metrics = aggregate(results, config, load_paper_selection(models_dir, folds, tuple(results)))
+    if dance_range_dir is not None:
+        metrics["dance_range"] = aggregate_dance_ranges(load_dance_ranges(dance_range_dir, folds, tuple(results)))
     metrics["dataset"], metrics["protocol"], metrics["folds"] = dataset, protocol, len(folds)
     media = out_dir / "media"
     media.mkdir(parents=True, exist_ok=True)
@@ -77,6 +82,8 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing,
                            media / f"beats_{track}.png")
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
+    if metrics.get("dance_range"):
+        plot_dance_range(metrics["dance_range"], VARIANT_NAMES, media / "dance_range.png")
     video = write_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
                         find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
                         config.video_fps, config.video_seconds, robot_config or RobotConfig(), progress=progress)

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from mdlt.baselines import BASELINES
+from mdlt.dance_range import KINDS
 from mdlt.evaluate import SUMMARY_METRICS
 
 VARIANTS = ("transformer", "mamba")
@@ -81,6 +82,53 @@ def load_evaluations(evals_dir: str | Path, folds: list[int], variants: tuple[st
                 raise ValueError(f"{path}: holds a {result.get('variant')} evaluation, expected {variant}")
             results[variant].append(result)
     return results
+
+
+def load_dance_ranges(folder: str | Path, folds: list[int], variants: tuple[str, ...] = VARIANTS) -> dict[str, list[dict]]:
+    """The dance_range results `<variant>-<fold>.json` per variant, in fold order; FileNotFoundError
+    names a missing one."""
+    results: dict[str, list[dict]] = {}
+    for variant in variants:
+        results[variant] = []
+        for fold in folds:
+            path = Path(folder) / f"{variant}-{fold}.json"
+            if not path.is_file():
+                raise FileNotFoundError(f"{path}: no dance range of {variant} fold {fold} (run its dance_range stage)")
+            try:
+                result = json.loads(path.read_text())
+                rows = [(r["music"], r["kind"], list(r["range"]), list(r["swing"])) for r in result["rows"]]
+            except (json.JSONDecodeError, KeyError, TypeError) as err:
+                raise ValueError(f"{path}: not a dance_range result ({err})") from err
+            if result.get("variant") != variant or not rows:
+                raise ValueError(f"{path}: expected the {variant} figures, got {result.get('variant')} with {len(rows)} rows")
+            results[variant].append(result)
+    return results
+
+
+def aggregate_dance_ranges(results: dict[str, list[dict]]) -> dict[str, list[dict[str, Any]]]:
+    """Per variant, a row per clip of other music (its figures' mean over folds; the largest share and
+    change of the filter in any fold) and one each for the test pieces and their true dances (the mean over a fold's
+    pieces, then over folds)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for variant, fold_results in results.items():
+        groups: dict[tuple[str, str], dict[int, list[dict]]] = {}
+        for f, result in enumerate(fold_results):
+            for row in result["rows"]:
+                key = (row["kind"], row["music"] if row["kind"] == "other music" else f"{row['kind']}s")
+                groups.setdefault(key, {}).setdefault(f, []).append(row)
+        rows = []
+        for (kind, music), per_fold in sorted(groups.items(), key=lambda item: KINDS.index(item[0][0])):
+            folds = list(per_fold.values())  # the sort is stable: the clips stay in their order
+            row: dict[str, Any] = {"music": music, "kind": kind, "folds": len(folds)}
+            for key in ("range", "swing"):
+                row[key] = np.mean([np.mean([r[key] for r in f], axis=0) for f in folds], axis=0).tolist()
+            if "filter_share" in folds[0][0]:
+                row["filter_share"] = float(np.mean([np.mean([r["filter_share"] for r in f]) for f in folds]))
+                row["filter_share_max"] = float(max(r["filter_share"] for f in folds for r in f))
+                row["filter_max_deg"] = float(max(r["filter_max_deg"] for f in folds for r in f))
+            rows.append(row)
+        out[variant] = rows
+    return out
 
 
 def _mean_std(values: list[float | None]) -> dict[str, float | None]:

@@ -1,5 +1,5 @@
 """The report's figures: learning curves from the dvclive files, predicted against true angles, the
-arm's speed against the music's beats."""
+arm's speed against the music's beats, the arm's range on music the generator did not make."""
 
 from __future__ import annotations
 
@@ -121,5 +121,30 @@ def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: 
     fig.tight_layout()
     with atomic_path(out) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return Path(out)
+
+
+def plot_dance_range(ranges: dict[str, list[dict]], names: dict[str, str], out: str | Path) -> Path:
+    """A panel per variant: each joint's range (std, % of the training dances') per piece of music,
+    the true dances and the test pieces first (`aggregate_dance_ranges` rows), 100 % marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(ranges), figsize=(6.5 * len(ranges), 3.8), squeeze=False, sharey=True)
+    for ax, (variant, rows) in zip(axes[0], ranges.items()):
+        x = np.arange(len(rows))
+        for j, joint in enumerate(("q1 pan", "q2 lift", "q3 elbow", "q4 wrist")):
+            ax.bar(x + (j - 1.5) * 0.2, [100 * r["range"][j] for r in rows], 0.2, label=joint)
+        ax.axhline(100, color="k", lw=0.8, ls="--")
+        ax.set_xticks(x, [r["music"] for r in rows], rotation=30, ha="right", fontsize=8)
+        ax.set(title=f"{names[variant]}: how far the arm moves", ylabel="std, % of the training dances'")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
     return Path(out)

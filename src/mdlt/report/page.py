@@ -250,6 +250,51 @@ def _results(metrics, variants, dataset) -> list[tuple]:
     return blocks
 
 
+def _shares(values: list[float]) -> str:
+    return " · ".join(f"{100 * v:.0f}" for v in values) + " %"
+
+
+def _dance_range(ranges: dict[str, list[dict[str, Any]]], variants: list[str]) -> list[tuple]:
+    """How far the arm moves on music the embedded generator did not make, and the filter's share."""
+    blocks: list[tuple] = [("h", 2, "Music the embedded generator did not make")]
+    if not ranges:
+        return [*blocks, ("p", "Not measured: the report was made without the dance_range results (`--dance-range`).")]
+    blocks.append(("p", "Each fold's checkpoint dances, as `mdlt dance` does (params.yaml `dance`, the safety filter "
+                        "included), to five clips synthesised unlike the training generator's music "
+                        "(`src/mdlt/data/other_music.py`: a pop song with a formant \"vocal\", an electronic track "
+                        "that speeds up, a plucked waltz without drums that swells, a noisy, clipped phone mix, a "
+                        "verse and chorus). Range: each joint's standard deviation (q1 pan, q2 lift, q3 elbow, q4 "
+                        "wrist) as a share of the training dances'; beat-scale swing: the same after a centred "
+                        "moving mean is taken off (the motion on the scale of beats). Mean over folds; the first "
+                        "rows, for comparison, are the test pieces' true dances and the model's test pieces (the "
+                        "headline generations above, before the filter)."))
+    header = ["variant", "music", "range (q1 · q2 · q3 · q4)", "beat-scale swing", "frames the filter changed",
+              "largest change"]
+    rows = []
+    for v in variants:
+        for row in ranges.get(v, []):
+            filtered = "filter_share" in row
+            rows.append([VARIANT_NAMES[v], row["music"], _shares(row["range"]), _shares(row["swing"]),
+                         f"{100 * row['filter_share']:.1f} %" if filtered else "",
+                         f"{row['filter_max_deg']:.1f}°" if filtered else ""])
+    blocks.append(("table", header, rows))
+    blocks.append(("img", "media/dance_range.png", "each joint's range per piece of music, % of the training dances'"))
+    sentences = []
+    for v in variants:
+        clips = [r for r in ranges.get(v, []) if r["kind"] == "other music"]
+        truth = next((r for r in ranges.get(v, []) if r["kind"] == "true dance"), None)
+        if not clips or truth is None:
+            continue
+        shoulder = [100 * x for r in clips for x in r["range"][:2]]
+        sentences.append(f"**{VARIANT_NAMES[v]}**: on the other music the shoulder joints (q1, q2) move over "
+                         f"{min(shoulder):.0f}–{max(shoulder):.0f} % of the training dances' range (the test pieces' "
+                         f"true dances: {100 * truth['range'][0]:.0f} % and {100 * truth['range'][1]:.0f} %); the "
+                         f"filter changed at most {100 * max(r['filter_share_max'] for r in clips):.1f} % of a clip's "
+                         f"frames in any fold, by at most {max(r['filter_max_deg'] for r in clips):.1f}°.")
+    blocks.append(("ul", sentences))
+    return blocks
+
+
 def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
            easing: float) -> list[tuple]:
     """The learning curves, the angle and beat plots, the UR3 video."""
@@ -309,6 +354,7 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
     """The whole page, in order."""
     return [*_introduction(dataset, protocol, folds, first, fold_results),
             *_results(metrics, variants, dataset),
+            *_dance_range(metrics.get("dance_range") or {}, variants),
             *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
                     max((metrics.get("beat_easing") or {}).values(), default=0.0)),
             *_glossary(first.get("config", {}))]
