@@ -100,6 +100,9 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     (root / "users-folder" / "thesis.tex").write_text("precious\n")
     (root / "a-file").write_text("a file, not a folder\n")
     (root / "empty-evals").mkdir()
+    (root / "clips").mkdir()
+    shutil.copy(song, root / "clips" / "song.wav")
+    (root / "one-second-clips.yaml").write_text((ROOT / "params.yaml").read_text().replace("seconds: 22.0", "seconds: 1.0", 1))
     return files
 
 
@@ -172,6 +175,17 @@ ROWS = [
       "--audio", "{root}", "--out", "{root}/empty-evals"], "refusing to write over an input"),
     (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
       "--audio", "{root}/users-folder", "--out", "{root}"], "refusing to write over an input"),
+    # synth-other, dance-range
+    (["synth-other", "--out", "{root}/users-folder"], "users-folder: exists and was not written by mdlt"),
+    (["synth-other", "--out", "{out}/clips", "--params", "{root}/one-second-clips.yaml"],
+     "other_music: seconds must be 4 to 600"),
+    *[(["dance-range", "--model", model, "--clips", clips, "--pairs", pairs, "--generated", generated, "--out", out],
+       named) for model, clips, pairs, generated, out, named in (
+        ("{root}/text.pt", "{root}/clips", "{features}", "{angles}", "{out}/r.json", "text.pt"),
+        ("{model}", "{root}/missing-clips", "{features}", "{angles}", "{out}/r.json", "no such folder of clips"),
+        ("{model}", "{root}/empty-evals", "{features}", "{angles}", "{out}/r.json", "empty-evals: no .wav clips"),
+        ("{model}", "{root}/clips", "{features}", "{angles}", "{out}/r.json", "features.parquet: not a valid pairs table"),
+        ("{model}", "{root}/clips", "{features}", "{angles}", "{model}", "refusing to overwrite an input"))],
     # dance
     (["dance", "{root}/missing.wav", "--model", "{model}", "--out", "{out}/d.csv"], "missing.wav"),
     (["dance", "{song}", "--model", "{root}/text.pt", "--out", "{out}/d.csv"], "text.pt"),

@@ -277,7 +277,7 @@ def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, 
     assert best.train_tracks == fold["train"] and best.select_tracks == fold["select"] and best.selection == "select"
     assert len(fold["train"]) == 2 and not set(fold["select"]) & {"mBR0", "mHO0"}  # test: piece 0 of each genre
     summary_file = json.loads((tmp_path / "summary.json").read_text())
-    assert summary_file == summary and summary["best_step"] == best.step
+    assert summary_file == {k: v for k, v in summary.items() if k != "resumed_from"} and summary["best_step"] == best.step
     # The paper's figure: the lowest test AJE over training, whichever step it came at.
     assert summary["paper_aje"] == pytest.approx(test_aje["aje"].min())
     assert summary["paper_step"] == int(test_aje["step"][test_aje["aje"].idxmin()])

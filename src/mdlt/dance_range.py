@@ -119,6 +119,7 @@ def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path:
     table; the result written atomically as JSON to `out`."""
     check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the generated angles": generated_path},
                   {"the result": out})
+    load_checkpoint(model_path)  # a bad checkpoint is named before the tables are read
     clips_dir = Path(clips_dir)
     if not clips_dir.is_dir():
         raise FileNotFoundError(f"{clips_dir}: no such folder of clips (the other_music stage writes it)")
