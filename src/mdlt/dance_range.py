@@ -32,7 +32,7 @@ from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.generate import dance_spread
 from mdlt.robot import RobotConfig
-from mdlt.workers import parallel_map, resolve_jobs
+from mdlt.workers import one_torch_thread, parallel_map, resolve_jobs
 
 KINDS = ("true dance", "test piece", "other music")  # what a row measures, in the order the report shows them
 
@@ -73,12 +73,6 @@ def _danced(song: Path, checkpoint_path: Path, config: DanceConfig, robot: Robot
             "filter_max_deg": float(np.degrees(made.safety.max_deviation))}
 
 
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)  # one process per core already
-
-
 def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.DataFrame, generated: pd.DataFrame,
                 config: DanceConfig = DanceConfig(), robot: RobotConfig = RobotConfig(),
                 other: OtherMusicConfig = OtherMusicConfig(), progress: bool = True) -> dict[str, Any]:
@@ -96,7 +90,7 @@ def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.D
     names = list(clips)
     calls = [(clips[n], checkpoint_path, config, robot, spreads, other.swing_seconds) for n in names]
     # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
-    done = parallel_map(_danced, calls, workers, "spawn", _worker_init)
+    done = parallel_map(_danced, calls, workers, "spawn", one_torch_thread)
     figures = dict(tqdm(done, total=len(calls), desc=f"{checkpoint.variant} dancing to other music", unit="clip",
                         disable=not progress))
     rows = [{"music": n, "kind": "other music", **figures[i]} for i, n in enumerate(names)]

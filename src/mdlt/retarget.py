@@ -57,7 +57,7 @@ from mdlt.skeleton import (
     smpl_model_joints,
     smpl_model_rest_joints,
 )
-from mdlt.workers import parallel_map, resolve_jobs
+from mdlt.workers import one_torch_thread, parallel_map, resolve_jobs
 
 PELVIS, LEFT_SHOULDER, RIGHT_SHOULDER, RIGHT_ELBOW, RIGHT_WRIST, RIGHT_HAND = 0, 16, 17, 19, 21, 23
 # The arm plane (q1 modulo π) a sequence is centred on: the scapular plane, 45° forward of sideways.
@@ -283,12 +283,6 @@ def angles_table(track: str, angles: np.ndarray, times: np.ndarray) -> pd.DataFr
 # --- Data sets ---------------------------------------------------------------------------------
 
 
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)  # one process per core already
-
-
 def _track_table(dataset: str, config: RetargetConfig, track: Track) -> tuple[pd.DataFrame, str | None]:
     motion = load_track_motion(dataset, track, rest_joints(config))
     *_, angles, report = joints_and_angles(motion, config)
@@ -307,7 +301,7 @@ def retarget_dataset(
         raise ValueError(f"{raw_dir}: no tracks to retarget")
     workers = min(resolve_jobs(config.jobs, "retarget.jobs"), len(tracks))
     # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
-    results = parallel_map(_track_table, [(dataset, config, t) for t in tracks], workers, "spawn", _worker_init)
+    results = parallel_map(_track_table, [(dataset, config, t) for t in tracks], workers, "spawn", one_torch_thread)
     tables: list[pd.DataFrame | None] = [None] * len(tracks)
     bar = tqdm(results, total=len(tracks), desc=f"retarget {dataset}", unit="track", disable=not progress)
     for i, (table, report) in bar:

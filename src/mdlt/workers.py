@@ -1,6 +1,6 @@
 """One function over many items in worker processes: one worker-count rule, and no orphans.
 
-Used by the features and retarget stages. A stopped run leaves nothing behind:
+Used by the features, retarget and dance_range stages. A stopped run leaves nothing behind:
 * `terminate_cleanly` turns SIGTERM (what `kill`, DVC and CI send) into SystemExit in the main
   process, so every `finally` runs: temporary files and folders (`mdlt.fileio`) are removed and the
   pool below shuts its workers down;
@@ -62,6 +62,13 @@ def _die_with_parent(initializer: Callable[[], None] | None) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a forked worker must not inherit the handler above
     if initializer is not None:
         initializer()
+
+
+def one_torch_thread() -> None:
+    """An `initializer` for `parallel_map`: torch on one thread, as each worker has a core of its own."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def parallel_map(function: Callable[..., T], calls: Sequence[tuple], workers: int, start: str = "fork",

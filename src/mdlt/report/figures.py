@@ -11,6 +11,16 @@ from mdlt.fileio import atomic_path
 from mdlt.metrics import arm_speed, motion_beats
 
 
+def _save(fig, out: str | Path, dpi: int) -> Path:
+    """The figure as a PNG at `out`, written atomically, and closed."""
+    import matplotlib.pyplot as plt
+
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    plt.close(fig)
+    return Path(out)
+
+
 def _dvclive_series(models_dir: Path) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]:
     """metric name → run name → (steps, values) from every `<run>/live/plots/metrics/**/*.tsv`."""
     import csv
@@ -50,10 +60,7 @@ def plot_learning_curves(models_dir: str | Path, out: str | Path) -> Path | None
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out, 110)
 
 
 def plot_angles(true: np.ndarray, predicted: dict[str, np.ndarray], fps: float, track: str, out: str | Path) -> Path:
@@ -75,10 +82,7 @@ def plot_angles(true: np.ndarray, predicted: dict[str, np.ndarray], fps: float, 
     axes[0].legend(fontsize=8, ncol=len(predicted) + 1)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out, 100)
 
 
 def find_audio(audio_dir: str | Path, track: str) -> Path:
@@ -119,10 +123,7 @@ def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: 
     ax.legend(fontsize=8, ncol=len(predicted) + 1)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out, 100)
 
 
 def plot_dance_range(ranges: dict[str, list[dict]], names: dict[str, str], out: str | Path) -> Path:
@@ -144,7 +145,4 @@ def plot_dance_range(ranges: dict[str, list[dict]], names: dict[str, str], out: 
         ax.grid(axis="y", alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return Path(out)
+    return _save(fig, out, 110)
