@@ -126,7 +126,7 @@ def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistp
     params["model"]["transformer"].update(d_model=16, heads=2, feedforward=32, encoder_layers=1, decoder_layers=1)
     params["model"]["mamba"].update(d_model=16, layers=1)
     params["report"]["video_seconds"] = 1.0
-    params["other_music"].update(seconds=5.0, swing_seconds=1.0)
+    params["other_music"].update(seconds=5.0, swing_seconds=1.0, jobs=1)  # in process: no worker start-up per run
     (project / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     _run(["dvc", "repro"], project)
 
