@@ -128,8 +128,11 @@ dance:
                             # (the paper: the last K frames for every frame; jitters); models/transformer.py
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
   limit_fraction: 1.0       # the safety filter keeps within this fraction of the `robot:` limits (e.g. 0.5 for a first run)
-  smoothing_s: 0.083        # σ (s) of a zero-phase Gaussian on the generated angles before the safety filter (0 = off,
-                            # the paper); offline only, not --stream. Chosen on selection pieces: docs/pipeline.md
+  smoothing_s:              # σ (s) of a zero-phase Gaussian on the generated angles before the safety filter, per variant
+                            # (one number sets both; 0 = off, the paper); offline only, not --stream. Chosen on
+                            # selection pieces: docs/pipeline.md
+    transformer: 0.1
+    mamba: 0.083
   dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
                             # limits and feeds that pose back (0 = off, the paper); offline and --stream
   widening:                 # then widens the arm's slow moves (its centre) about the song's mean, the motion on the scale
@@ -163,8 +166,11 @@ evaluate:
   clip_seconds: 2.0         # clip length of the kinetic features behind FID_k and Div_k
   bas_sigma: 3.0            # frames; tolerance of the beat alignment score exp(-d²/(2σ²))
   beat_smoothing: 5.0       # frames; Gaussian σ on the mean angular speed before motion beats are found
-  smoothing_s: 0.083        # σ (s) of a zero-phase Gaussian on the generated angles (0 = off, the paper); an inference
-                            # setting, chosen on selection pieces (docs/pipeline.md); the report also shows them unsmoothed
+  smoothing_s:              # σ (s) of a zero-phase Gaussian on the generated angles, per variant (one number sets both;
+                            # 0 = off, the paper); an inference setting, chosen on selection pieces (docs/pipeline.md);
+                            # the report also shows them unsmoothed
+    transformer: 0.1
+    mamba: 0.083
   dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
                             # limits and feeds that pose back (0 = off, the paper); an inference setting, chosen on
                             # selection pieces (docs/pipeline.md)

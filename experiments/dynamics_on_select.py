@@ -52,7 +52,7 @@ def main() -> None:
                     with torch_threads(config.threads):
                         made = generate(model, features, device="cpu", progress=False, generation="crossfade",
                                         dynamics=dynamics)
-                    for sigma in (0.0, config.smoothing_s * fps):
+                    for sigma in (0.0, config.smoothing_s.of(variant) * fps):
                         angles = {t: smooth(q.astype(np.float64), sigma) for t, q in zip(tracks, made)}
                         summary = summarised(angles, true, beats, fps, config, robot, wrists)
                         rows.append(scored_row(variant, fold, {"fraction": fraction, "sigma": sigma}, summary))

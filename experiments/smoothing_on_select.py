@@ -2,9 +2,11 @@
 
 Generates each fold's `select` pieces once with the pipeline's best.pt of each variant (MDLT-T
 crossfade), smooths the angles with `mdlt.generate.smooth` at several σ and scores every version as
-`evaluate` does. The `test` pieces are not touched.
+`evaluate` does. With `--chained` each smoothed version is then widened and eased into the beats as
+`evaluate` does now (held to the UR3's limits); without it, as the first table in docs/pipeline.md was
+measured, before the widening and the easing existed. The `test` pieces are not touched.
 
-    python experiments/smoothing_on_select.py [--models data/models] [--folds 0 1 2] [--sigmas 0 1 2 3 5 8]
+    python experiments/smoothing_on_select.py [--models data/models] [--folds 0 1 2] [--sigmas 0 1 2 3 5 8] [--chained]
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import pandas as pd
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import evaluate, score_track, summarise
-from mdlt.generate import WideningConfig, smooth
+from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats, smooth, widen_slow_moves
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 
@@ -81,10 +83,12 @@ def main() -> None:
     parser.add_argument("--models", default="data/models")
     parser.add_argument("--pairs", default="data/pairs/synthetic.parquet")
     parser.add_argument("--folds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--variants", nargs="+", default=["transformer", "mamba"])
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0, 1, 2, 3, 5, 8], help="frames")
+    parser.add_argument("--chained", action="store_true",
+                        help="widen and ease each smoothed version as evaluate does (default: neither)")
     args = parser.parse_args()
     project = ProjectConfig.load()
-    # Not widened: as the table in docs/pipeline.md was measured, before the widening existed.
     config = dataclasses.replace(project.evaluate, generation=("crossfade",), smoothing_s=0.0, beat_easing=0.0,
                                  widening=WideningConfig(floor=0.0))
     robot_config = project.robot
@@ -92,12 +96,18 @@ def main() -> None:
     pairs = read_table(args.pairs, "pairs")
     rows = []
     with Ur3(robot_config) as robot:
-        for variant, fold, _, result, true, beats, generated in generated_on_select(
-                args.models, pairs, args.folds, config, robot_config):
+        for variant, fold, checkpoint, result, true, beats, generated in generated_on_select(
+                args.models, pairs, args.folds, config, robot_config, args.variants):
             fps, tracks = result["fps"], sorted(true)
+            limits = arm_dynamics(robot_config, 1.0, fps)  # as `evaluate` widens and eases: within the UR3 limits
+            spread = np.asarray(checkpoint.dance_spread)  # the training dances' (the pipeline's checkpoints have it)
             rows += reference_rows(variant, fold, result, "sigma_frames")
             for sigma in args.sigmas:
                 angles = {t: smooth(q, sigma) for t, q in generated.items()}
+                if args.chained:
+                    angles = {t: ease_into_beats(widen_slow_moves(q, spread, project.evaluate.widening, fps, limits),
+                                                 beats[t], project.evaluate.beat_easing, limits)
+                              for t, q in angles.items()}
                 summary = summarised(angles, true, beats, fps, config, robot, wrists)
                 rows.append(scored_row(variant, fold, {"sigma_frames": sigma}, summary))
             print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)

@@ -18,12 +18,12 @@ import dataclasses
 
 import numpy as np
 
-from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.generate import WideningConfig, arm_dynamics, dance_spread, ease_into_beats, widen_slow_moves
+from mdlt.data.schema import read_table
+from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats, widen_slow_moves
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 # The sibling script's helpers: the same generation, scoring and tables.
-from smoothing_on_select import (SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row,
+from smoothing_on_select import (SHOWN, generated_on_select, print_table, reference_rows, scored_row,
                                  summarised)
 
 SHOWN = (*SHOWN, "over_velocity")
@@ -56,8 +56,7 @@ def main() -> None:
                 args.models, pairs, args.folds, config, robot_config, args.variants):
             fps, tracks = result["fps"], sorted(true)
             limits = arm_dynamics(robot_config, 1.0, fps)  # as `evaluate` widens and eases: within the UR3 limits
-            train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
-            spread = np.asarray(checkpoint.dance_spread) if checkpoint.dance_spread else dance_spread(list(train.values()))
+            spread = np.asarray(checkpoint.dance_spread)  # the training dances' (the pipeline's checkpoints have it)
             rows += reference_rows(variant, fold, result, "widening", SHOWN)
             for widening in args.settings:
                 angles = {t: ease_into_beats(widen_slow_moves(q, spread, widening, fps, limits), beats[t],

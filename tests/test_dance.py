@@ -188,6 +188,21 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
     assert np.abs(eased.poses[between] - made.poses[between]).max() > 1e-4       # the timing between them moved
 
 
+def test_offline_dance_is_smoothed_with_its_variants_sigma(song, checkpoints) -> None:
+    from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint
+    from mdlt.generate import SmoothingConfig, smooth
+
+    checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
+    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
+    raw = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0, widening=WideningConfig(0.0))
+    made = generate_poses(song, model, normaliser, recipe, raw, progress=False).poses
+    for sigmas, sigma in (((0.1, 0.0), 0.0), ((0.0, 0.1), 0.1)):  # (MDLT-T's, MDLT-M's)
+        config = dataclasses.replace(raw, smoothing_s=SmoothingConfig(*sigmas))
+        poses = generate_poses(song, model, normaliser, recipe, config, progress=False).poses
+        np.testing.assert_allclose(poses, smooth(made, sigma * recipe.fps), atol=1e-6)
+    assert np.abs(smooth(made, 0.1 * recipe.fps) - made).max() > 1e-3  # so the two cases differ
+
+
 def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, tmp_path) -> None:
     from mdlt.dance import DanceConfig, dance
 

@@ -169,3 +169,8 @@ def test_the_command_writes_the_figures_and_refuses_bad_input(tmp_path, capsys) 
     assert main([*args[:3], "--clips", str(tmp_path / "none"), *args[5:], "--out", str(tmp_path / "x.json")]) == 2
     assert "no such folder of clips" in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
+    clip = tmp_path / "clips" / "short.wav"
+    before = clip.read_bytes()
+    assert main([*args, "--out", str(clip)]) == 2  # the result would overwrite a clip
+    assert "the clip short; refusing to overwrite an input" in capsys.readouterr().err
+    assert clip.read_bytes() == before

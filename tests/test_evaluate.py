@@ -20,7 +20,7 @@ from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, read_table, write_t
 from mdlt.baselines import mean_pose, nearest_neighbour, random_dance
 from mdlt.evaluate import EvalConfig, evaluate_files
 from mdlt.folds import write_folds
-from mdlt.generate import WideningConfig, arm_dynamics, dance_spread, generate, widen_slow_moves
+from mdlt.generate import SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, generate, widen_slow_moves
 from mdlt.robot import RobotConfig
 from mdlt.models import build_model, read_model_config
 
@@ -235,7 +235,21 @@ def test_smoothing_is_scored_beside_the_unsmoothed_generation(files: dict[str, P
     # The same generation as the default run, before smoothing; smoothed, it is far less jerky.
     assert methods["model_unsmoothed"]["all"]["aje"] == pytest.approx(evaluated["result"]["methods"]["model"]["all"]["aje"])
     assert methods["model"]["all"]["jerk"] < 0.5 * methods["model_unsmoothed"]["all"]["jerk"]
-    assert result["config"]["smoothing_s"] == 0.05
+    assert result["config"]["smoothing_s"] == {"transformer": 0.05, "mamba": 0.05}  # one number sets both
+
+
+def test_smoothing_is_the_checkpoints_variants(files: dict[str, Path], evaluated: dict) -> None:
+    # The test checkpoint is MDLT-T's: MDLT-M's σ does not touch it, its own does.
+    raw = evaluated["result"]["methods"]["model"]["all"]
+    for sigmas, smoothed in (({"transformer": 0.0, "mamba": 0.05}, False), ({"transformer": 0.05, "mamba": 0.0}, True)):
+        config = EvalConfig(smoothing_s=SmoothingConfig(**sigmas), dynamics_fraction=0.0, beat_easing=0.0,
+                            widening=NOT_WIDENED)
+        result = evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, config=config,
+                                progress=False)
+        methods = result["methods"]
+        assert ("model_unsmoothed" in methods) is smoothed
+        assert (methods["model"]["all"]["jerk"] < 0.5 * raw["jerk"]) is smoothed
+        assert result["config"]["smoothing_s"] == sigmas
 
 
 def test_beat_easing_is_scored_beside_the_models_own_timing(files: dict[str, Path], evaluated: dict) -> None:

@@ -48,13 +48,15 @@ def _typed(value: Any, hint: Any, key: str) -> Any:
     if origin in (Union, UnionType):
         if value is None and type(None) in args:
             return None
-        errors = []
+        errors = {}
         for option in (a for a in args if a is not type(None)):
             try:
                 return _typed(value, option, key)
             except ValueError as err:
-                errors.append(err)
-        raise errors[0]
+                errors[option] = err
+        # A mapping was meant for the dataclass option: its error says what is wrong inside it.
+        meant = [o for o in errors if is_dataclass(o)] if isinstance(value, dict) else []
+        raise errors[meant[0] if meant else next(iter(errors))]
     if is_dataclass(hint):
         return read_section(hint, value, key)
     if origin is tuple:

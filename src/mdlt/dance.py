@@ -30,8 +30,8 @@ from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
-from mdlt.generate import (WideningConfig, arm_dynamics, ease_into_beats, generate, set_generation, smooth, torch_threads,
-                           widen_slow_moves)
+from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, ease_into_beats, generate, set_generation,
+                           smooth, torch_threads, variant_of, widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -67,7 +67,8 @@ class DanceConfig:
     generation: str = "crossfade"  # MDLT-T: crossfade or sliding (the paper's); an inference setting
     threads: int = 1  # torch CPU threads while generating (frame-by-frame steps are small); 0 = torch's default
     limit_fraction: float = 1.0  # the safety filter keeps within this fraction of the robot limits
-    smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on the generated angles, offline only (not --stream)
+    smoothing_s: float | SmoothingConfig = field(default_factory=SmoothingConfig)  # σ (s) of the zero-phase Gaussian
+                              # on the generated angles, per variant or one for both; offline only (not --stream)
     dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
                                     # acceleration limits, feeding that pose back (offline and --stream); 0 = off
     widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves widened
@@ -81,10 +82,11 @@ class DanceConfig:
     stream: StreamConfig = field(default_factory=StreamConfig)
 
     def __post_init__(self) -> None:
-        if (not 0 < self.limit_fraction <= 1 or self.threads < 0 or not 0 <= self.smoothing_s < float("inf")
+        object.__setattr__(self, "smoothing_s", SmoothingConfig.of_setting(self.smoothing_s))
+        if (not 0 < self.limit_fraction <= 1 or self.threads < 0
                 or not 0 <= self.dynamics_fraction <= 1 or not 0 <= self.beat_easing <= 1):
             raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0, "
-                             "0 <= dance.smoothing_s < inf, 0 <= dance.dynamics_fraction <= 1 and "
+                             "0 <= dance.dynamics_fraction <= 1 and "
                              f"0 <= dance.beat_easing <= 1, got {self}")
         check_generation(self.generation, 2, "params.yaml: dance.generation")
 
@@ -172,7 +174,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
     on `config.device`; both give 1 + samples // hop frames. Offline, a song longer than twice
     `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks. Both keep
     `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating. Offline,
-    the angles are then smoothed, widened to `config.widening.floor` of `spread` (the checkpoint's
+    the angles are then smoothed (the model's variant's σ), widened to `config.widening.floor` of `spread` (the checkpoint's
     `dance_spread`; not widened without one) and eased into the beats.
     """
     song = Path(song)
@@ -192,7 +194,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         begin = time.perf_counter()
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
                          dynamics=dynamics)[0]
-        poses = smooth(poses, config.smoothing_s * recipe.fps)  # offline only: it needs the frames ahead
+        poses = smooth(poses, config.smoothing_s.of(variant_of(model)) * recipe.fps)  # offline only: needs the frames ahead
         beats = beat_frames(raw[:, list(recipe.columns).index("beat")])
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
         if len(spread):  # offline only: it needs the whole song

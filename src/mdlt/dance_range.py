@@ -111,15 +111,15 @@ def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path:
                       progress: bool = True) -> dict[str, Any]:
     """`dance_range` on files: every .wav in `clips_dir`, the pairs table, the `evaluate` stage's angles
     table; the result written atomically as JSON to `out`."""
-    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the generated angles": generated_path},
-                  {"the result": out})
-    load_checkpoint(model_path)  # a bad checkpoint is named before the tables are read
     clips_dir = Path(clips_dir)
     if not clips_dir.is_dir():
         raise FileNotFoundError(f"{clips_dir}: no such folder of clips (the other_music stage writes it)")
     clips = {p.stem: p for p in sorted(clips_dir.glob("*.wav"))}
     if not clips:
         raise ValueError(f"{clips_dir}: no .wav clips in it")
+    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the generated angles": generated_path,
+                   **{f"the clip {name}": path for name, path in clips.items()}}, {"the result": out})
+    load_checkpoint(model_path)  # a bad checkpoint is named before the tables are read
     result = dance_range(model_path, clips, read_table(pairs_path, "pairs"), read_table(generated_path, "angles"),
                          config, robot, other, progress)
     with atomic_path(out) as tmp:

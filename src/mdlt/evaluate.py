@@ -36,8 +36,8 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import (WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate, smooth, torch_threads,
-                           widen_slow_moves)
+from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate, smooth,
+                           torch_threads, widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
 
@@ -57,7 +57,8 @@ class EvalConfig:
     clip_seconds: float = 2.0   # clip length for the kinetic features of FID_k and Div_k
     bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment score
     beat_smoothing: float = 5.0  # frames; Gaussian σ applied to the angular speed before finding motion beats
-    smoothing_s: float = 0.083  # σ (s) of the zero-phase Gaussian on generated angles (mdlt.generate.smooth); 0 = off
+    smoothing_s: float | SmoothingConfig = field(default_factory=SmoothingConfig)  # σ (s) of the zero-phase Gaussian
+                                # on generated angles (mdlt.generate.smooth), per variant or one for both; 0 = off
     dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
                                     # acceleration limits, feeding that pose back (mdlt.generate); 0 = off
     widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves
@@ -71,16 +72,15 @@ class EvalConfig:
     def __post_init__(self) -> None:
         generation = (self.generation,) if isinstance(self.generation, str) else tuple(self.generation)
         object.__setattr__(self, "generation", generation)
+        object.__setattr__(self, "smoothing_s", SmoothingConfig.of_setting(self.smoothing_s))
         if not generation or len(set(generation)) < len(generation):
             raise ValueError(f"params.yaml: evaluate.generation must list distinct modes, got {list(generation)}")
         for mode in generation:
             check_generation(mode, 2, "params.yaml: evaluate.generation")
         if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
-                or self.threads < 0 or not 0 <= self.smoothing_s < float("inf") or not 0 <= self.dynamics_fraction <= 1
-                or not 0 <= self.beat_easing <= 1):
+                or self.threads < 0 or not 0 <= self.dynamics_fraction <= 1 or not 0 <= self.beat_easing <= 1):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
-                             f"threads >= 0, 0 <= smoothing_s < inf, 0 <= dynamics_fraction <= 1, "
-                             f"0 <= beat_easing <= 1; got {self}")
+                             f"threads >= 0, 0 <= dynamics_fraction <= 1, 0 <= beat_easing <= 1; got {self}")
 
 
 # --- Scoring -------------------------------------------------------------------------------------
@@ -151,7 +151,7 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
     with torch_threads(config.threads):
         runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
                                generation=mode, dynamics=dynamics) for mode in modes}
-    sigma = config.smoothing_s * fps
+    sigma = config.smoothing_s.of(checkpoint.variant) * fps
     smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
     limits = arm_dynamics(robot_config, 1.0, fps)  # widening and easing add no frame beyond the UR3's limits
     train_angles = [true[t] for t in train_tracks]

@@ -78,10 +78,48 @@ def _padded(arrays: list[np.ndarray], order: np.ndarray, device: torch.device) -
     return torch.from_numpy(out).to(device)
 
 
+def variant_of(model: nn.Module) -> str:
+    """The variant name (`transformer` or `mamba`) of a built model."""
+    for name, model_cls in (("transformer", MDLTTransformer), ("mamba", MDLTMamba)):
+        if isinstance(model, model_cls):
+            return name
+    raise ValueError(f"{type(model).__name__} is not an MDLT variant")
+
+
 def set_generation(model: nn.Module, generation: str | None) -> None:
     """Set MDLT-T's generation mode (`crossfade` or `sliding`; None leaves it); MDLT-M has one mode."""
     if generation is not None and isinstance(model, MDLTTransformer):
         model.generation = check_generation(generation, model.config.context)
+
+
+@dataclass(frozen=True)
+class SmoothingConfig:
+    """σ (s) of `smooth` per model variant (params.yaml `evaluate.smoothing_s`, `dance.smoothing_s`; one
+    number there sets both). The variants' motion differs, so each σ is chosen on selection pieces apart
+    (docs/pipeline.md); 0 = off (the paper)."""
+
+    transformer: float = 0.1  # MDLT-T
+    mamba: float = 0.083      # MDLT-M
+
+    def __post_init__(self) -> None:
+        for variant in ("transformer", "mamba"):
+            value = getattr(self, variant)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < float("inf"):
+                raise ValueError(f"{variant} must be a finite number >= 0, got {value!r}")
+
+    @classmethod
+    def of_setting(cls, value: float | SmoothingConfig) -> SmoothingConfig:
+        """The setting as params.yaml may give it: one number for both variants, or one per variant."""
+        if isinstance(value, SmoothingConfig):
+            return value
+        try:
+            return cls(value, value)
+        except ValueError:
+            raise ValueError(f"smoothing_s must be a finite number >= 0, got {value!r}") from None
+
+    def of(self, variant: str) -> float:
+        """σ (s) for `variant` (transformer or mamba)."""
+        return getattr(self, variant)
 
 
 def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:

@@ -5,7 +5,9 @@ Writes into one folder:
     metrics.json  mean ± sample std across folds (on each fold's test pieces) per variant, baseline and
                   metric (all tracks and per genre), MDLT-T's other generation modes, the paper's
                   selection figure (lowest test AJE over training, optimistic, labelled), how each
-                  variant stands against the best baseline, the AJE bar; `dvc metrics` reads it
+                  variant stands against the best baseline, the AJE bar, and (with `dance_range_dir`)
+                  how far each variant moves the arm on music the generator did not make
+                  (`dance_range`); `dvc metrics` reads it
     index.md      the report in Markdown; index.html the same page, self-contained but for its media
                   (relative links, no scripts or styles from the internet)
     media/        learning curves (from the dvclive files), predicted vs true angles, the UR3 video (MP4
@@ -82,14 +84,14 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing,
                            media / f"beats_{track}.png")
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
-    if metrics.get("dance_range"):
-        plot_dance_range(metrics["dance_range"], VARIANT_NAMES, media / "dance_range.png")
+    range_png = (plot_dance_range(metrics["dance_range"], VARIANT_NAMES, media / "dance_range.png")
+                 if metrics.get("dance_range") else None)
     video = write_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
                         find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
                         config.video_fps, config.video_seconds, robot_config or RobotConfig(), progress=progress)
 
     blocks = report_blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir,
-                     angles_png, beats_png, curves_png, video, models_dir, results[variants[0]])
+                     angles_png, beats_png, curves_png, video, models_dir, results[variants[0]], range_png)
     title = f"mdlt report: {dataset}"
     with atomic_path(out_dir / "metrics.json") as tmp:
         tmp.write_text(json.dumps(metrics, indent=1) + "\n")

@@ -254,8 +254,9 @@ def _shares(values: list[float]) -> str:
     return " · ".join(f"{100 * v:.0f}" for v in values) + " %"
 
 
-def _dance_range(ranges: dict[str, list[dict[str, Any]]], variants: list[str]) -> list[tuple]:
-    """How far the arm moves on music the embedded generator did not make, and the filter's share."""
+def _dance_range(ranges: dict[str, list[dict[str, Any]]], variants: list[str], image: str | None) -> list[tuple]:
+    """How far the arm moves on music the embedded generator did not make, and the filter's share
+    (`image`: the plot's link, relative to the page)."""
     blocks: list[tuple] = [("h", 2, "Music the embedded generator did not make")]
     if not ranges:
         return [*blocks, ("p", "Not measured: the report was made without the dance_range results (`--dance-range`).")]
@@ -278,7 +279,8 @@ def _dance_range(ranges: dict[str, list[dict[str, Any]]], variants: list[str]) -
                          f"{100 * row['filter_share']:.1f} %" if filtered else "",
                          f"{row['filter_max_deg']:.1f}°" if filtered else ""])
     blocks.append(("table", header, rows))
-    blocks.append(("img", "media/dance_range.png", "each joint's range per piece of music, % of the training dances'"))
+    if image:
+        blocks.append(("img", image, "each joint's range per piece of music, % of the training dances'"))
     sentences = []
     for v in variants:
         clips = [r for r in ranges.get(v, []) if r["kind"] == "other music"]
@@ -350,11 +352,12 @@ def _glossary(settings) -> list[tuple]:
 
 
 def report_blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir, angles_png, beats_png,
-                  curves_png, video, models_dir, fold_results) -> list[tuple]:
+                  curves_png, video, models_dir, fold_results, range_png=None) -> list[tuple]:
     """The whole page, in order."""
     return [*_introduction(dataset, protocol, folds, first, fold_results),
             *_results(metrics, variants, dataset),
-            *_dance_range(metrics.get("dance_range") or {}, variants),
+            *_dance_range(metrics.get("dance_range") or {}, variants,
+                          Path(range_png).relative_to(out_dir).as_posix() if range_png else None),
             *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
                     max((metrics.get("beat_easing") or {}).values(), default=0.0)),
             *_glossary(first.get("config", {}))]
