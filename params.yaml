@@ -141,8 +141,8 @@ dance:
     seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
     max_gain: 4.0           # the slow moves scaled by at most this; docs/pipeline.md
   beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
-                            # on a beat a tenth of its own), halved per song until it adds no frame beyond `limit_fraction` of
-                            # the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
+                            # on a beat a tenth of its own), halved beat by beat where it would add a frame beyond
+                            # `limit_fraction` of the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
   urscript:
     lookahead_time: 0.1     # s, servoj smoothing horizon (UR range 0.03-0.2): longer is smoother but lags more
     gain: 300               # servoj proportional gain (UR range 100-2000): lower is softer
@@ -180,7 +180,7 @@ evaluate:
     seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
     max_gain: 4.0           # the slow moves scaled by at most this; chosen on selection pieces (docs/pipeline.md)
   beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the music's beats (the
-                            # features' `beat`), halved per piece until it adds no frame beyond the UR3's limits; 0 = off,
+                            # features' `beat`), halved beat by beat where it would add a frame beyond the UR3's limits; 0 = off,
                             # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased
   device: auto              # generation device: auto (cuda if available), cpu, cuda
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default

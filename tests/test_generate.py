@@ -230,6 +230,28 @@ def test_beat_easing_slows_the_arm_into_every_beat_and_keeps_the_beats_poses() -
         ease_into_beats(poses, beats, 1.5)
 
 
+def test_beat_easing_eases_less_only_around_a_fast_passage() -> None:
+    from mdlt.generate import ease_into_beats, frames_beyond
+
+    t = np.arange(900.0)
+    # A sweep at 0.01 rad per frame, at 0.015 for frames 400-500 (a smooth ramp in and out).
+    ramp = 1 / (1 + np.exp(-(t - 400) / 8)) - 1 / (1 + np.exp(-(t - 500) / 8))
+    angle = np.cumsum(0.01 + 0.005 * ramp)
+    poses = np.stack([angle, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)], axis=1)
+    beats = np.arange(20, 900, 36)
+    limits = (np.full(4, 0.02), np.ones(4))  # room for α 0.9 at 0.01 (peak 0.019), not at 0.015
+    eased = np.unwrap(ease_into_beats(poses, beats, 0.9, limits), axis=0)  # (returned on the circle)
+    assert frames_beyond(eased, limits) == 0
+    np.testing.assert_allclose(eased[beats], poses[beats], atol=1e-9)  # every beat keeps its pose
+    speed = np.abs(np.diff(eased[:, 0]))
+    far, near = beats[(beats < 300) | (beats > 600)][1:-1], beats[(beats > 420) & (beats < 480)]
+    assert speed[far].max() < 0.1 * 0.01 + 3e-4     # far from the passage the arm all but stops on the beat
+    assert speed[near].min() > 0.5 * 0.015          # in it, the easing is halved (to 0.225 here)
+    # As one strength for the whole piece would have had to be: 0.225 everywhere.
+    whole = np.unwrap(ease_into_beats(poses, beats, 0.225, limits), axis=0)
+    assert np.abs(np.diff(whole[:, 0]))[far].min() > 0.7 * 0.01
+
+
 def test_generation_within_dynamics_keeps_every_frame_reachable_and_feeds_it_back() -> None:
     from mdlt.generate import within_dynamics
     from mdlt.robot import RobotConfig

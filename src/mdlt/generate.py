@@ -144,16 +144,19 @@ def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
     """Joint angles (T, J) re-timed within each interval between consecutive music beats (frame
     indices), so that the arm slows into every beat and speeds up between (0: unchanged).
 
-    Frame t between beats b and b + L shows the pose of time τ = b + L·(x − α·sin(2πx)/(2π)),
-    x = (t − b)/L, α = `strength`: every beat keeps its pose (the path and where the arm is on each
-    beat do not change, only the timing inside the beat), the speed at a beat is (1 − α) times the
-    motion's own, the speed halfway between up to (1 + α) times, and τ's first two derivatives are
-    continuous across every beat between the first and the last, so no step in acceleration is added
-    there. Frames before the first and after the last beat are unchanged. With `dynamics` (largest
-    step, largest change of step per joint: `arm_dynamics`), α is halved, up to three times, until the
-    easing puts no more frames beyond them than the angles had; else the angles are left as they are.
-    An offline inference setting (`evaluate.beat_easing`, `dance.beat_easing`): it needs the frames up
-    to the next beat, and the beats of the whole piece (the features' `beat`).
+    Frame t between beats b and b + L shows the pose of time τ = b + L·(x − a(x)·sin(2πx)/(2π)),
+    x = (t − b)/L, where a(x) goes smoothly (a smoothstep) from the strength α_b of beat b to that of
+    the next beat: every beat keeps its pose (the path and where the arm is on each beat do not change,
+    only the timing inside the beat), the speed at beat b is (1 − α_b) times the motion's own, the
+    speed between up to (1 + α) times, and τ's first two derivatives are continuous across every beat
+    between the first and the last, so no step in acceleration is added there. Frames before the first
+    and after the last beat are unchanged. Every beat starts at α = `strength`. With `dynamics`
+    (largest step, largest change of step per joint: `arm_dynamics`), the two beats around each
+    interval where the easing puts a frame beyond them that the angles did not have get their α
+    halved, up to three times and then 0, beat by beat, so a fast passage eases less and the rest of
+    the piece as much as asked; if the piece still has more frames beyond them than it had, it is left
+    as it is. An offline inference setting (`evaluate.beat_easing`, `dance.beat_easing`): it needs the
+    frames up to the next beat, and the beats of the whole piece (the features' `beat`).
     """
     if not 0 <= strength <= 1:
         raise ValueError(f"beat easing must be in [0, 1], got {strength}")
@@ -167,19 +170,42 @@ def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
     k = np.searchsorted(beats, t[inside], side="right") - 1  # the beat each inside frame follows
     start, length = beats[k], np.diff(beats)[k]
     x = (t[inside] - start) / length
+    blend = x * x * (3 - 2 * x)  # from this beat's strength to the next's, flat at both ends
     unwrapped = np.unwrap(np.asarray(poses, np.float64), axis=0)  # a joint crossing ±π is not cut short
 
-    def eased(alpha: float) -> np.ndarray:
+    def eased(alpha: np.ndarray) -> np.ndarray:
+        a = alpha[k] + (alpha[k + 1] - alpha[k]) * blend
         tau = t.copy()
-        tau[inside] = start + length * (x - alpha * np.sin(2 * np.pi * x) / (2 * np.pi))
+        tau[inside] = start + length * (x - a * np.sin(2 * np.pi * x) / (2 * np.pi))
         return np.stack([np.interp(tau, t, unwrapped[:, j]) for j in range(unwrapped.shape[1])], axis=1)
 
-    allowed = frames_beyond(unwrapped, dynamics)
-    for alpha in strength / 2.0 ** np.arange(4):
+    alpha = np.full(len(beats), float(strength))
+    had = beyond_mask(unwrapped, dynamics)
+    for _ in range(5):  # strength, halved three times, then 0
         out = eased(alpha)
-        if frames_beyond(out, dynamics) <= allowed:
-            return np.angle(np.exp(1j * out)).astype(poses.dtype)
-    return poses
+        added = np.flatnonzero(beyond_mask(out, dynamics) & ~had)
+        if not len(added):
+            break
+        before = np.clip(np.searchsorted(beats, added, side="right") - 1, 0, len(beats) - 2)
+        around = np.unique(np.concatenate([before, before + 1]))
+        alpha[around] = np.where(alpha[around] > strength / 8 * (1 + 1e-9), alpha[around] / 2, 0.0)
+    out = eased(alpha)
+    if frames_beyond(out, dynamics) > frames_beyond(unwrapped, dynamics):
+        return poses
+    return np.angle(np.exp(1j * out)).astype(poses.dtype)
+
+
+def beyond_mask(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """(T,) whether each frame of the unwrapped angles (T, J) takes or leaves it by a step, or changes
+    step, past `dynamics` (`arm_dynamics`), the arm at rest before the first frame and after the last;
+    all False without."""
+    if dynamics is None:
+        return np.zeros(len(poses), dtype=bool)
+    max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
+    resting = np.concatenate([poses[:1], poses, poses[-1:]])
+    step = np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1)       # (T + 1,): into frame i, i = 0..T
+    change = np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1)  # (T,): at frame i
+    return step[:-1] | step[1:] | change
 
 
 def frames_beyond(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None) -> int:
