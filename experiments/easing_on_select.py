@@ -2,8 +2,8 @@
 
 Generates each fold's `select` pieces once as `evaluate` does (the pipeline's best.pt of each variant,
 MDLT-T crossfade, within the default share of the arm's limits, smoothed at the default σ), eases the
-angles into the music's beats (`mdlt.generate.ease_into_beats`, the features' `beat` column, halved per
-piece until it adds no frame beyond the UR3's limits, as `evaluate` eases) at several strengths and
+angles into the music's beats (`mdlt.generate.ease_into_beats`, the features' `beat` column, halved beat
+by beat where it would add a frame beyond the UR3's limits, as `evaluate` eases) at several strengths and
 scores every version as `evaluate` does, beside the truth and the random dance on the same pieces, the
 random dance also eased the same way (what the easing brings without the model). The `test` pieces
 are not touched.

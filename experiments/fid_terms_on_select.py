@@ -14,8 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-import numpy as np
-
 from mdlt import metrics
 from mdlt.data.schema import read_table
 from mdlt.project import ProjectConfig

@@ -174,8 +174,8 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
     on `config.device`; both give 1 + samples // hop frames. Offline, a song longer than twice
     `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks. Both keep
     `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating. Offline,
-    the angles are then smoothed (the model's variant's σ), widened to `config.widening.floor` of `spread` (the checkpoint's
-    `dance_spread`; not widened without one) and eased into the beats.
+    the angles are then smoothed (with the σ of the model's variant), widened to `config.widening.floor`
+    of `spread` (the checkpoint's `dance_spread`; not widened without one) and eased into the beats.
     """
     song = Path(song)
     dynamics = arm_dynamics(robot, config.dynamics_fraction, recipe.fps)

@@ -195,16 +195,21 @@ def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
     return np.angle(np.exp(1j * out)).astype(poses.dtype)
 
 
-def beyond_mask(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
-    """(T,) whether each frame of the unwrapped angles (T, J) takes or leaves it by a step, or changes
-    step, past `dynamics` (`arm_dynamics`), the arm at rest before the first frame and after the last;
-    all False without."""
-    if dynamics is None:
-        return np.zeros(len(poses), dtype=bool)
+def _beyond(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Which steps (T + 1,: into frame i, i = 0..T) and changes of step (T,: at frame i) of the
+    unwrapped angles (T, J) are past `dynamics`, the arm at rest before the first frame and after the last."""
     max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
     resting = np.concatenate([poses[:1], poses, poses[-1:]])
-    step = np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1)       # (T + 1,): into frame i, i = 0..T
-    change = np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1)  # (T,): at frame i
+    return (np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1),
+            np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1))
+
+
+def beyond_mask(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """(T,) whether each frame of the unwrapped angles (T, J) is reached or left by a step, or changes
+    step, past `dynamics` (`arm_dynamics`); all False without."""
+    if dynamics is None:
+        return np.zeros(len(poses), dtype=bool)
+    step, change = _beyond(poses, dynamics)
     return step[:-1] | step[1:] | change
 
 
@@ -214,10 +219,8 @@ def frames_beyond(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | N
     safety filter plays it); 0 without."""
     if dynamics is None:
         return 0
-    max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
-    resting = np.concatenate([poses[:1], poses, poses[-1:]])
-    return (int(np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1).sum())
-            + int(np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1).sum()))
+    step, change = _beyond(poses, dynamics)
+    return int(step.sum()) + int(change.sum())
 
 
 @dataclass(frozen=True)
