@@ -194,7 +194,8 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         begin = time.perf_counter()
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
                          dynamics=dynamics)[0]
-        poses = smooth(poses, config.smoothing_s.of(variant_of(model)) * recipe.fps)  # offline only: needs the frames ahead
+        sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps
+        poses = smooth(poses, sigma)  # offline only: it needs the frames ahead
         beats = beat_frames(raw[:, list(recipe.columns).index("beat")])
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
         if len(spread):  # offline only: it needs the whole song

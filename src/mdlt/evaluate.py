@@ -36,8 +36,8 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate, smooth,
-                           torch_threads, widen_slow_moves)
+from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate,
+                           smooth, torch_threads, widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
 

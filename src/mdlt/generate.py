@@ -181,15 +181,15 @@ def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
 
     alpha = np.full(len(beats), float(strength))
     had = beyond_mask(unwrapped, dynamics)
-    for _ in range(5):  # strength, halved three times, then 0
-        out = eased(alpha)
+    out = eased(alpha)
+    for _ in range(5):  # rounds of halving: a beat goes from `strength` to 0 in four
         added = np.flatnonzero(beyond_mask(out, dynamics) & ~had)
         if not len(added):
             break
         before = np.clip(np.searchsorted(beats, added, side="right") - 1, 0, len(beats) - 2)
         around = np.unique(np.concatenate([before, before + 1]))
         alpha[around] = np.where(alpha[around] > strength / 8 * (1 + 1e-9), alpha[around] / 2, 0.0)
-    out = eased(alpha)
+        out = eased(alpha)
     if frames_beyond(out, dynamics) > frames_beyond(unwrapped, dynamics):
         return poses
     return np.angle(np.exp(1j * out)).astype(poses.dtype)

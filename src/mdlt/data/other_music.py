@@ -2,7 +2,7 @@
 
 The embedded data set's music (`mdlt.data.synthetic_music`) is one generator's: its drums, its
 instruments, its form. These clips are synthesised by other means, so that the pipeline can measure
-how `mdlt dance` moves to music outside what the models were trained on (`mdlt.other_music`):
+how `mdlt dance` moves to music outside what the models were trained on (`mdlt.dance_range`):
 
     pop-vocal               a pop song (96 bpm) with a formant-synthesised "vocal" over pad chords
     electronic-speeding-up  a four-on-the-floor track that speeds up half way (124 to 140 bpm), a noise riser
@@ -92,18 +92,31 @@ def _midi(note: float) -> float:
     return 440 * 2 ** ((note - 69) / 12)
 
 
+def _kick_and_clap(kick_hz: float, rng: np.random.Generator, rate: int) -> tuple[np.ndarray, np.ndarray]:
+    """A sine kick at `kick_hz` and a noise clap, the pop clips' drums."""
+    n_kick = int(0.25 * rate)
+    kick = np.sin(2 * np.pi * kick_hz * np.arange(n_kick) / rate) * _envelope(n_kick, 0.002, 0.08, rate)
+    clap = rng.standard_normal(int(0.2 * rate)) * _envelope(int(0.2 * rate), 0.001, 0.04, rate)
+    return kick, clap
+
+
+def _place_pad(track: np.ndarray, chords: list[tuple[int, ...]], b: int, beat: float, rng: np.random.Generator,
+               rate: int) -> None:
+    """On every fourth beat `b`, the next of `chords` as a pad held for four beats."""
+    if b % 4 == 0:
+        pad = sum(_saw(_midi(m), int(4 * beat * rate), rng, rate) for m in chords[(b // 4) % 4])
+        _place(track, pad * _envelope(len(pad), 0.3, 3.0, rate), b * beat, rate, 0.12)
+
+
 def pop_with_vocal(rng: np.random.Generator, seconds: float, rate: int) -> np.ndarray:
     n, beat = int(seconds * rate), 60 / 96
     track = np.zeros(n)
-    kick = np.sin(2 * np.pi * 55 * np.arange(int(0.25 * rate)) / rate) * _envelope(int(0.25 * rate), 0.002, 0.08, rate)
-    clap = rng.standard_normal(int(0.2 * rate)) * _envelope(int(0.2 * rate), 0.001, 0.04, rate)
+    kick, clap = _kick_and_clap(55, rng, rate)
     chords = [(57, 60, 64), (53, 57, 60), (48, 52, 55), (55, 59, 62)]  # Am F C G
     for b in range(int(seconds / beat)):
         _place(track, kick, b * beat, rate, 0.8 if b % 2 == 0 else 0.0)
         _place(track, clap, b * beat, rate, 0.35 if b % 2 == 1 else 0.0)
-        if b % 4 == 0:
-            pad = sum(_saw(_midi(m), int(4 * beat * rate), rng, rate) for m in chords[(b // 4) % 4])
-            _place(track, pad * _envelope(len(pad), 0.3, 3.0, rate), b * beat, rate, 0.12)
+        _place_pad(track, chords, b, beat, rng, rate)
     vowels = [[(730, 90), (1090, 110), (2440, 170)], [(270, 60), (2290, 100), (3010, 120)],
               [(570, 80), (840, 100), (2410, 150)]]  # a, i, o
     melody = 220 * 2 ** (rng.choice([0, 2, 3, 5, 7], size=int(seconds / (2 * beat))) / 12)  # a note per two beats
@@ -160,16 +173,13 @@ def verse_and_chorus(rng: np.random.Generator, seconds: float, rate: int) -> np.
     t = np.arange(n) / rate
     start, end = seconds * 15 / 44, seconds * 30 / 44  # the chorus (7.5 to 15 s of 22)
     track = np.zeros(n)
-    kick = np.sin(2 * np.pi * 60 * np.arange(int(0.25 * rate)) / rate) * _envelope(int(0.25 * rate), 0.002, 0.08, rate)
-    clap = rng.standard_normal(int(0.2 * rate)) * _envelope(int(0.2 * rate), 0.001, 0.04, rate)
+    kick, clap = _kick_and_clap(60, rng, rate)
     chords = [(52, 55, 59), (48, 52, 55), (55, 59, 62), (50, 54, 57)]  # Em C G D
     for b in range(int(seconds / beat)):
         if start <= b * beat < end:
             _place(track, kick, b * beat, rate, 0.8)
             _place(track, clap, b * beat, rate, 0.35 if b % 2 == 1 else 0.0)
-        if b % 4 == 0:
-            pad = sum(_saw(_midi(m), int(4 * beat * rate), rng, rate) for m in chords[(b // 4) % 4])
-            _place(track, pad * _envelope(len(pad), 0.3, 3.0, rate), b * beat, rate, 0.12)
+        _place_pad(track, chords, b, beat, rng, rate)
     melody = 196 * 2 ** (rng.choice([0, 3, 5, 7, 10], size=int(seconds / beat)) / 12)  # a note per beat
     f0 = melody[np.minimum(np.arange(n) // int(beat * rate), len(melody) - 1)]  # the last note held to the end
     voice = _vowel(f0 * (1 + 0.01 * np.sin(2 * np.pi * 5.0 * t)), [(640, 80), (1190, 100), (2390, 150)], rate)

@@ -204,7 +204,8 @@ def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfi
     folds = list(by_fold.values())
     out: dict[str, Any] = {v: _aggregate_method(rs, "model") for v, rs in results.items()}
     out["generation"] = {v: rs[0].get("generation") for v, rs in results.items()}
-    out["smoothing_s"] = {v: _per_variant(rs[0].get("config", {}).get("smoothing_s", 0.0), v) for v, rs in results.items()}
+    out["smoothing_s"] = {v: _per_variant(rs[0].get("config", {}).get("smoothing_s", 0.0), v)
+                          for v, rs in results.items()}
     out["dynamics_fraction"] = {v: rs[0].get("config", {}).get("dynamics_fraction", 0.0) for v, rs in results.items()}
     out["beat_easing"] = {v: rs[0].get("config", {}).get("beat_easing", 0.0) for v, rs in results.items()}
     out["widening_floor"] = {v: (rs[0].get("config", {}).get("widening") or {}).get("floor", 0.0) for v, rs in results.items()}
