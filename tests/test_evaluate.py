@@ -16,11 +16,12 @@ from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.project import ProjectConfig
 from mdlt.cli import main as cli_main
-from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, read_table, write_table
+from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, beat_frames, read_table, write_table
 from mdlt.baselines import mean_pose, nearest_neighbour, random_dance
 from mdlt.evaluate import EvalConfig, evaluate_files
 from mdlt.folds import write_folds
-from mdlt.generate import SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, generate, widen_slow_moves
+from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate,
+                           widen_slow_moves)
 from mdlt.robot import RobotConfig
 from mdlt.models import build_model, read_model_config
 
@@ -263,8 +264,23 @@ def test_beat_easing_is_scored_beside_the_models_own_timing(files: dict[str, Pat
         assert methods[other]["all"]["aje"] == pytest.approx(raw["aje"])
     assert methods["model"]["all"]["bas"] > max(0.6, raw["bas"] + 0.3)  # 0.76 against 0.31 when written
     assert methods["model"]["all"]["aje"] != pytest.approx(raw["aje"])
-    # Every beat keeps the pose generated for it.
     pairs = read_table(files["pairs"], "pairs")
+    # The random dance is also scored eased the same way (what the easing brings without a model): the same
+    # draws, each eased into its track's beats within the UR3's limits.
+    assert "random_dance_eased" not in evaluated["result"]["methods"]  # not eased: not scored
+    true = {t: pairs.loc[pairs.track == t].sort_values("frame") for t in TRACKS}
+    train = [true[t][list(ANGLE_COLUMNS)].to_numpy(np.float64) for t in result["train_tracks"]]
+    draws = random_dance(train, [len(true["mBR1"]), len(true["mHO1"])], np.random.default_rng(0))
+    limits = arm_dynamics(RobotConfig(), 1.0, FPS)
+    for track, q in zip(("mBR1", "mHO1"), draws):
+        expected = ease_into_beats(q, beat_frames(true[track]["beat"]), 1.0, limits)
+        target = true[track][list(ANGLE_COLUMNS)].to_numpy(np.float64)
+        assert not np.allclose(expected, q)
+        scores = methods["random_dance_eased"]["per_track"][track]
+        assert scores["aje"] == pytest.approx(metrics.aje(expected, target))
+        assert scores["aje"] != pytest.approx(methods["random_dance"]["per_track"][track]["aje"])
+    assert methods["random_dance_eased"]["all"]["bas"] > methods["random_dance"]["all"]["bas"]  # a true dance: 0.62, 0.61
+    # Every beat keeps the pose generated for it.
     eased, made = read_table(angles, "angles"), evaluated["angles"]
     for track in ("mBR1", "mHO1"):
         beats = np.flatnonzero(pairs[pairs["track"] == track].sort_values("frame")["beat"].to_numpy() > 0.5)

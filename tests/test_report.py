@@ -41,6 +41,9 @@ def _result(variant: str, fold: int) -> dict:
         methods[method] = {"per_track": {}, "all": summary,
                            "genres": {"BR": _summary(aje - 0.1 * (method != "ground_truth"), BAS[method]),
                                       "HO": summary}}
+    # the random dance eased as the models are: the same AJE + 0.05, a BAS above every other baseline's
+    eased = _summary(AJE["random_dance"][fold] + 0.05, 0.7)
+    methods["random_dance_eased"] = {"per_track": {}, "all": eased, "genres": {"BR": eased, "HO": eased}}
     return {"version": 1, "variant": variant, "step": 100, "fps": FPS, "fold": f"all-{fold}", "fold_index": fold,
             "config": {"clip_seconds": 2.0, "nn_window": 60}, "generation": "crossfade" if variant == "transformer" else None,
             "select_tracks": [f"mBR{fold + 2}", f"mHO{fold + 2}"], "selection": "select",
@@ -120,11 +123,15 @@ def test_metrics_json_holds_mean_and_std_across_folds(report: dict) -> None:
     # AJE bar: 0.3 / 0.5 - 1 = -40 % against the mean pose; 0.3 / 0.5 - 1 against the random dance
     bar = metrics["aje_bar"]["transformer"]
     assert (bar["vs_mean_pose"], bar["vs_random_dance"], bar["bar"], bar["met"]) == pytest.approx((-0.4, -0.4, -0.2, True))
-    # best baseline on AJE: the nearest neighbour and the random dance tie at 0.5; on BAS it is the nearest neighbour
+    # best baseline on AJE: the nearest neighbour and the random dance tie at 0.5; on BAS it is the eased random
+    # dance (0.7), above the nearest neighbour (0.6), which the model (0.5) does not beat either
+    assert list(metrics["baselines"]) == ["mean_pose", "random_dance", "nearest_neighbour", "random_dance_eased"]
+    assert metrics["baselines"]["random_dance_eased"]["all"]["aje"]["mean"] == pytest.approx(0.55)
     bas = metrics["vs_best_baseline"]["transformer"]["bas"]
-    assert bas["baseline"] == "nearest_neighbour" and not bas["better"]
-    assert bas["relative"] == pytest.approx(0.5 / 0.6 - 1)
+    assert bas["baseline"] == "random_dance_eased" and not bas["better"]
+    assert bas["relative"] == pytest.approx(0.5 / 0.7 - 1)
     assert sorted(bas["beats"]) == ["mean_pose", "random_dance"]
+    assert metrics["vs_best_baseline"]["transformer"]["aje"]["baseline"] != "random_dance_eased"
     div = metrics["vs_best_baseline"]["transformer"]["div_k"]  # nearest the ground truth's 0
     assert div["baseline"] == "mean_pose" and div["better"]
 
@@ -141,7 +148,9 @@ def test_markdown_has_the_paper_layout_and_the_standing(report: dict) -> None:
     assert "paper AJE" not in text  # the synthetic set is not the paper's
     assert "AJE vs mean pose: −40 % (bar: −20 %)" in text and "**met**" in text
     assert "| random dance | 0.500 ± 0.141 |" in text
-    assert "BAS to nearest neighbour (audio)" in text  # where a baseline wins, it says so
+    assert "| random dance, eased into the beats | 0.550 ± 0.141 |" in text
+    assert "BAS to nearest neighbour (audio), random dance, eased into the beats" in text  # where a baseline wins
+    assert "beats all 4 baselines on:" in text
     assert "![learning curves from dvclive](media/learning_curves.png)" in text
 
 
@@ -206,6 +215,24 @@ def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None
     assert rows[0][3:5] == ["0.58 ± 0.10", "1.32 ± 0.64"] and rows[1][0] == "mBR"
     header, rows = _main_table(metrics, ["transformer", "mamba"], "phantomdance")
     assert [r[0] for r in rows] == ["PhantomDance"] and rows[0][3] == "0.87 ± 0.02"
+
+
+def test_an_evaluation_not_eased_stands_against_the_three_baselines(report: dict) -> None:
+    """Without the beat easing (`evaluate.beat_easing` 0) no eased random dance is scored, and the
+    models stand against SPEC's three baselines: on BAS the nearest neighbour is then the best."""
+    from mdlt.report import load_evaluations
+    from mdlt.report.page import _standing
+
+    results = load_evaluations(report["evals"], [0, 1])
+    for fold_results in results.values():
+        for result in fold_results:
+            del result["methods"]["random_dance_eased"]
+    metrics = aggregate(results)
+    assert list(metrics["baselines"]) == ["mean_pose", "random_dance", "nearest_neighbour"]
+    bas = metrics["vs_best_baseline"]["transformer"]["bas"]
+    assert bas["baseline"] == "nearest_neighbour" and bas["relative"] == pytest.approx(0.5 / 0.6 - 1)
+    sentences = _standing(metrics, ["transformer", "mamba"])[1]
+    assert any(s.startswith("**MDLT-T** beats all 3 baselines on:") for s in sentences)
 
 
 def test_missing_fold_results_are_an_error(report: dict, tmp_path: Path) -> None:

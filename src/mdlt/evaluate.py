@@ -12,6 +12,8 @@ Every method is scored the same way on the same tracks, with the checkpoint's ow
                        `model`, the others `model_<mode>` (an inference setting, no retraining)
     mean_pose, random_dance, nearest_neighbour   the baselines (`mdlt.baselines`), from the
                        checkpoint's training pieces
+    random_dance_eased the random dance eased into the beats as the model is (with `beat_easing`):
+                       what the easing alone brings to BAS
     ground_truth       the true dance, as a reference (its Div_k, BAS and feasibility are the targets)
 
 Per track: AJE, the paper's FID (rad²), BAS and the feasibility figures. Per summary (all tracks,
@@ -144,7 +146,7 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
                  config: EvalConfig, robot_config: RobotConfig, progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
     """Every method's angles of `tracks`: the model in each generation mode (smoothed, widened and eased
     into the `beats`; the headline mode also without the widening, without the easing and as generated),
-    the baselines and the ground truth; and the modes, the headline first."""
+    the baselines (the random dance also eased) and the ground truth; and the modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
     dynamics = arm_dynamics(robot_config, config.dynamics_fraction, fps)
@@ -163,6 +165,7 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
         return [ease_into_beats(q, beats[t], config.beat_easing, limits) for t, q in zip(tracks, angles)]
 
     lengths = [len(true[t]) for t in tracks]
+    random = random_dance(train_angles, lengths, np.random.default_rng(config.seed))
     methods = {
         "model": eased(widened[modes[0]]),
         **{f"model_{mode}": eased(widened[mode]) for mode in modes[1:]},
@@ -171,7 +174,9 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
         **({"model_unsmoothed": runs[modes[0]]}  # as generated
            if sigma or config.beat_easing or config.widening.floor else {}),
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
-        "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
+        "random_dance": random,
+        # the same draws eased as the models are: what the easing brings without a model
+        **({"random_dance_eased": eased(random)} if config.beat_easing else {}),
         "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
                                                [norm[t] for t in tracks], config.nn_window),
         "ground_truth": [true[t] for t in tracks],

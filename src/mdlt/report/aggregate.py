@@ -17,8 +17,12 @@ from mdlt.evaluate import SUMMARY_METRICS
 
 VARIANTS = ("transformer", "mamba")
 VARIANT_NAMES = {"transformer": "MDLT-T", "mamba": "MDLT-M"}
+# The baselines a variant stands against: SPEC's three, and the random dance eased as the models are
+# (where the evaluation eased them).
+STANDING_BASELINES = (*BASELINES, "random_dance_eased")
 METHOD_NAMES = {**VARIANT_NAMES, "mean_pose": "mean pose", "random_dance": "random dance",
-                "nearest_neighbour": "nearest neighbour (audio)", "ground_truth": "ground truth"}
+                "random_dance_eased": "random dance, eased into the beats", "nearest_neighbour": "nearest neighbour (audio)",
+                "ground_truth": "ground truth"}
 METRIC_NAMES = {"aje": "AJE (rad)", "fid": "FID (rad²)", "fid_k": "FID_k", "div_k": "Div_k", "bas": "BAS",
                 "over_velocity": "over vel. limit", "over_acceleration": "over acc. limit",
                 "jerk": "jerk (rad/s³)", "tracking_rms": "tracking RMS (rad)"}
@@ -214,7 +218,8 @@ def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfi
             if all(method in r["methods"] for r in rs):
                 out[f"{v}_{method.removeprefix('model_')}"] = _aggregate_method(rs, method)
     out["paper_selection"] = {v: _mean_std(f) for v, f in (paper_selection or {}).items()}
-    out["baselines"] = {b: _aggregate_method(folds, b) for b in BASELINES}
+    out["baselines"] = {b: _aggregate_method(folds, b) for b in STANDING_BASELINES
+                        if all(b in r["methods"] for r in folds)}
     out["ground_truth"] = _aggregate_method(folds, "ground_truth")
     truth = {m: out["ground_truth"]["all"][m]["mean"] for m in SUMMARY_METRICS}
     out["vs_best_baseline"], out["aje_bar"] = {}, {}
@@ -222,7 +227,7 @@ def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfi
         stand = {}
         for metric in SUMMARY_METRICS:
             value = out[variant]["all"][metric]["mean"]
-            scored = {b: out["baselines"][b]["all"][metric]["mean"] for b in BASELINES}
+            scored = {b: m["all"][metric]["mean"] for b, m in out["baselines"].items()}
             scored = {b: v for b, v in scored.items() if v is not None}
             if value is None or not scored or (DIRECTION.get(metric) == "truth" and truth[metric] is None):
                 continue

@@ -8,7 +8,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mdlt.baselines import BASELINES
 from mdlt.evaluate import SUMMARY_METRICS
 from mdlt.report.aggregate import DIRECTION, METHOD_NAMES, METRIC_NAMES, PAPER, VARIANT_NAMES
 
@@ -154,7 +153,7 @@ def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[s
                 named = " and ".join([", ".join(parts[:-1]), parts[-1]]) if len(parts) > 1 else parts[0]
             setting = [named, *kept, *(label for name, label in after.items() if label and name not in lacks)]
             sources.append((f"{VARIANT_NAMES[v]} ({', '.join(setting)}, same checkpoints)", metrics[key]))
-    sources += [(METHOD_NAMES[b], metrics["baselines"][b]) for b in BASELINES]
+    sources += [(METHOD_NAMES[b], m) for b, m in metrics["baselines"].items()]
     sources.append((METHOD_NAMES["ground_truth"] + " (reference)", metrics["ground_truth"]))
     return header, [[name, *(_pm(m["all"][k]) for k in SUMMARY_METRICS)] for name, m in sources]
 
@@ -165,6 +164,7 @@ def _standing(metrics: dict[str, Any], variants: list[str]) -> tuple[tuple, list
     for v in variants:
         header += [VARIANT_NAMES[v], "best baseline", f"{VARIANT_NAMES[v]} vs it"]
     rows, sentences = [], []
+    baselines = list(metrics["baselines"])
     for metric in SUMMARY_METRICS:
         direction = {"lower": "lower", "higher": "higher", "truth": "nearer ground truth"}[DIRECTION.get(metric, "lower")]
         row = [METRIC_NAMES[metric], direction]
@@ -185,10 +185,10 @@ def _standing(metrics: dict[str, Any], variants: list[str]) -> tuple[tuple, list
         rows.append(row)
     for v in variants:
         standings = metrics["vs_best_baseline"][v]
-        wins = [METRIC_NAMES[m] for m, s in standings.items() if len(s["beats"]) == len(BASELINES)]
-        losses = [f"{METRIC_NAMES[m]} to {', '.join(METHOD_NAMES[b] for b in BASELINES if b not in s['beats'])}"
-                  for m, s in standings.items() if len(s["beats"]) < len(BASELINES)]
-        sentences.append(f"**{VARIANT_NAMES[v]}** beats all three baselines on: {', '.join(wins) or 'no metric'}.")
+        wins = [METRIC_NAMES[m] for m, s in standings.items() if len(s["beats"]) == len(baselines)]
+        losses = [f"{METRIC_NAMES[m]} to {', '.join(METHOD_NAMES[b] for b in baselines if b not in s['beats'])}"
+                  for m, s in standings.items() if len(s["beats"]) < len(baselines)]
+        sentences.append(f"**{VARIANT_NAMES[v]}** beats all {len(baselines)} baselines on: {', '.join(wins) or 'no metric'}.")
         sentences.append(f"**{VARIANT_NAMES[v]}** does not beat every baseline on: {'; '.join(losses) or 'none'}.")
     return (header, rows), sentences
 
@@ -346,7 +346,8 @@ def _glossary(settings) -> list[tuple]:
         "the RMS tracking error of the simulated UR3's position actuators playing the trajectory.",
         "Baselines: the training mean pose (circular mean per joint); a random training dance (seeded); "
         f"nearest-neighbour retrieval of training poses by the audio of each window of "
-        f"{settings.get('nn_window', 'n/a')} frames (same normaliser).",
+        f"{settings.get('nn_window', 'n/a')} frames (same normaliser); where the models are eased into the beats, "
+        "the same random dance eased the same way (what the easing brings without a model).",
     ]))
     return blocks
 
