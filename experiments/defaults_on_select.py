@@ -43,6 +43,8 @@ ARMS = {
     "swing_m6": {"train.swing_weight.mamba": 6.0},
     # Longer training than `make repro` affords (docs/pipeline.md, "Longer training"):
     "steps1000": {"train.steps": 1000, "train.eval_every": 250},
+    # MDLT-T hearing 1 s of music per window instead of 1/3 s (docs/pipeline.md, "A longer window"):
+    "context60": {"model.transformer.context": 60},
 }
 COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
 
