@@ -43,9 +43,9 @@ ARMS = {
     "swing_m6": {"train.swing_weight.mamba": 6.0},
     # Longer training than `make repro` affords (docs/pipeline.md, "Longer training"):
     "steps1000": {"train.steps": 1000, "train.eval_every": 250},
-    # MDLT-T hearing 1 s of music per window instead of 1/3 s (docs/pipeline.md, "A longer window"):
+    # MDLT-T hearing 1 s of music per window instead of 1/3 s (docs/pipeline.md, "MDLT-T hearing a second"):
     "context60": {"model.transformer.context": 60},
-    # MDLT-T's encoder and cross-attention as the paper's, bidirectional within the window (docs/pipeline.md):
+    # MDLT-T's encoder and cross-attention bidirectional, as the paper's (docs/pipeline.md, "MDLT-T bidirectional"):
     "bidirectional": {"model.transformer.causal_encoder": False, "model.transformer.causal_cross_attention": False},
 }
 COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
