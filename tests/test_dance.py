@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import subprocess
 from pathlib import Path
 
@@ -82,6 +83,7 @@ def test_song_to_csv_and_urscript(song, checkpoints, tmp_path, capsys) -> None:
     _check_trajectory(table)
     share = table[["q1", "q2", "q3", "q4"]].to_numpy().std(axis=0) / [0.4, 0.5, 0.1, 0.2]  # the checkpoint's spread
     assert "the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in share) + " of the training dances' range" in printed
+    assert re.search(r"eased into the music's \d+ beats from \d+\.\d s to \d+\.\d s", printed)
     program = parse_program(script.read_text())
     np.testing.assert_array_equal(program["servoj"], table[list(JOINT_NAMES)].to_numpy())
     np.testing.assert_array_equal(program["movej"], table[list(JOINT_NAMES)].iloc[0].to_numpy())
@@ -174,7 +176,7 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
 
 
 def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
-    from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint
+    from mdlt.dance import DanceConfig, dance, generate_poses, load_dance_checkpoint
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
@@ -186,6 +188,13 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
     np.testing.assert_allclose(eased.poses[beats], made.poses[beats], atol=1e-6)  # each beat keeps its pose
     between = np.setdiff1d(np.arange(beats[0], beats[-1]), beats)
     assert np.abs(eased.poses[between] - made.poses[between]).max() > 1e-4       # the timing between them moved
+    # `mdlt dance` says which beats it eased into (none in a quiet intro, where the tracker finds none)
+    danced = dance(song, checkpoints["mamba"], dataclasses.replace(raw, beat_easing=0.5), progress=False)
+    np.testing.assert_array_equal(danced.eased_beats, beats)
+    assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s to {beats[-1] / 60:.1f} s" \
+        in danced.summary()
+    plain = dance(song, checkpoints["mamba"], raw, progress=False)
+    assert plain.eased_beats is None and "eased into" not in plain.summary()
 
 
 def test_offline_dance_is_smoothed_with_its_variants_sigma(song, checkpoints) -> None:

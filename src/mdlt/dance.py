@@ -104,6 +104,8 @@ class Dance:
     latency_s: np.ndarray | None = None  # per frame, with stream
     range_share: np.ndarray | None = None  # each joint's std as a share of the training dances' spread (the
                                            # checkpoint's dance_spread; None without one)
+    eased_beats: np.ndarray | None = None  # frames of the music's beats the dance was eased into (offline, with
+                                           # beat_easing; None otherwise)
 
     @property
     def joints(self) -> np.ndarray:
@@ -122,6 +124,10 @@ class Dance:
         if self.range_share is not None:
             lines.append("the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in self.range_share)
                          + " of the training dances' range (q1..q4, std against std)")
+        if self.eased_beats is not None:  # the beat tracker drops the weak beats of a quiet intro or ending
+            beats = self.eased_beats / self.fps
+            lines.append(f"eased into the music's {len(beats)} beats from {beats[0]:.1f} s to {beats[-1]:.1f} s"
+                         if len(beats) else "no beats found in the music: the dance is not eased")
         lines.append(self.safety.summary())
         return "\n".join(lines)
 
@@ -224,8 +230,10 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
     spread = np.asarray(checkpoint.dance_spread, np.float64)
     share = safe.std(axis=0) / np.maximum(spread, 1e-12) if len(spread) else None
+    eased = (beat_frames(made.features[:, list(recipe.columns).index("beat")])
+             if config.beat_easing and not stream else None)
     return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,
-                 made.generation_s, made.latency_s, share)
+                 made.generation_s, made.latency_s, share, eased)
 
 
 def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
