@@ -168,6 +168,7 @@ class Generated:
     features_s: float  # wall time of the feature extraction (offline) or of the whole stream
     generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
     latency_s: np.ndarray | None = None  # per frame, when streamed
+    beats: np.ndarray | None = None  # offline: frames of the music's beats (the features' `beat`), the easing's
 
 
 def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
@@ -207,7 +208,7 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         if len(spread):  # offline only: it needs the whole song
             poses = widen_slow_moves(poses, np.asarray(spread), config.widening, recipe.fps, limits)
         poses = ease_into_beats(poses, beats, config.beat_easing, limits)  # offline only: needs the next beat
-        return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
+        return Generated(poses, raw, duration, features_s, time.perf_counter() - begin, beats=beats)
 
 
 def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = DanceConfig(),
@@ -230,8 +231,7 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
     spread = np.asarray(checkpoint.dance_spread, np.float64)
     share = safe.std(axis=0) / np.maximum(spread, 1e-12) if len(spread) else None
-    eased = (beat_frames(made.features[:, list(recipe.columns).index("beat")])
-             if config.beat_easing and not stream else None)
+    eased = made.beats if config.beat_easing else None  # None when streamed: not eased
     return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,
                  made.generation_s, made.latency_s, share, eased)
 
