@@ -143,6 +143,8 @@ dance:
   beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
                             # on a beat a tenth of its own), halved beat by beat where it would add a frame beyond
                             # `limit_fraction` of the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
+  ease_weak_beats: true     # ease also into the weak beats of a quiet intro and ending, which the beat tracker trims
+                            # from the features' `beat` (false: that column's beats only); docs/pipeline.md
   urscript:
     lookahead_time: 0.1     # s, servoj smoothing horizon (UR range 0.03-0.2): longer is smoother but lags more
     gain: 300               # servoj proportional gain (UR range 100-2000): lower is softer
@@ -182,6 +184,8 @@ evaluate:
   beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the music's beats (the
                             # features' `beat`), halved beat by beat where it would add a frame beyond the UR3's limits; 0 = off,
                             # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased
+  ease_weak_beats: true     # ease also into the weak beats of a quiet intro and ending, which the beat tracker trims from
+                            # `beat` (false: its beats only; BAS counts them either way); chosen on selection pieces
   device: auto              # generation device: auto (cuda if available), cpu, cuda
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
 

@@ -6,18 +6,23 @@ angles into the music's beats (`mdlt.generate.ease_into_beats`, the features' `b
 by beat where it would add a frame beyond the UR3's limits, as `evaluate` eases) at several strengths and
 scores every version as `evaluate` does, beside the truth and the random dance on the same pieces, the
 random dance also eased the same way (what the easing brings without the model). The `test` pieces
-are not touched.
+are not touched. With `--weak-edge-beats` it also eases into the beats with those of a quiet intro
+and ending that the column drops (`mdlt.audio.with_weak_edge_beats`; rows "+edges") and scores BAS
+against those beats too (`bas_all`; `bas` stays SPEC's, against the column).
 
-    python experiments/easing_on_select.py [--models data/models] [--folds 0 1 2] [--strengths 0 0.2 0.3 0.5 1] [--widened]
+    python experiments/easing_on_select.py [--models data/models] [--folds 0 1 2] [--strengths 0 0.2 0.3 0.5 1]
+        [--widened] [--weak-edge-beats]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 
 import numpy as np
 
+from mdlt.audio import with_weak_edge_beats
 from mdlt.baselines import random_dance
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats
@@ -28,6 +33,7 @@ from smoothing_on_select import (SHOWN, by_track, generated_on_select, print_tab
                                  summarised)
 
 SHOWN = (*SHOWN, "over_velocity")
+SHOWN_ALL = (*SHOWN, "bas_all")
 
 
 def main() -> None:
@@ -39,13 +45,17 @@ def main() -> None:
     parser.add_argument("--widened", action="store_true",
                         help="ease the widened angles, as evaluate does now (default: not widened, as the first "
                              "table in docs/pipeline.md was measured, before the widening existed)")
+    parser.add_argument("--weak-edge-beats", action="store_true",
+                        help="ease also into the weak beats of a quiet intro and ending (and score BAS on them too)")
     args = parser.parse_args()
+    shown = SHOWN_ALL if args.weak_edge_beats else SHOWN
     project = ProjectConfig.load()
     widening = project.evaluate.widening if args.widened else WideningConfig(floor=0.0)
     config = dataclasses.replace(project.evaluate, generation=("crossfade",), beat_easing=0.0, widening=widening)
     robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")
+    onsets = by_track(pairs, ["onset"])
     rows = []
     with Ur3(robot_config) as robot:
         for variant, fold, checkpoint, result, true, beats, generated in generated_on_select(
@@ -55,17 +65,29 @@ def main() -> None:
             train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
             random = dict(zip(tracks, random_dance([train[t] for t in result["train_tracks"]],  # as `evaluate` draws it
                                                    [len(true[t]) for t in tracks], np.random.default_rng(config.seed))))
-            rows += reference_rows(variant, fold, result, "strength", SHOWN)
+            all_beats = {t: with_weak_edge_beats(onsets[t][:, 0], beats[t], checkpoint.feature_recipe())
+                         for t in tracks}
+            easings = {"": beats, **({" +edges": all_beats} if args.weak_edge_beats else {})}
+            rows += [row | ({"bas_all": summarised(true, true, all_beats, fps, config, robot, wrists)["bas"]
+                             if row["strength"] == "ground_truth" else
+                             summarised(random, true, all_beats, fps, config, robot, wrists)["bas"]}
+                            if args.weak_edge_beats else {})
+                     for row in reference_rows(variant, fold, result, "strength", SHOWN)]
             for strength in args.strengths:
                 # The model's dance eased, and the random dance eased the same way: what the easing
                 # alone brings.
-                for method, made in (("model", generated), ("random_dance", random)):
-                    angles = {t: ease_into_beats(q, beats[t], strength, limits) for t, q in made.items()}
+                for (method, made), (label, easing_beats) in itertools.product(
+                        (("model", generated), ("random_dance", random)), easings.items()):
+                    if strength == 0 and label:
+                        continue  # not eased: the beats do not matter
+                    angles = {t: ease_into_beats(q, easing_beats[t], strength, limits) for t, q in made.items()}
                     summary = summarised(angles, true, beats, fps, config, robot, wrists)
-                    name = strength if method == "model" else f"random_dance eased {strength:g}"
-                    rows.append(scored_row(variant, fold, {"strength": name}, summary, SHOWN))
+                    if args.weak_edge_beats:
+                        summary["bas_all"] = summarised(angles, true, all_beats, fps, config, robot, wrists)["bas"]
+                    name = f"{strength:g}{label}" if method == "model" else f"random_dance eased {strength:g}{label}"
+                    rows.append(scored_row(variant, fold, {"strength": name}, summary, shown))
             print(f"{variant} fold {fold}: scored on {', '.join(tracks)}", flush=True)
-    print_table(rows, ["strength"], SHOWN)
+    print_table(rows, ["strength"], shown)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,8 @@ import soxr
 import yaml
 from scipy.signal import butter, sosfiltfilt
 
-from mdlt.audio import FEATURE_COLUMNS, FeatureConfig, extract_features, features_from_signal, load_audio
+from mdlt.audio import (FEATURE_COLUMNS, FeatureConfig, extract_features, features_from_signal, load_audio,
+                        with_weak_edge_beats)
 from mdlt.project import ProjectConfig, load_params
 from mdlt.data.aistpp import music_tempo
 from mdlt.data.schema import read_table
@@ -143,6 +144,31 @@ def test_click_track_beats_land_on_the_clicks_and_the_tempogram_peaks_at_their_l
     lag = 60.0 * fps / bpm  # 36 frames
     mean_tempogram = features[:, TEMPO0 + 1 :].mean(axis=0)  # lags 1..383
     assert abs(1 + np.argmax(mean_tempogram) - lag) <= 1
+
+
+@pytest.mark.filterwarnings("ignore:Trying to estimate tuning from empty frequency set")  # clicks have no pitch
+def test_the_easing_finds_the_weak_beats_of_a_quiet_intro_that_the_beat_column_drops() -> None:
+    config = FeatureConfig()
+    bpm, fps = 100.0, config.fps
+    clicks_s = np.arange(0.5, 15.5, 60.0 / bpm)
+    loud_from = 7.0  # the intro's clicks 30 dB down: librosa's trim drops their beats from `beat`
+    y = sum(librosa.clicks(times=[c], sr=config.sample_rate, length=16 * config.sample_rate)
+            * (1.0 if c >= loud_from else 0.03) for c in clicks_s).astype(np.float32)
+    features = features_from_signal(y, config)
+    column = np.flatnonzero(features[:, BEAT])
+    clicks = np.round(clicks_s * fps).astype(int)
+    intro = clicks[clicks_s < loud_from - 0.3]
+    assert column[0] > intro[-1]  # none of the intro's beats is in the column
+    beats = with_weak_edge_beats(features[:, BEAT - 1], column, config)
+    assert set(column) <= set(beats)  # the column's beats stay ...
+    added = np.setdiff1d(beats, column)
+    assert len(added) >= len(intro)  # ... and the intro's are found (all 11 when written) ...
+    # ... each at a click (within 2 frames: the first lands 2 late), none in the silence before or after.
+    assert np.abs(added[:, None] - clicks[None, :]).min(axis=1).max() <= 2
+    assert np.diff(beats).min() >= 0.5 * 60.0 * fps / bpm  # no beat crowds the column's first
+    # Nothing to extend without a beat in the column; a silent onset envelope has none.
+    assert len(with_weak_edge_beats(features[:, BEAT - 1], np.array([], int), config)) == 0
+    np.testing.assert_array_equal(with_weak_edge_beats(np.zeros(len(features)), column, config), column)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import pytest
 import soundfile as sf
 import torch
 
-from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio
+from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio, with_weak_edge_beats
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.generate import WideningConfig
 from mdlt.cli import main
@@ -188,13 +188,47 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
     np.testing.assert_allclose(eased.poses[beats], made.poses[beats], atol=1e-6)  # each beat keeps its pose
     between = np.setdiff1d(np.arange(beats[0], beats[-1]), beats)
     assert np.abs(eased.poses[between] - made.poses[between]).max() > 1e-4       # the timing between them moved
-    # `mdlt dance` says which beats it eased into (none in a quiet intro, where the tracker finds none)
+    # `mdlt dance` says which beats it eased into
     danced = dance(song, checkpoints["mamba"], dataclasses.replace(raw, beat_easing=0.5), progress=False)
     np.testing.assert_array_equal(danced.eased_beats, beats)
     assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s to {beats[-1] / 60:.1f} s" \
         in danced.summary()
     plain = dance(song, checkpoints["mamba"], raw, progress=False)
     assert plain.eased_beats is None and "eased into" not in plain.summary()
+
+
+def test_a_quiet_intro_is_eased_into_the_weak_beats_the_beat_column_drops(song, checkpoints, tmp_path) -> None:
+    from mdlt.dance import DanceConfig, dance, generate_poses, load_dance_checkpoint
+
+    audio, rate = sf.read(song)
+    audio[: 3 * rate] *= 0.1  # the first 3 s 20 dB down: the beat tracker trims their beats from `beat`
+    quiet_start = tmp_path / "quiet-start.wav"
+    sf.write(quiet_start, audio, rate)
+    checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
+    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
+    raw = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0)
+    made = generate_poses(quiet_start, model, normaliser, recipe, raw, progress=False)
+    columns = list(recipe.columns)
+    column = np.flatnonzero(made.features[:, columns.index("beat")] > 0.5)
+    assert column[0] > 3 * 60  # no beat in the column before the music is loud
+    # By default the easing also takes the intro's weak beats, on the song's grid (every 31-32 frames).
+    beats = with_weak_edge_beats(made.features[:, columns.index("onset")], column, recipe)
+    intro = beats[beats < column[0]]
+    assert len(intro) >= 5 and np.all(np.abs(np.diff(beats) - 31.3) <= 1.5)
+    eased = dance(quiet_start, checkpoints["mamba"], dataclasses.replace(raw, beat_easing=0.5), progress=False)
+    np.testing.assert_array_equal(eased.eased_beats, beats)
+    assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s" in eased.summary()
+    eased_poses = generate_poses(quiet_start, model, normaliser, recipe, dataclasses.replace(raw, beat_easing=0.5),
+                                 progress=False).poses
+    np.testing.assert_allclose(eased_poses[intro], made.poses[intro], atol=1e-6)  # each beat keeps its pose
+    in_intro = np.setdiff1d(np.arange(intro[0], column[0]), beats)
+    assert np.abs(eased_poses[in_intro] - made.poses[in_intro]).max() > 1e-4  # the intro's timing moved
+    # With dance.ease_weak_beats false, the column's beats only: the intro is not eased.
+    column_only = dataclasses.replace(raw, beat_easing=0.5, ease_weak_beats=False)
+    np.testing.assert_array_equal(dance(quiet_start, checkpoints["mamba"], column_only, progress=False).eased_beats,
+                                  column)
+    plain_intro = generate_poses(quiet_start, model, normaliser, recipe, column_only, progress=False).poses[in_intro]
+    np.testing.assert_allclose(plain_intro, made.poses[in_intro], atol=1e-6)
 
 
 def test_offline_dance_is_smoothed_with_its_variants_sigma(song, checkpoints) -> None:

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from mdlt import metrics
-from mdlt.audio import FeatureConfig, Normaliser
+from mdlt.audio import FeatureConfig, Normaliser, with_weak_edge_beats
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.project import ProjectConfig
 from mdlt.cli import main as cli_main
@@ -273,7 +273,8 @@ def test_beat_easing_is_scored_beside_the_models_own_timing(files: dict[str, Pat
     draws = random_dance(train, [len(true["mBR1"]), len(true["mHO1"])], np.random.default_rng(0))
     limits = arm_dynamics(RobotConfig(), 1.0, FPS)
     for track, q in zip(("mBR1", "mHO1"), draws):
-        expected = ease_into_beats(q, beat_frames(true[track]["beat"]), 1.0, limits)
+        beats = with_weak_edge_beats(true[track]["onset"].to_numpy(), beat_frames(true[track]["beat"]), FeatureConfig())
+        expected = ease_into_beats(q, beats, 1.0, limits)
         target = true[track][list(ANGLE_COLUMNS)].to_numpy(np.float64)
         assert not np.allclose(expected, q)
         scores = methods["random_dance_eased"]["per_track"][track]

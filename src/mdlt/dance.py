@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio
+from mdlt.audio import (CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio,
+                        with_weak_edge_beats)
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
@@ -77,6 +78,8 @@ class DanceConfig:
     beat_easing: float = 0.9  # re-times the angles within each beat so the arm slows into the song's beats, after
                               # widening, at most this strength and less where `limit_fraction` of the limits
                               # requires (mdlt.generate.ease_into_beats); offline only (not --stream); 0 = off
+    ease_weak_beats: bool = True  # the easing also into the weak beats of a quiet intro and ending, which the beat
+                                  # tracker trims from the features' `beat` (mdlt.audio.with_weak_edge_beats)
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
@@ -124,7 +127,7 @@ class Dance:
         if self.range_share is not None:
             lines.append("the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in self.range_share)
                          + " of the training dances' range (q1..q4, std against std)")
-        if self.eased_beats is not None:  # the beat tracker drops the weak beats of a quiet intro or ending
+        if self.eased_beats is not None:  # without dance.ease_weak_beats, none of a quiet intro or ending
             beats = self.eased_beats / self.fps
             lines.append(f"eased into the music's {len(beats)} beats from {beats[0]:.1f} s to {beats[-1]:.1f} s"
                          if len(beats) else "no beats found in the music: the dance is not eased")
@@ -168,7 +171,8 @@ class Generated:
     features_s: float  # wall time of the feature extraction (offline) or of the whole stream
     generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
     latency_s: np.ndarray | None = None  # per frame, when streamed
-    beats: np.ndarray | None = None  # offline: frames of the music's beats (the features' `beat`), the easing's
+    beats: np.ndarray | None = None  # offline: frames of the music's beats the easing takes (the features' `beat`,
+                                     # with its weak edge beats if dance.ease_weak_beats)
 
 
 def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
@@ -203,7 +207,10 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
                          dynamics=dynamics)[0]
         sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps
         poses = smooth(poses, sigma)  # offline only: it needs the frames ahead
-        beats = beat_frames(raw[:, list(recipe.columns).index("beat")])
+        columns = list(recipe.columns)
+        beats = beat_frames(raw[:, columns.index("beat")])
+        if config.ease_weak_beats:  # a quiet intro's beats too
+            beats = with_weak_edge_beats(raw[:, columns.index("onset")], beats, recipe)
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
         if len(spread):  # offline only: it needs the whole song
             poses = widen_slow_moves(poses, np.asarray(spread), config.widening, recipe.fps, limits)

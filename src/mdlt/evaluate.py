@@ -33,6 +33,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt import metrics
+from mdlt.audio import with_weak_edge_beats
 from mdlt.baselines import BASELINES, mean_pose, nearest_neighbour, random_dance
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
@@ -68,6 +69,8 @@ class EvalConfig:
     beat_easing: float = 0.9    # re-times the generated angles within each beat so the arm slows into the music's
                                 # beats (mdlt.generate.ease_into_beats), after widening, at most this strength and
                                 # less where the UR3's limits require; 0 = off (the paper)
+    ease_weak_beats: bool = True  # the easing also into the weak beats of a quiet intro and ending that the `beat`
+                                  # column drops (mdlt.audio.with_weak_edge_beats); BAS counts the column's either way
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
@@ -203,8 +206,10 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     norm = {t: normaliser.transform(r[columns].to_numpy(np.float64)) for t, r in rows.items()}
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: beat_frames(rows[t]["beat"]) for t in tracks}
+    easing_beats = ({t: with_weak_edge_beats(rows[t]["onset"].to_numpy(), music_beats[t], feature_config)
+                     for t in tracks} if config.ease_weak_beats else music_beats)
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
-    methods, modes = trajectories(checkpoint, norm, true, music_beats, tracks, train_tracks, fps, config,
+    methods, modes = trajectories(checkpoint, norm, true, easing_beats, tracks, train_tracks, fps, config,
                                   robot_config, progress)
     genres = sorted({genre_of[t] for t in tracks} - {None})
     wrists = (robot_config.wrist_2, robot_config.wrist_3)

@@ -8,12 +8,14 @@
 
 from mdlt.audio.files import BadAudioError, check_finite, load_audio, read_blocks
 from mdlt.audio.normaliser import Normaliser
-from mdlt.audio.recipe import CHUNK_SECONDS, FeatureConfig, check_chunk_seconds, features_from_signal, margin_frames
+from mdlt.audio.recipe import (CHUNK_SECONDS, FeatureConfig, check_chunk_seconds, features_from_signal, margin_frames,
+                               with_weak_edge_beats)
 from mdlt.audio.table import SkippedAudioWarning, extract_features, features_table, write_features
 from mdlt.data.schema import FEATURE_COLUMNS
 
 __all__ = [
     "CHUNK_SECONDS", "FEATURE_COLUMNS", "BadAudioError", "FeatureConfig", "Normaliser", "SkippedAudioWarning",
     "check_chunk_seconds", "check_finite", "extract_features",
-    "features_from_signal", "features_table", "load_audio", "margin_frames", "read_blocks", "write_features",
+    "features_from_signal", "features_table", "load_audio", "margin_frames", "read_blocks", "with_weak_edge_beats",
+    "write_features",
 ]

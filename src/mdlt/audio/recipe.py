@@ -36,7 +36,7 @@ import numpy as np
 
 from mdlt.data.schema import feature_columns
 
-__all__ = ["CHUNK_SECONDS", "FeatureConfig", "features_from_signal", "margin_frames"]
+__all__ = ["CHUNK_SECONDS", "FeatureConfig", "features_from_signal", "margin_frames", "with_weak_edge_beats"]
 
 _AGGREGATES: dict[str, Callable[..., np.ndarray]] = {"mean": np.mean, "median": np.median}
 _CQT_FMIN = 32.70319566257483  # C1, librosa's default lowest CQT bin
@@ -327,3 +327,29 @@ def features_from_signal(y: np.ndarray, config: FeatureConfig = FeatureConfig(),
     for a, b, _, _ in spans:
         out[a:b, tempo_at:] = _tempogram_frames(padded, a, b, config.tempogram_win, config).T
     return out
+
+
+def with_weak_edge_beats(onset: np.ndarray, beats: np.ndarray, config: FeatureConfig) -> np.ndarray:
+    """The `beats` (frames of the features' `beat` column) with the weak beats the tracker trims before
+    the first of them and after the last: those of `beat_track(trim=False)` on the same onset envelope
+    (the features' `onset`), more than half a beat outside them and within 50 ms of an onset.
+
+    SPEC's `beat` keeps librosa's default, which drops the leading and trailing beats whose onsets are
+    weak against the whole piece's: a quiet intro or ending has none, though its music has a pulse. The
+    beats between stay exactly the column's. The untrimmed tracker also carries its grid on into
+    silence, where no onset is near: those are not beats. Without any column beat there is nothing to
+    extend.
+    """
+    import librosa
+    from scipy.ndimage import maximum_filter1d
+
+    beats = np.unique(np.asarray(beats, dtype=np.int64))
+    onset = np.asarray(onset, dtype=np.float64).ravel()
+    if len(beats) == 0 or not onset.any():
+        return beats
+    _, untrimmed = librosa.beat.beat_track(onset_envelope=onset, sr=config.sample_rate, hop_length=config.hop,
+                                           trim=False)
+    half = np.median(np.diff(beats)) / 2 if len(beats) > 1 else 0.0
+    heard = maximum_filter1d(onset, 2 * round(0.05 * config.fps) + 1)[untrimmed] > 0
+    edges = untrimmed[heard & ((untrimmed < beats[0] - half) | (untrimmed > beats[-1] + half))]
+    return np.union1d(beats, edges.astype(np.int64))
