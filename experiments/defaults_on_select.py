@@ -47,6 +47,9 @@ ARMS = {
     "context60": {"model.transformer.context": 60},
     # MDLT-T's encoder and cross-attention bidirectional, as the paper's (docs/pipeline.md, "MDLT-T bidirectional"):
     "bidirectional": {"model.transformer.causal_encoder": False, "model.transformer.causal_cross_attention": False},
+    # The default with other seeds: what chance alone moves (docs/pipeline.md, "A latent for the dance"):
+    "seed1": {"train.seed": 1},
+    "seed2": {"train.seed": 2},
 }
 COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
 
