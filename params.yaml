@@ -158,6 +158,8 @@ dance:
     chunk_s: 1.0            # seconds of audio per chunk in --stream: latency grows with it; each chunk costs
                             # one run of the recipe on context_s + chunk_s of audio (~0.5 s on a 2-core CPU)
     context_s: 8.0          # seconds of past audio the live features see (tempogram window 6.4 s + margin)
+    smoothing: true         # smooth as offline (smoothing_s), each frame given out once the 4σ of frames its
+                            # Gaussian reaches are generated: 4σ more latency (0.4 s MDLT-T); docs/robot.md
 
 # Evaluation (SPEC §6, src/mdlt/evaluate.py): the model and three baselines scored on each fold's
 # test tracks. `mdlt evaluate` does the same by hand.

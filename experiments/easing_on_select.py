@@ -22,15 +22,14 @@ import itertools
 
 import numpy as np
 
-from mdlt.audio import with_weak_edge_beats
 from mdlt.baselines import random_dance
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 # The sibling script's helpers: the same generation, scoring and tables.
-from smoothing_on_select import (SHOWN, by_track, generated_on_select, print_table, reference_rows, scored_row,
-                                 summarised)
+from smoothing_on_select import (SHOWN, by_track, easing_beats, generated_on_select, print_table, reference_rows,
+                                 scored_row, summarised)
 
 SHOWN = (*SHOWN, "over_velocity")
 SHOWN_ALL = (*SHOWN, "bas_all")
@@ -55,7 +54,6 @@ def main() -> None:
     robot_config = project.robot
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     pairs = read_table(args.pairs, "pairs")
-    onsets = by_track(pairs, ["onset"])
     rows = []
     with Ur3(robot_config) as robot:
         for variant, fold, checkpoint, result, true, beats, generated in generated_on_select(
@@ -65,8 +63,7 @@ def main() -> None:
             train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
             random = dict(zip(tracks, random_dance([train[t] for t in result["train_tracks"]],  # as `evaluate` draws it
                                                    [len(true[t]) for t in tracks], np.random.default_rng(config.seed))))
-            all_beats = {t: with_weak_edge_beats(onsets[t][:, 0], beats[t], checkpoint.feature_recipe())
-                         for t in tracks}
+            all_beats = easing_beats(pairs, beats, checkpoint, dataclasses.replace(config, ease_weak_beats=True))
             easings = {"": beats, **({" +edges": all_beats} if args.weak_edge_beats else {})}
             rows += [row | ({"bas_all": summarised(true, true, all_beats, fps, config, robot, wrists)["bas"]
                              if row["strength"] == "ground_truth" else
@@ -76,11 +73,11 @@ def main() -> None:
             for strength in args.strengths:
                 # The model's dance eased, and the random dance eased the same way: what the easing
                 # alone brings.
-                for (method, made), (label, easing_beats) in itertools.product(
+                for (method, made), (label, eased_into) in itertools.product(
                         (("model", generated), ("random_dance", random)), easings.items()):
                     if strength == 0 and label:
                         continue  # not eased: the beats do not matter
-                    angles = {t: ease_into_beats(q, easing_beats[t], strength, limits) for t, q in made.items()}
+                    angles = {t: ease_into_beats(q, eased_into[t], strength, limits) for t, q in made.items()}
                     summary = summarised(angles, true, beats, fps, config, robot, wrists)
                     if args.weak_edge_beats:
                         summary["bas_all"] = summarised(angles, true, all_beats, fps, config, robot, wrists)["bas"]

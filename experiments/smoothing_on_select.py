@@ -17,6 +17,7 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
+from mdlt.audio import with_weak_edge_beats
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import evaluate, score_track, summarise
@@ -62,6 +63,15 @@ def print_table(rows: list[dict], settings: list[str], shown=SHOWN) -> None:
     print(table.groupby(["variant", *settings])[list(shown)].mean().to_string())
 
 
+def easing_beats(pairs: pd.DataFrame, beats: dict[str, np.ndarray], checkpoint, config) -> dict[str, np.ndarray]:
+    """The beats `evaluate` eases into, by track: the `beat` column's, with the weak edge beats when
+    `config.ease_weak_beats` (`mdlt.audio.with_weak_edge_beats`)."""
+    if not config.ease_weak_beats:
+        return beats
+    onsets = by_track(pairs[pairs["track"].isin(list(beats))], ["onset"])
+    return {t: with_weak_edge_beats(onsets[t][:, 0], b, checkpoint.feature_recipe()) for t, b in beats.items()}
+
+
 def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config,
                         variants=("transformer", "mamba")):
     """For each variant and fold, the selection pieces generated as `evaluate` generates them with the
@@ -102,11 +112,12 @@ def main() -> None:
             limits = arm_dynamics(robot_config, 1.0, fps)  # as `evaluate` widens and eases: within the UR3 limits
             spread = np.asarray(checkpoint.dance_spread)  # the training dances' (the pipeline's checkpoints have it)
             rows += reference_rows(variant, fold, result, "sigma_frames")
+            eased_into = easing_beats(pairs, beats, checkpoint, project.evaluate)
             for sigma in args.sigmas:
                 angles = {t: smooth(q, sigma) for t, q in generated.items()}
                 if args.chained:
                     angles = {t: ease_into_beats(widen_slow_moves(q, spread, project.evaluate.widening, fps, limits),
-                                                 beats[t], project.evaluate.beat_easing, limits)
+                                                 eased_into[t], project.evaluate.beat_easing, limits)
                               for t, q in angles.items()}
                 summary = summarised(angles, true, beats, fps, config, robot, wrists)
                 rows.append(scored_row(variant, fold, {"sigma_frames": sigma}, summary))

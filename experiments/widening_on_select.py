@@ -23,7 +23,7 @@ from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats, widen_s
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 # The sibling script's helpers: the same generation, scoring and tables.
-from smoothing_on_select import (SHOWN, generated_on_select, print_table, reference_rows, scored_row,
+from smoothing_on_select import (SHOWN, easing_beats, generated_on_select, print_table, reference_rows, scored_row,
                                  summarised)
 
 SHOWN = (*SHOWN, "over_velocity")
@@ -58,8 +58,9 @@ def main() -> None:
             limits = arm_dynamics(robot_config, 1.0, fps)  # as `evaluate` widens and eases: within the UR3 limits
             spread = np.asarray(checkpoint.dance_spread)  # the training dances' (the pipeline's checkpoints have it)
             rows += reference_rows(variant, fold, result, "widening", SHOWN)
+            eased_into = easing_beats(pairs, beats, checkpoint, project.evaluate)
             for widening in args.settings:
-                angles = {t: ease_into_beats(widen_slow_moves(q, spread, widening, fps, limits), beats[t],
+                angles = {t: ease_into_beats(widen_slow_moves(q, spread, widening, fps, limits), eased_into[t],
                                              project.evaluate.beat_easing, limits) for t, q in generated.items()}
                 summary = summarised(angles, true, beats, fps, config, robot, wrists)
                 spread_share = np.mean([np.linalg.norm(angles[t].std(axis=0)) / np.linalg.norm(spread) for t in tracks])

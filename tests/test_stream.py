@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from mdlt.audio import FeatureConfig, extract_features
 from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
-from mdlt.generate import generate
-from mdlt.stream import IncrementalGenerator, StreamConfig, StreamingFeatures, stream_dance
+from mdlt.generate import generate, smooth
+from mdlt.stream import IncrementalGenerator, StreamConfig, StreamingFeatures, StreamingSmoother, stream_dance
 from test_dance import make_checkpoint, make_song
 
 
@@ -65,6 +67,38 @@ def test_stream_has_offline_length_and_reports_latency(song, tmp_path, capsys) -
     # A frame waits for the rest of its chunk: the latency is positive and, for a chunk's first
     # frame, most of a chunk long.
     assert (result.latency_s > 0).all() and result.latency_s.max() >= 0.4
+
+
+@pytest.mark.parametrize("sigma", [0.0, 2.5, 6.0])
+def test_the_streaming_smoother_gives_the_offline_smoothing_frame_by_frame(sigma) -> None:
+    rng = np.random.default_rng(3)
+    poses = np.cumsum(rng.normal(0, 0.3, (150, 4)), axis=0)  # crosses ±π: smoothed unwrapped, as offline
+    smoother = StreamingSmoother(sigma)
+    given, when = [], []
+    for i, pose in enumerate(poses):
+        out = smoother.push(pose[None])
+        given.extend(out)
+        when.extend([i] * len(out))
+    given.extend(smoother.push(np.zeros((0, 4)), final=True))
+    np.testing.assert_allclose(np.stack(given), smooth(poses, sigma), atol=1e-9)
+    # Frame i is given out when frame i + reach (scipy's int(4σ + 0.5)) has come, not before.
+    assert smoother.reach == int(4 * sigma + 0.5)
+    assert when == [i + smoother.reach for i in range(len(when))]
+
+
+def test_a_smoothed_stream_is_the_stream_smoothed_later_by_its_reach(song, tmp_path) -> None:
+    checkpoint = load_checkpoint(make_checkpoint(tmp_path / "m.pt", "transformer", song))
+    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
+    config = StreamConfig(chunk_s=0.5, context_s=4.0)
+    plain = stream_dance(song, model, normaliser, FeatureConfig(), dataclasses.replace(config, smoothing=False),
+                         device="cpu", progress=False, smoothing_frames=6.0)
+    smoothed = stream_dance(song, model, normaliser, FeatureConfig(), config, device="cpu", progress=False,
+                            smoothing_frames=6.0)
+    np.testing.assert_allclose(smoothed.poses, smooth(plain.poses, 6.0), atol=1e-6)
+    assert np.abs(np.diff(smoothed.poses, 2, axis=0)).mean() < 0.5 * np.abs(np.diff(plain.poses, 2, axis=0)).mean()
+    # Each frame waits for the 24 frames its Gaussian reaches (0.4 s at 60 fps), or for the end.
+    reach_s = 24 / 60
+    assert np.median(smoothed.latency_s) > np.median(plain.latency_s) + 0.5 * reach_s
 
 
 @pytest.mark.parametrize("kind", ["silent", "truncated", "empty"])

@@ -193,7 +193,9 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
     with torch_threads(config.threads):
         begin = time.perf_counter()
         if stream:
-            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, dynamics)
+            sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps  # with dance.stream.smoothing
+            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, dynamics,
+                                  sigma)
             return Generated(result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0,
                              result.latency_s)
         samples = load_audio(song, recipe)

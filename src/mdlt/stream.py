@@ -37,7 +37,7 @@ import torch
 from torch import nn
 
 from mdlt.audio import FeatureConfig, Normaliser, check_finite, features_from_signal, read_blocks
-from mdlt.generate import within_dynamics
+from mdlt.generate import smooth, within_dynamics
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -47,10 +47,14 @@ class StreamConfig:
 
     chunk_s: float = 1.0  # seconds of audio per chunk; latency grows with it, and it must exceed the compute per chunk
     context_s: float = 8.0  # seconds of past audio the features see (>= tempogram window 6.4 s + margin)
+    smoothing: bool = True  # smooth as offline (dance.smoothing_s), each frame given out once the frames its
+                            # Gaussian reaches (4σ) are generated: 4σ more latency
 
     def __post_init__(self) -> None:
         if not 0 < self.chunk_s <= 10 or not self.context_s >= 1:
             raise ValueError(f"dance.stream: chunk_s must be in (0, 10] s and context_s >= 1 s, got {self}")
+        if not isinstance(self.smoothing, bool):
+            raise ValueError(f"dance.stream: smoothing must be true or false, got {self.smoothing!r}")
 
 
 class IncrementalGenerator:
@@ -81,6 +85,33 @@ class IncrementalGenerator:
         self.frames += 1
         self.prev = pose
         return pose[0].cpu().numpy()
+
+
+class StreamingSmoother:
+    """`mdlt.generate.smooth` frame by frame: frame i is final once frame i + r has been generated, r the
+    reach of its Gaussian (scipy's: int(4σ + 0.5) frames), and then equals the offline smoothing of the
+    same poses (the edges as offline: the first frames see the start, the last ones are given out at the end)."""
+
+    def __init__(self, sigma_frames: float) -> None:
+        if sigma_frames < 0:
+            raise ValueError(f"smoothing must be >= 0 frames, got {sigma_frames}")
+        self.sigma = float(sigma_frames)
+        self.reach = int(4.0 * self.sigma + 0.5) if self.sigma else 0
+        self.poses = np.zeros((0, 0))  # every pose so far: only the last 2·reach are needed, kept simple
+        self.emitted = 0  # frames given out so far
+
+    def push(self, poses: np.ndarray, final: bool = False) -> np.ndarray:
+        """The smoothed frames that became final with `poses` (k, J) newly generated; at `final`, all the rest."""
+        poses = np.asarray(poses, np.float64)
+        self.poses = poses if not len(self.poses) else np.concatenate([self.poses, poses])
+        stop = len(self.poses) if final else max(self.emitted, len(self.poses) - self.reach)
+        if stop == self.emitted:
+            return np.zeros((0, self.poses.shape[1] if self.poses.ndim == 2 else 0))
+        lo = max(0, self.emitted - self.reach)  # the Gaussian of frame `emitted` reaches back to here
+        hi = min(len(self.poses), stop + self.reach)
+        out = smooth(self.poses[lo:hi], self.sigma)[self.emitted - lo: stop - lo]
+        self.emitted = stop
+        return out
 
 
 class StreamingFeatures:
@@ -115,7 +146,7 @@ class StreamingFeatures:
 
 @dataclass
 class StreamResult:
-    poses: np.ndarray  # (T, 4) generated joint angles, rad
+    poses: np.ndarray  # (T, 4) generated joint angles, rad (smoothed with `smoothing_frames`)
     features: np.ndarray  # (T, 438) the raw live features they were generated from
     latency_s: np.ndarray  # (T,) pose ready − audio known, on the simulated live clock
     compute_s: float  # wall time spent on features and generation
@@ -124,12 +155,15 @@ class StreamResult:
 
 def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, features: FeatureConfig,
                  config: StreamConfig = StreamConfig(), device: str | torch.device = "auto",
-                 progress: bool = True, dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> StreamResult:
-    """Generate while reading `path` chunk by chunk (see the module docstring)."""
+                 progress: bool = True, dynamics: tuple[np.ndarray, np.ndarray] | None = None,
+                 smoothing_frames: float = 0.0) -> StreamResult:
+    """Generate while reading `path` chunk by chunk (see the module docstring); with `config.smoothing`,
+    smooth at σ = `smoothing_frames` as frames become final (`StreamingSmoother`)."""
     from tqdm import tqdm
 
     extractor = StreamingFeatures(features, config.context_s)
     generator = IncrementalGenerator(model, device, dynamics)
+    smoother = StreamingSmoother(smoothing_frames if config.smoothing else 0.0)
     poses, latency, raw = [], [], []
     clock = 0.0  # simulated live time at which the processing of the previous chunk ended
     compute = 0.0
@@ -139,18 +173,22 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
         for chunk, arrival, last in read_blocks(path, features, config.chunk_s):
             samples += len(chunk)
             begin = time.perf_counter()
-            first_frame = extractor.emitted
             new = extractor.push(chunk, final=last)
             raw.append(new)
             rows = normaliser.transform(new) if len(new) else new
             start_clock = max(clock, arrival)
-            for j, row in enumerate(rows):
-                poses.append(generator.step(row))
-                known = min((first_frame + j) * features.hop + known_delay, samples) / features.sample_rate
-                latency.append(start_clock + time.perf_counter() - begin - known)
+            for row in rows:
+                # a frame is given out once it is final: at once unsmoothed, else `reach` frames later
+                for pose in smoother.push(generator.step(row)[None]):
+                    known = min(len(poses) * features.hop + known_delay, samples) / features.sample_rate
+                    latency.append(start_clock + time.perf_counter() - begin - known)
+                    poses.append(pose)
             spent = time.perf_counter() - begin
             compute += spent
             clock = start_clock + spent
             bar.update(len(rows))
+    for pose in smoother.push(np.zeros((0, model.config.pose_dim)), final=True):  # the last `reach` frames
+        latency.append(clock - min(len(poses) * features.hop + known_delay, samples) / features.sample_rate)
+        poses.append(pose)
     return StreamResult(np.stack(poses), np.concatenate(raw), np.asarray(latency), compute,
                         samples / features.sample_rate)
