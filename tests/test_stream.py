@@ -79,6 +79,7 @@ def test_the_streaming_smoother_gives_the_offline_smoothing_frame_by_frame(sigma
         out = smoother.push(pose[None])
         given.extend(out)
         when.extend([i] * len(out))
+        assert len(smoother.buffer) <= 2 * smoother.reach + 1  # bounded, however long the stream
     given.extend(smoother.push(np.zeros((0, 4)), final=True))
     np.testing.assert_allclose(np.stack(given), smooth(poses, sigma), atol=1e-9)
     # Frame i is given out when frame i + reach (scipy's int(4σ + 0.5)) has come, not before.

@@ -97,20 +97,23 @@ class StreamingSmoother:
             raise ValueError(f"smoothing must be >= 0 frames, got {sigma_frames}")
         self.sigma = float(sigma_frames)
         self.reach = int(4.0 * self.sigma + 0.5) if self.sigma else 0
-        self.poses = np.zeros((0, 0))  # every pose so far: only the last 2·reach are needed, kept simple
+        self.buffer: np.ndarray | None = None  # the poses from frame `first` on, all the next frame's Gaussian needs
+        self.first = 0
         self.emitted = 0  # frames given out so far
 
     def push(self, poses: np.ndarray, final: bool = False) -> np.ndarray:
         """The smoothed frames that became final with `poses` (k, J) newly generated; at `final`, all the rest."""
         poses = np.asarray(poses, np.float64)
-        self.poses = poses if not len(self.poses) else np.concatenate([self.poses, poses])
-        stop = len(self.poses) if final else max(self.emitted, len(self.poses) - self.reach)
+        self.buffer = poses if self.buffer is None else np.concatenate([self.buffer, poses])
+        total = self.first + len(self.buffer)
+        stop = total if final else max(self.emitted, total - self.reach)
         if stop == self.emitted:
-            return np.zeros((0, self.poses.shape[1] if self.poses.ndim == 2 else 0))
-        lo = max(0, self.emitted - self.reach)  # the Gaussian of frame `emitted` reaches back to here
-        hi = min(len(self.poses), stop + self.reach)
-        out = smooth(self.poses[lo:hi], self.sigma)[self.emitted - lo: stop - lo]
+            return self.buffer[:0]
+        lo, hi = max(0, self.emitted - self.reach), min(total, stop + self.reach)  # what their Gaussians reach
+        out = smooth(self.buffer[lo - self.first:hi - self.first], self.sigma)[self.emitted - lo:stop - lo]
         self.emitted = stop
+        keep = max(0, stop - self.reach)  # memory stays bounded however long the stream
+        self.buffer, self.first = self.buffer[keep - self.first:], keep
         return out
 
 
