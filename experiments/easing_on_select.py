@@ -63,13 +63,17 @@ def main() -> None:
             train = by_track(pairs[pairs["track"].isin(checkpoint.train_tracks)], list(ANGLE_COLUMNS))
             random = dict(zip(tracks, random_dance([train[t] for t in result["train_tracks"]],  # as `evaluate` draws it
                                                    [len(true[t]) for t in tracks], np.random.default_rng(config.seed))))
-            all_beats = easing_beats(pairs, beats, checkpoint, dataclasses.replace(config, ease_weak_beats=True))
-            easings = {"": beats, **({" +edges": all_beats} if args.weak_edge_beats else {})}
-            rows += [row | ({"bas_all": summarised(true, true, all_beats, fps, config, robot, wrists)["bas"]
-                             if row["strength"] == "ground_truth" else
-                             summarised(random, true, all_beats, fps, config, robot, wrists)["bas"]}
-                            if args.weak_edge_beats else {})
-                     for row in reference_rows(variant, fold, result, "strength", SHOWN)]
+            easings = {"": beats}
+            references = reference_rows(variant, fold, result, "strength", SHOWN)
+            if args.weak_edge_beats:  # what evaluate eases into by default, and BAS against those beats
+                all_beats = easing_beats(pairs, beats, checkpoint, dataclasses.replace(project.evaluate,
+                                                                                       ease_weak_beats=True))
+                easings[" +edges"] = all_beats
+                angles_of = {"ground_truth": true, "random_dance": random}
+                for row in references:
+                    row["bas_all"] = summarised(angles_of[row["strength"]], true, all_beats, fps, config, robot,
+                                                wrists)["bas"]
+            rows += references
             for strength in args.strengths:
                 # The model's dance eased, and the random dance eased the same way: what the easing
                 # alone brings.

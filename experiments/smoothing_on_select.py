@@ -17,9 +17,9 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from mdlt.audio import with_weak_edge_beats
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
+from mdlt.evaluate import easing_beats as evaluate_easing_beats
 from mdlt.evaluate import evaluate, score_track, summarise
 from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats, smooth, widen_slow_moves
 from mdlt.project import ProjectConfig
@@ -64,12 +64,9 @@ def print_table(rows: list[dict], settings: list[str], shown=SHOWN) -> None:
 
 
 def easing_beats(pairs: pd.DataFrame, beats: dict[str, np.ndarray], checkpoint, config) -> dict[str, np.ndarray]:
-    """The beats `evaluate` eases into, by track: the `beat` column's, with the weak edge beats when
-    `config.ease_weak_beats` (`mdlt.audio.with_weak_edge_beats`)."""
-    if not config.ease_weak_beats:
-        return beats
+    """The beats `evaluate` eases into with `config`, by track (`mdlt.evaluate.easing_beats`)."""
     onsets = by_track(pairs[pairs["track"].isin(list(beats))], ["onset"])
-    return {t: with_weak_edge_beats(onsets[t][:, 0], b, checkpoint.feature_recipe()) for t, b in beats.items()}
+    return evaluate_easing_beats({t: o[:, 0] for t, o in onsets.items()}, beats, checkpoint.feature_recipe(), config)
 
 
 def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config,

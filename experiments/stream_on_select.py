@@ -36,12 +36,12 @@ def main() -> None:
     robot = project.robot
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}
+    limits = (np.asarray(robot.velocity_limits), np.asarray(robot.acceleration_limits))
     rows = []
     for variant in ("transformer", "mamba"):
         for fold in args.folds:
             checkpoint = load_checkpoint(f"{args.models}/{variant}-{fold}/best.pt")
             model, normaliser, recipe = checkpoint.build_model("cpu"), checkpoint.build_normaliser(), checkpoint.feature_recipe()
-            limits = (np.asarray(robot.velocity_limits), np.asarray(robot.acceleration_limits))
             for track in sorted(checkpoint.select_tracks):
                 true = pairs[pairs["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
                 for smoothing in (False, True):

@@ -192,8 +192,8 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
     dynamics = arm_dynamics(robot, config.dynamics_fraction, recipe.fps)
     with torch_threads(config.threads):
         begin = time.perf_counter()
-        if stream:
-            sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps  # with dance.stream.smoothing
+        sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps
+        if stream:  # smoothed live with dance.stream.smoothing
             result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, dynamics,
                                   sigma)
             return Generated(result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0,
@@ -207,11 +207,10 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         begin = time.perf_counter()
         poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
                          dynamics=dynamics)[0]
-        sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps
-        poses = smooth(poses, sigma)  # offline only: it needs the frames ahead
+        poses = smooth(poses, sigma)  # the whole song at once (live: StreamingSmoother, frame by frame)
         columns = list(recipe.columns)
         beats = beat_frames(raw[:, columns.index("beat")])
-        if config.ease_weak_beats:  # a quiet intro's beats too
+        if config.beat_easing and config.ease_weak_beats:  # a quiet intro's beats too
             beats = with_weak_edge_beats(raw[:, columns.index("onset")], beats, recipe)
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
         if len(spread):  # offline only: it needs the whole song

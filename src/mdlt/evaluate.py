@@ -144,6 +144,15 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
     return tracks, train_tracks, selected
 
 
+def easing_beats(onsets: dict[str, np.ndarray], beats: dict[str, np.ndarray], feature_config,
+                 config: EvalConfig) -> dict[str, np.ndarray]:
+    """The beats the easing takes, by track: the `beat` column's (`beats`), with the weak edge beats found
+    from the `onset` column (`mdlt.audio.with_weak_edge_beats`) when the easing and `ease_weak_beats` are on."""
+    if not (config.beat_easing and config.ease_weak_beats):
+        return beats
+    return {t: with_weak_edge_beats(onsets[t], b, feature_config) for t, b in beats.items()}
+
+
 def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
                  beats: dict[str, np.ndarray], tracks: list[str], train_tracks: list[str], fps: float,
                  config: EvalConfig, robot_config: RobotConfig, progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
@@ -206,10 +215,9 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     norm = {t: normaliser.transform(r[columns].to_numpy(np.float64)) for t, r in rows.items()}
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: beat_frames(rows[t]["beat"]) for t in tracks}
-    easing_beats = ({t: with_weak_edge_beats(rows[t]["onset"].to_numpy(), music_beats[t], feature_config)
-                     for t in tracks} if config.ease_weak_beats else music_beats)
+    eased_into = easing_beats({t: rows[t]["onset"].to_numpy() for t in tracks}, music_beats, feature_config, config)
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
-    methods, modes = trajectories(checkpoint, norm, true, easing_beats, tracks, train_tracks, fps, config,
+    methods, modes = trajectories(checkpoint, norm, true, eased_into, tracks, train_tracks, fps, config,
                                   robot_config, progress)
     genres = sorted({genre_of[t] for t in tracks} - {None})
     wrists = (robot_config.wrist_2, robot_config.wrist_3)

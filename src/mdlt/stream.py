@@ -172,6 +172,10 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
     compute = 0.0
     samples = 0
     known_delay = features.n_fft // 2
+
+    def known_s(frame: int) -> float:  # when the frame's audio (its STFT window) has arrived
+        return min(frame * features.hop + known_delay, samples) / features.sample_rate
+
     with tqdm(desc="streaming", unit="frame", disable=not progress, leave=False) as bar:
         for chunk, arrival, last in read_blocks(path, features, config.chunk_s):
             samples += len(chunk)
@@ -183,15 +187,14 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
             for row in rows:
                 # a frame is given out once it is final: at once unsmoothed, else `reach` frames later
                 for pose in smoother.push(generator.step(row)[None]):
-                    known = min(len(poses) * features.hop + known_delay, samples) / features.sample_rate
-                    latency.append(start_clock + time.perf_counter() - begin - known)
+                    latency.append(start_clock + time.perf_counter() - begin - known_s(len(poses)))
                     poses.append(pose)
             spent = time.perf_counter() - begin
             compute += spent
             clock = start_clock + spent
             bar.update(len(rows))
     for pose in smoother.push(np.zeros((0, model.config.pose_dim)), final=True):  # the last `reach` frames
-        latency.append(clock - min(len(poses) * features.hop + known_delay, samples) / features.sample_rate)
+        latency.append(clock - known_s(len(poses)))
         poses.append(pose)
     return StreamResult(np.stack(poses), np.concatenate(raw), np.asarray(latency), compute,
                         samples / features.sample_rate)
