@@ -139,7 +139,7 @@ dance:
                             # of beats kept, less where `limit_fraction` of the limits requires; offline only, not --stream
     floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
     seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
-    max_gain: 4.0           # the slow moves scaled by at most this; docs/pipeline.md
+    max_gain: 16.0          # the slow moves scaled by at most this; chosen on the selection songs (docs/pipeline.md)
   beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
                             # on a beat a tenth of its own), halved beat by beat where it would add a frame beyond
                             # `limit_fraction` of the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
@@ -182,7 +182,7 @@ evaluate:
                             # scale of beats kept, less where the UR3's limits require; the report also scores it not widened
     floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
     seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
-    max_gain: 4.0           # the slow moves scaled by at most this; chosen on selection pieces (docs/pipeline.md)
+    max_gain: 16.0          # the slow moves scaled by at most this; chosen on selection songs (docs/pipeline.md)
   beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the music's beats (the
                             # features' `beat`), halved beat by beat where it would add a frame beyond the UR3's limits; 0 = off,
                             # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased
@@ -198,6 +198,8 @@ other_music:
   seconds: 22.0             # length of each clip
   sample_rate: 44100        # Hz of the written clips
   seed: 100                 # clip k is drawn from seed + k
+  selection_seed: 200       # other songs of the same kinds, for choosing settings (experiments/other_music.py --selection)
+  selection_songs: 2        # of each kind
   swing_seconds: 2.0        # the beat-scale swing: the motion less its centred moving mean over this long
   jobs: 0                   # worker processes over the clips while dancing; 0 = all cores
 

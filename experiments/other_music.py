@@ -14,16 +14,22 @@ comparison.
 
 The pipeline's `other_music` and `dance_range` stages now measure this (`mdlt.dance_range`) and the
 report shows it. This script is that measurement with an inference setting changed
-(`--widening-floor`) and with each test piece's music danced by `mdlt dance` too (rows named by the
-track), besides the `evaluate` stage's angles of it.
+(`--widening-floor`, `--widening-max-gain`) and with each test piece's music danced by `mdlt dance` too
+(rows named by the track), besides the `evaluate` stage's angles of it.
 
-    python experiments/other_music.py [--models data/models] [--out data/experiments/other_music] [--widening-floor 0]
+The five clips are scored by the report, so nothing may be chosen on them. `--selection` dances the
+selection songs instead (`write_other_music(..., selection=True)`: other songs of the same five kinds,
+at other tempos and keys) and leaves the test pieces out: settings are chosen on those.
+
+    python experiments/other_music.py [--models data/models] [--out data/experiments/other_music] [--selection]
+        [--widening-floor 0] [--widening-max-gain 8]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from pathlib import Path
 
 from mdlt.checkpoint import load_checkpoint
@@ -43,23 +49,29 @@ def main() -> None:
     parser.add_argument("--pairs", type=Path, default=Path("data/pairs/synthetic.parquet"))
     parser.add_argument("--raw", type=Path, default=Path("data/raw/synthetic"))
     parser.add_argument("--out", type=Path, default=Path("data/experiments/other_music"))
+    parser.add_argument("--selection", action="store_true", help="the selection songs, without the test pieces")
     parser.add_argument("--widening-floor", type=float, help="dance.widening.floor instead of params.yaml's (0: off)")
+    parser.add_argument("--widening-max-gain", type=float, help="dance.widening.max_gain instead of params.yaml's")
     args = parser.parse_args()
     project = ProjectConfig.load()
     config = project.dance
-    if args.widening_floor is not None:
-        config = dataclasses.replace(config, widening=dataclasses.replace(config.widening, floor=args.widening_floor))
-    clips = write_other_music(args.out / "clips", project.other_music)
+    widening = {k: v for k, v in (("floor", args.widening_floor), ("max_gain", args.widening_max_gain)) if v is not None}
+    config = dataclasses.replace(config, widening=dataclasses.replace(config.widening, **widening))
+    clips = write_other_music(args.out / ("selection" if args.selection else "clips"), project.other_music,
+                              args.selection)
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}
     results: dict[str, list[dict]] = {}
     for run in sorted(p for p in args.models.iterdir() if (p / "best.pt").is_file()):
         variant = load_checkpoint(run / "best.pt").variant
         generated = read_table(args.evals / f"{run.name}.parquet", "angles")
+        if args.selection:
+            generated = generated.iloc[:0]  # no test piece
         songs = {**{t: music[t] for t in sorted(set(generated["track"]))}, **clips}
         results.setdefault(variant, []).append(
             dance_range(run / "best.pt", songs, pairs, generated, config, project.robot, project.other_music))
-    print(to_markdown(_dance_range(aggregate_dance_ranges(results), list(results))))
+    (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")  # per fold, for a closer look
+    print(to_markdown(_dance_range(aggregate_dance_ranges(results), list(results), None)))
 
 
 if __name__ == "__main__":

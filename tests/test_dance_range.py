@@ -17,7 +17,7 @@ from mdlt.checkpoint import load_checkpoint, save_checkpoint
 from mdlt.cli import main
 from mdlt.dance import DanceConfig, dance
 from mdlt.dance_range import dance_range, motion_figures, swing, training_spreads
-from mdlt.data.other_music import CLIPS, OtherMusicConfig, write_other_music
+from mdlt.data.other_music import CLIPS, OtherMusicConfig, selection_variation, write_other_music
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.generate import WideningConfig
 from test_dance import make_checkpoint, make_song
@@ -66,9 +66,38 @@ def test_the_clips_are_what_they_say(clips, tmp_path) -> None:
         assert not np.array_equal(first, other)
 
 
+def _octave_free(found: float, expected: float) -> bool:
+    """The beat tracker's tempo is `expected` to 3 %, or its half or double (at these tempos it often halves)."""
+    return min(abs(found * k / expected - 1) for k in (0.5, 1, 2)) < 0.03
+
+
+def test_the_selection_songs_are_other_songs_of_the_same_kinds(clips, tmp_path) -> None:
+    """Settings are chosen on the selection songs, so they must not be the scored clips: each kind twice,
+    at the tempo its variation draws, and the scored clips are the same whether or not they exist."""
+    config = OtherMusicConfig(selection_seed=200, selection_songs=2)
+    songs = write_other_music(tmp_path / "selection", config, selection=True)
+    assert list(songs) == [f"{name}-{j}" for name in CLIPS for j in range(2)]
+    for j in range(2):
+        waltz = np.random.default_rng(200 + len(CLIPS) * j + list(CLIPS).index("waltz-swelling"))
+        y, sr = sf.read(songs[f"waltz-swelling-{j}"])
+        assert _octave_free(_tempo(y, sr), 84 * selection_variation(waltz).tempo_scale)
+        fast = selection_variation(np.random.default_rng(200 + len(CLIPS) * j + 1))  # electronic-speeding-up
+        y = sf.read(songs[f"electronic-speeding-up-{j}"])[0]
+        assert _octave_free(_tempo(y[: len(y) // 2], sr), 124 * fast.tempo_scale)
+    for name in CLIPS:
+        scored = sf.read(clips[name])[0]
+        for j in range(2):
+            assert not np.array_equal(sf.read(songs[f"{name}-{j}"])[0], scored)
+    again = write_other_music(tmp_path / "scored", config)  # the scored clips do not depend on the selection
+    assert list(again) == list(CLIPS)
+    for name in CLIPS:
+        np.testing.assert_array_equal(sf.read(again[name])[0], sf.read(clips[name])[0])
+
+
 def test_bad_settings_are_refused() -> None:
     for bad, key in ((dict(seconds=2.0), "seconds"), (dict(sample_rate=1000), "sample_rate"),
-                     (dict(swing_seconds=0.0), "swing_seconds"), (dict(jobs=-1), "jobs")):
+                     (dict(swing_seconds=0.0), "swing_seconds"), (dict(selection_songs=0), "selection_songs"),
+                     (dict(jobs=-1), "jobs")):
         with pytest.raises(ValueError, match=f"^{key} must be"):
             OtherMusicConfig(**bad)
 

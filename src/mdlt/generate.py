@@ -229,7 +229,7 @@ class WideningConfig:
 
     floor: float = 0.8      # the arm's spread is widened to at least this share of the training dances'; 0 = off
     seconds: float = 1.0    # σ (s) of the Gaussian that takes the slow moves (the arm's centre) from the motion
-    max_gain: float = 4.0   # the slow moves are scaled by at most this factor
+    max_gain: float = 16.0  # the slow moves are scaled by at most this factor
 
     def __post_init__(self) -> None:
         if not (0 <= self.floor < float("inf") and 0 < self.seconds < float("inf") and 1 <= self.max_gain < float("inf")):

@@ -11,6 +11,11 @@ how `mdlt dance` moves to music outside what the models were trained on (`mdlt.d
     verse-and-chorus        pop in sections: a quiet verse without drums, a loud chorus, the verse again
 
 Clip k draws from `numpy.random.default_rng(seed + k)`: the same settings give the same audio.
+
+These five are scored: the report shows how the models dance to them, so no setting may be chosen on
+them. `write_other_music(..., selection=True)` writes other songs of the same kinds for that,
+`selection_songs` of each: song j of kind k draws a tempo (0.8 to 1.25 times its namesake's) and a key
+(−5 to +6 semitones) from `default_rng(selection_seed + 5 j + k)`, and its notes and sounds after them.
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ class OtherMusicConfig:
     seconds: float = 22.0  # length of each clip
     sample_rate: int = 44100  # Hz of the written clips (16-bit WAV)
     seed: int = 100  # clip k is drawn from seed + k
+    selection_seed: int = 200  # the selection songs' draws (module docstring)
+    selection_songs: int = 2  # selection songs of each kind
     swing_seconds: float = 2.0  # the beat-scale swing: the motion less its moving mean over this long
     jobs: int = 0  # worker processes over the clips while dancing them (0 = all cores)
 
@@ -43,8 +50,26 @@ class OtherMusicConfig:
             raise ValueError(f"sample_rate must be 8000 to 192000 Hz, got {self.sample_rate}")
         if not 0 < self.swing_seconds <= self.seconds / 2:
             raise ValueError(f"swing_seconds must be in (0, seconds / 2], got {self.swing_seconds}")
+        if self.selection_songs < 1:
+            raise ValueError(f"selection_songs must be 1 or more, got {self.selection_songs}")
         if self.jobs < 0:
             raise ValueError(f"jobs must be 0 (all cores) or more, got {self.jobs}")
+
+
+@dataclass(frozen=True)
+class Variation:
+    """How a clip differs from its scored namesake: the same kind of song at another tempo and key."""
+
+    tempo_scale: float = 1.0  # every tempo times this
+    transpose: int = 0  # every pitched note moved by this many semitones (the drums stay)
+
+    @property
+    def pitch(self) -> float:
+        """The frequency factor of `transpose`."""
+        return 2 ** (self.transpose / 12)
+
+
+SCORED = Variation()
 
 
 def _envelope(n: int, attack: float, decay: float, rate: int) -> np.ndarray:
@@ -101,25 +126,25 @@ def _kick_and_clap(kick_hz: float, rng: np.random.Generator, rate: int) -> tuple
 
 
 def _place_pad(track: np.ndarray, chords: list[tuple[int, ...]], b: int, beat: float, rng: np.random.Generator,
-               rate: int) -> None:
-    """On every fourth beat `b`, the next of `chords` as a pad held for four beats."""
+               rate: int, v: Variation) -> None:
+    """On every fourth beat `b`, the next of `chords` (moved by `v.transpose`) as a pad held for four beats."""
     if b % 4 == 0:
-        pad = sum(_saw(_midi(m), int(4 * beat * rate), rng, rate) for m in chords[(b // 4) % 4])
+        pad = sum(_saw(_midi(m + v.transpose), int(4 * beat * rate), rng, rate) for m in chords[(b // 4) % 4])
         _place(track, pad * _envelope(len(pad), 0.3, 3.0, rate), b * beat, rate, 0.12)
 
 
-def pop_with_vocal(rng: np.random.Generator, seconds: float, rate: int) -> np.ndarray:
-    n, beat = int(seconds * rate), 60 / 96
+def pop_with_vocal(rng: np.random.Generator, seconds: float, rate: int, v: Variation = SCORED) -> np.ndarray:
+    n, beat = int(seconds * rate), 60 / (96 * v.tempo_scale)
     track = np.zeros(n)
     kick, clap = _kick_and_clap(55, rng, rate)
     chords = [(57, 60, 64), (53, 57, 60), (48, 52, 55), (55, 59, 62)]  # Am F C G
     for b in range(int(seconds / beat)):
         _place(track, kick, b * beat, rate, 0.8 if b % 2 == 0 else 0.0)
         _place(track, clap, b * beat, rate, 0.35 if b % 2 == 1 else 0.0)
-        _place_pad(track, chords, b, beat, rng, rate)
+        _place_pad(track, chords, b, beat, rng, rate, v)
     vowels = [[(730, 90), (1090, 110), (2440, 170)], [(270, 60), (2290, 100), (3010, 120)],
               [(570, 80), (840, 100), (2410, 150)]]  # a, i, o
-    melody = 220 * 2 ** (rng.choice([0, 2, 3, 5, 7], size=int(seconds / (2 * beat))) / 12)  # a note per two beats
+    melody = 220 * v.pitch * 2 ** (rng.choice([0, 2, 3, 5, 7], size=int(seconds / (2 * beat))) / 12)  # a note per two beats
     f0 = np.repeat(melody, int(2 * beat * rate))[:n]
     f0 = np.pad(f0, (0, n - len(f0)), mode="edge") * (1 + 0.01 * np.sin(2 * np.pi * 5.5 * np.arange(n) / rate))
     note = np.arange(n) // int(2 * beat * rate)
@@ -128,7 +153,7 @@ def pop_with_vocal(rng: np.random.Generator, seconds: float, rate: int) -> np.nd
     return track
 
 
-def electronic_speeding_up(rng: np.random.Generator, seconds: float, rate: int) -> np.ndarray:
+def electronic_speeding_up(rng: np.random.Generator, seconds: float, rate: int, v: Variation = SCORED) -> np.ndarray:
     n = int(seconds * rate)
     track = np.zeros(n)
     kick = np.sin(2 * np.pi * np.cumsum(50 + 120 * np.exp(-np.arange(int(0.3 * rate)) / (0.02 * rate))) / rate)
@@ -136,10 +161,10 @@ def electronic_speeding_up(rng: np.random.Generator, seconds: float, rate: int) 
     hat = np.diff(rng.standard_normal(int(0.05 * rate)), prepend=0.0) * _envelope(int(0.05 * rate), 0.0005, 0.01, rate)
     t, b = 0.0, 0
     while t < seconds:
-        bpm = 124 if t < seconds / 2 else 140
+        bpm = (124 if t < seconds / 2 else 140) * v.tempo_scale
         _place(track, kick, t, rate, 0.9)
         _place(track, hat, t + 30 / bpm, rate, 0.3)
-        bass = np.sin(2 * np.pi * 41.2 * 2 ** ((b % 8 in (3, 6)) * 7 / 12) * np.arange(int(0.2 * rate)) / rate)
+        bass = np.sin(2 * np.pi * 41.2 * v.pitch * 2 ** ((b % 8 in (3, 6)) * 7 / 12) * np.arange(int(0.2 * rate)) / rate)
         _place(track, bass * _envelope(len(bass), 0.01, 0.1, rate), t + 30 / bpm, rate, 0.5)
         t, b = t + 60 / bpm, b + 1
     time = np.arange(n) / rate
@@ -147,20 +172,20 @@ def electronic_speeding_up(rng: np.random.Generator, seconds: float, rate: int) 
     return track + 0.15 * riser
 
 
-def waltz_swelling(rng: np.random.Generator, seconds: float, rate: int) -> np.ndarray:
-    n, beat = int(seconds * rate), 60 / 84
+def waltz_swelling(rng: np.random.Generator, seconds: float, rate: int, v: Variation = SCORED) -> np.ndarray:
+    n, beat = int(seconds * rate), 60 / (84 * v.tempo_scale)
     track = np.zeros(n)
     harmony = [(50, 57, 62), (55, 59, 62), (57, 61, 64), (50, 54, 57)]
     for b in range(int(seconds / beat)):
         notes = harmony[(b // 3) % 4]
         pitches = [notes[0] - 12] if b % 3 == 0 else list(notes[1:])  # bass on one, chord on two and three
         for m in pitches:
-            _place(track, _pluck(_midi(m), int(beat * rate), rng, rate), b * beat, rate, 0.5)
+            _place(track, _pluck(_midi(m + v.transpose), int(beat * rate), rng, rate), b * beat, rate, 0.5)
     return track * np.linspace(0.15, 1.0, n)  # a crescendo over the clip
 
 
-def noisy_phone_mix(rng: np.random.Generator, seconds: float, rate: int) -> np.ndarray:
-    mix = 0.6 * pop_with_vocal(rng, seconds, rate) + 0.4 * electronic_speeding_up(rng, seconds, rate)
+def noisy_phone_mix(rng: np.random.Generator, seconds: float, rate: int, v: Variation = SCORED) -> np.ndarray:
+    mix = 0.6 * pop_with_vocal(rng, seconds, rate, v) + 0.4 * electronic_speeding_up(rng, seconds, rate, v)
     mix /= np.abs(mix).max() + 1e-9
     pink = lfilter([0.049922, -0.095993, 0.050612, -0.004408], [1, -2.494956, 2.017265, -0.522189],
                    rng.standard_normal(len(mix)))
@@ -168,8 +193,8 @@ def noisy_phone_mix(rng: np.random.Generator, seconds: float, rate: int) -> np.n
     return np.clip(2.5 * mix, -0.8, 0.8)  # a loud, clipped phone recording
 
 
-def verse_and_chorus(rng: np.random.Generator, seconds: float, rate: int) -> np.ndarray:
-    n, beat = int(seconds * rate), 60 / 104
+def verse_and_chorus(rng: np.random.Generator, seconds: float, rate: int, v: Variation = SCORED) -> np.ndarray:
+    n, beat = int(seconds * rate), 60 / (104 * v.tempo_scale)
     t = np.arange(n) / rate
     start, end = seconds * 15 / 44, seconds * 30 / 44  # the chorus (7.5 to 15 s of 22)
     track = np.zeros(n)
@@ -179,8 +204,8 @@ def verse_and_chorus(rng: np.random.Generator, seconds: float, rate: int) -> np.
         if start <= b * beat < end:
             _place(track, kick, b * beat, rate, 0.8)
             _place(track, clap, b * beat, rate, 0.35 if b % 2 == 1 else 0.0)
-        _place_pad(track, chords, b, beat, rng, rate)
-    melody = 196 * 2 ** (rng.choice([0, 3, 5, 7, 10], size=int(seconds / beat)) / 12)  # a note per beat
+        _place_pad(track, chords, b, beat, rng, rate, v)
+    melody = 196 * v.pitch * 2 ** (rng.choice([0, 3, 5, 7, 10], size=int(seconds / beat)) / 12)  # a note per beat
     f0 = melody[np.minimum(np.arange(n) // int(beat * rate), len(melody) - 1)]  # the last note held to the end
     voice = _vowel(f0 * (1 + 0.01 * np.sin(2 * np.pi * 5.0 * t)), [(640, 80), (1190, 100), (2390, 150)], rate)
     track += 0.4 * voice / (np.abs(voice).max() + 1e-9)
@@ -188,21 +213,35 @@ def verse_and_chorus(rng: np.random.Generator, seconds: float, rate: int) -> np.
     return track * level
 
 
-CLIPS: dict[str, Callable[[np.random.Generator, float, int], np.ndarray]] = {
+CLIPS: dict[str, Callable[[np.random.Generator, float, int, Variation], np.ndarray]] = {
     "pop-vocal": pop_with_vocal, "electronic-speeding-up": electronic_speeding_up, "waltz-swelling": waltz_swelling,
     "noisy-phone-mix": noisy_phone_mix, "verse-and-chorus": verse_and_chorus}
 
 
-def write_other_music(folder: str | Path, config: OtherMusicConfig = OtherMusicConfig()) -> dict[str, Path]:
+def selection_variation(rng: np.random.Generator) -> Variation:
+    """A selection clip's tempo and key, the first draws of its generator."""
+    return Variation(tempo_scale=float(rng.uniform(0.8, 1.25)), transpose=int(rng.integers(-5, 7)))
+
+
+def write_other_music(folder: str | Path, config: OtherMusicConfig = OtherMusicConfig(),
+                      selection: bool = False) -> dict[str, Path]:
     """The five clips as `<name>.wav` in `folder` (each peak-normalised to 0.9, 16-bit); the folder is
-    written whole or not at all (`mdlt.fileio.atomic_dir`). Returns name -> path."""
+    written whole or not at all (`mdlt.fileio.atomic_dir`). Returns name -> path. With `selection`, the
+    other songs of the same kinds (module docstring), `<name>-<j>.wav`, on which settings may be chosen."""
+    songs = {}  # name -> (generator, seed, variation or None for the scored one)
+    for k, (name, make) in enumerate(CLIPS.items()):
+        if not selection:
+            songs[name] = (make, config.seed + k, False)
+        for j in range(config.selection_songs if selection else 0):
+            songs[f"{name}-{j}"] = (make, config.selection_seed + len(CLIPS) * j + k, True)
     folder = Path(folder)
     with atomic_dir(folder) as tmp:
-        for k, (name, make) in enumerate(CLIPS.items()):
-            audio = make(np.random.default_rng(config.seed + k), config.seconds, config.sample_rate)
+        for name, (make, seed, varied) in songs.items():
+            rng = np.random.default_rng(seed)
+            audio = make(rng, config.seconds, config.sample_rate, selection_variation(rng) if varied else SCORED)
             sf.write(tmp / f"{name}.wav", 0.9 * audio / (np.abs(audio).max() + 1e-9), config.sample_rate,
                      subtype="PCM_16")
-    return {name: folder / f"{name}.wav" for name in CLIPS}
+    return {name: folder / f"{name}.wav" for name in songs}
 
 
-__all__ = ["CLIPS", "OtherMusicConfig", "write_other_music"]
+__all__ = ["CLIPS", "OtherMusicConfig", "Variation", "selection_variation", "write_other_music"]
