@@ -228,7 +228,7 @@ def write_other_music(folder: str | Path, config: OtherMusicConfig = OtherMusicC
     """The five clips as `<name>.wav` in `folder` (each peak-normalised to 0.9, 16-bit); the folder is
     written whole or not at all (`mdlt.fileio.atomic_dir`). Returns name -> path. With `selection`, the
     other songs of the same kinds (module docstring), `<name>-<j>.wav`, on which settings may be chosen."""
-    songs = {}  # name -> (generator, seed, variation or None for the scored one)
+    songs = {}  # name -> (generator, seed, whether it draws a variation: a selection song)
     for k, (name, make) in enumerate(CLIPS.items()):
         if not selection:
             songs[name] = (make, config.seed + k, False)
