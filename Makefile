@@ -1,5 +1,5 @@
 # The two commands of the README. Both set up .venv first; a second set-up is a no-op
-# (the stamp file is newer than pyproject.toml and this Makefile).
+# (the stamp file is newer than pyproject.toml, constraints.txt and this Makefile).
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.mdlt-installed
@@ -24,10 +24,11 @@ system-deps:
 	    apt-get update -qq && apt-get install -y -qq --no-install-recommends $(EGL_PACKAGES); \
 	else echo "note: MuJoCo rendering needs: sudo apt-get install $(EGL_PACKAGES)"; fi
 
-$(STAMP): pyproject.toml Makefile
+# constraints.txt: the exact versions behind dvc.lock (on Python 3.11), so outputs match it byte for byte.
+$(STAMP): pyproject.toml constraints.txt Makefile
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check "$(TORCH)"
-	$(PY) -m pip install --quiet --disable-pip-version-check -e ".[dev]"
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev]"
 	touch $@
 
 test: setup
