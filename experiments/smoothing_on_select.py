@@ -19,9 +19,8 @@ import pandas as pd
 
 from mdlt.checkpoint import load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
-from mdlt.evaluate import easing_beats as evaluate_easing_beats
 from mdlt.evaluate import evaluate, score_track, summarise
-from mdlt.generate import WideningConfig, arm_dynamics, ease_into_beats, smooth, widen_slow_moves
+from mdlt.generate import WideningConfig, arm_dynamics, beats_to_ease, ease_into_beats, smooth, widen_slow_moves
 from mdlt.project import ProjectConfig
 from mdlt.robot import Ur3
 
@@ -64,9 +63,10 @@ def print_table(rows: list[dict], settings: list[str], shown=SHOWN) -> None:
 
 
 def easing_beats(pairs: pd.DataFrame, beats: dict[str, np.ndarray], checkpoint, config) -> dict[str, np.ndarray]:
-    """The beats `evaluate` eases into with `config`, by track (`mdlt.evaluate.easing_beats`)."""
-    onsets = by_track(pairs[pairs["track"].isin(list(beats))], ["onset"])
-    return evaluate_easing_beats({t: o[:, 0] for t, o in onsets.items()}, beats, checkpoint.feature_recipe(), config)
+    """The beats `evaluate` eases into with `config`, by track (`mdlt.generate.beats_to_ease`)."""
+    onsets, recipe = by_track(pairs[pairs["track"].isin(list(beats))], ["onset"]), checkpoint.feature_recipe()
+    return {t: beats_to_ease(onsets[t][:, 0], b, recipe, config.beat_easing, config.ease_weak_beats)
+            for t, b in beats.items()}
 
 
 def generated_on_select(models: str, pairs: pd.DataFrame, folds: list[int], config, robot_config,

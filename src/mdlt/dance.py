@@ -26,13 +26,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mdlt.audio import (CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio,
-                        with_weak_edge_beats)
+from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
-from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, ease_into_beats, generate, set_generation,
-                           smooth, torch_threads, variant_of, widen_slow_moves)
+from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, beats_to_ease, ease_into_beats, generate,
+                           set_generation, smooth, torch_threads, variant_of, widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -209,9 +208,8 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
                          dynamics=dynamics)[0]
         poses = smooth(poses, sigma)  # the whole song at once (live: StreamingSmoother, frame by frame)
         columns = list(recipe.columns)
-        beats = beat_frames(raw[:, columns.index("beat")])
-        if config.beat_easing and config.ease_weak_beats:  # a quiet intro's beats too
-            beats = with_weak_edge_beats(raw[:, columns.index("onset")], beats, recipe)
+        beats = beats_to_ease(raw[:, columns.index("onset")], beat_frames(raw[:, columns.index("beat")]), recipe,
+                              config.beat_easing, config.ease_weak_beats)  # a quiet intro's beats too
         limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
         if len(spread):  # offline only: it needs the whole song
             poses = widen_slow_moves(poses, np.asarray(spread), config.widening, recipe.fps, limits)

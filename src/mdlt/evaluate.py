@@ -33,14 +33,13 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt import metrics
-from mdlt.audio import with_weak_edge_beats
 from mdlt.baselines import BASELINES, mean_pose, nearest_neighbour, random_dance
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, dance_spread, ease_into_beats, generate,
-                           smooth, torch_threads, widen_slow_moves)
+from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, beats_to_ease, dance_spread, ease_into_beats,
+                           generate, smooth, torch_threads, widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
 
@@ -144,15 +143,6 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
     return tracks, train_tracks, selected
 
 
-def easing_beats(onsets: dict[str, np.ndarray], beats: dict[str, np.ndarray], feature_config,
-                 config: EvalConfig) -> dict[str, np.ndarray]:
-    """The beats the easing takes, by track: the `beat` column's (`beats`), with the weak edge beats found
-    from the `onset` column (`mdlt.audio.with_weak_edge_beats`) when the easing and `ease_weak_beats` are on."""
-    if not (config.beat_easing and config.ease_weak_beats):
-        return beats
-    return {t: with_weak_edge_beats(onsets[t], b, feature_config) for t, b in beats.items()}
-
-
 def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
                  beats: dict[str, np.ndarray], tracks: list[str], train_tracks: list[str], fps: float,
                  config: EvalConfig, robot_config: RobotConfig, progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
@@ -215,7 +205,8 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     norm = {t: normaliser.transform(r[columns].to_numpy(np.float64)) for t, r in rows.items()}
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: beat_frames(rows[t]["beat"]) for t in tracks}
-    eased_into = easing_beats({t: rows[t]["onset"].to_numpy() for t in tracks}, music_beats, feature_config, config)
+    eased_into = {t: beats_to_ease(rows[t]["onset"].to_numpy(), music_beats[t], feature_config, config.beat_easing,
+                                   config.ease_weak_beats) for t in tracks}
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
     methods, modes = trajectories(checkpoint, norm, true, eased_into, tracks, train_tracks, fps, config,
                                   robot_config, progress)

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from mdlt.audio.recipe import FeatureConfig, with_weak_edge_beats
 from mdlt.baselines import mean_pose
 from mdlt.metrics import wrap_angle
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
@@ -137,6 +138,16 @@ def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
 
     smoothed = gaussian_filter1d(np.unwrap(np.asarray(poses, np.float64), axis=0), sigma_frames, axis=0, mode="nearest")
     return np.angle(np.exp(1j * smoothed)).astype(poses.dtype)
+
+
+def beats_to_ease(onset: np.ndarray, beats: np.ndarray, recipe: FeatureConfig, strength: float,
+                  weak_edge_beats: bool) -> np.ndarray:
+    """The frames `ease_into_beats` eases into: the features' `beat` column's (`beats`), with the weak beats
+    of a quiet intro and ending found from their `onset` column (`mdlt.audio.with_weak_edge_beats` with the
+    features' `recipe`) when the easing is on (`strength` > 0) and `weak_edge_beats` asks for them."""
+    if not (strength and weak_edge_beats):
+        return beats  # the untrimmed beat tracker runs only where its beats are eased into
+    return with_weak_edge_beats(onset, beats, recipe)
 
 
 def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
