@@ -145,6 +145,8 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("other_music", "seconds", 1, r"params\.yaml: other_music: seconds must be 4 to 600"),
     ("other_music", "swing", 2, r"other_music: unknown key\(s\) swing"),
     ("other_music", "jobs", -2, r"params\.yaml: other_music: jobs must be 0 \(all cores\) or more"),
+    ("other_music", "selection_seed", -1, r"params\.yaml: other_music: seed and selection_seed must be 0 or more"),
+    ("other_music", "selection_songs", 0, r"params\.yaml: other_music: selection_songs must be 1 or more"),
     ("report", "video_fps", 2.5, r"report\.video_fps must be an integer"),
 ])
 def test_every_section_names_a_bad_key(where: str, key: str, value: object, message: str) -> None:

@@ -50,6 +50,8 @@ class OtherMusicConfig:
             raise ValueError(f"sample_rate must be 8000 to 192000 Hz, got {self.sample_rate}")
         if not 0 < self.swing_seconds <= self.seconds / 2:
             raise ValueError(f"swing_seconds must be in (0, seconds / 2], got {self.swing_seconds}")
+        if self.seed < 0 or self.selection_seed < 0:
+            raise ValueError(f"seed and selection_seed must be 0 or more, got {self.seed} and {self.selection_seed}")
         if self.selection_songs < 1:
             raise ValueError(f"selection_songs must be 1 or more, got {self.selection_songs}")
         if self.jobs < 0:
