@@ -156,7 +156,6 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
     config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0,  # as `generate` gives
                          widening=WideningConfig(0.0))
-    model.generation = config.generation  # as `dance` sets it (an inference setting)
     offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
     live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
     assert offline.poses.shape == live.poses.shape == (421, 4)  # 1 + 7 s · 30 720 Hz // 512
@@ -165,7 +164,8 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     assert offline.duration_s == pytest.approx(SONG_SECONDS, abs=1e-3) == live.duration_s
     np.testing.assert_array_equal(offline.features, features_from_signal(load_audio(song, recipe), recipe))
     with torch_threads(config.threads):  # as generate_poses runs: another thread count rounds otherwise
-        expected = generate(model, [normaliser.transform(offline.features)], device="cpu", progress=False)[0]
+        expected = generate(model, [normaliser.transform(offline.features)], device="cpu", progress=False,
+                            generation=config.generation)[0]
     np.testing.assert_allclose(offline.poses, expected, atol=1e-6)
     # Live features differ from offline ones near the live edge (docs/robot.md), and so do the poses
     # (0.11 rad with this untrained model), but they follow the same music.
@@ -173,6 +173,29 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     safe, _ = limit_trajectory(offline.poses, 1 / recipe.fps, Limits.from_robot(RobotConfig(), joints=4))
     table = dance(song, checkpoints["transformer"], config, progress=False).table
     np.testing.assert_allclose(table[["q1", "q2", "q3", "q4"]].to_numpy(), safe, atol=1e-6)
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_mdlt_t_generates_as_dance_generation_says_whatever_mode_it_was_built_in(stream, song, checkpoints) -> None:
+    """A checkpoint builds MDLT-T in the paper's sliding mode; `generate_poses` (what `mdlt dance`, its
+    bench and the experiments run) generates offline and live in `dance.generation`'s mode all the same,
+    and gives the model back in its own mode."""
+    from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint
+    from mdlt.metrics import aje
+
+    checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
+    normaliser = checkpoint.build_normaliser()
+    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0,
+                         widening=WideningConfig(0.0))
+    made = {}
+    for built, asked in [("sliding", "crossfade"), ("crossfade", "crossfade"), ("crossfade", "sliding")]:
+        model = checkpoint.build_model()
+        model.generation = built
+        made[built, asked] = generate_poses(song, model, normaliser, recipe,
+                                            dataclasses.replace(config, generation=asked), stream, False).poses
+        assert model.generation == built
+    np.testing.assert_allclose(made["sliding", "crossfade"], made["crossfade", "crossfade"], atol=1e-6)
+    assert aje(made["crossfade", "sliding"], made["crossfade", "crossfade"]) > 1e-3  # the modes differ
 
 
 def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:

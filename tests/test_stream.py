@@ -22,15 +22,28 @@ def song(tmp_path_factory):
 
 @pytest.mark.parametrize("variant, generation", [("transformer", "sliding"), ("transformer", "crossfade"),
                                                 ("mamba", None)])
-def test_incremental_generation_equals_batched_generation(variant, generation, song, tmp_path) -> None:
+@pytest.mark.parametrize("chunk", [1, 7, 60])
+def test_incremental_generation_equals_batched_generation(variant, generation, chunk, song, tmp_path) -> None:
+    """Heard in chunks of any size (7 frames: windows of 20 open across a chunk's end, and are encoded
+    again when the rest arrives), frame by frame generation gives the offline frames."""
     checkpoint = load_checkpoint(make_checkpoint(tmp_path / "m.pt", variant, song))
     model = checkpoint.build_model()
     if generation:
         model.generation = generation
     features = checkpoint.build_normaliser().transform(extract_features(song, FeatureConfig()))[:60]
     offline = generate(model, [features], device="cpu", progress=False)[0]
-    step = IncrementalGenerator(model, "cpu")
-    np.testing.assert_allclose(np.stack([step.step(row) for row in features]), offline, atol=1e-5)
+    live = IncrementalGenerator(model, "cpu")
+    poses = []
+    for i in range(0, len(features), chunk):
+        live.hear(features[i:i + chunk])
+        poses.extend(live.step() for _ in features[i:i + chunk])
+    np.testing.assert_allclose(np.stack(poses), offline, atol=1e-5)
+    with pytest.raises(ValueError, match="every heard frame is generated"):
+        live.step()
+    if variant == "transformer" and generation == "crossfade":  # the audio kept: from the older open window on
+        h, last_heard = model.config.context // 2, (len(features) - 1) // chunk * chunk
+        kept_from = max(0, last_heard - last_heard % h - h)
+        assert live.state["ahead_from"] == kept_from and live.state["ahead"].shape[1] == len(features) - kept_from
 
 
 def test_streaming_features_match_offline_away_from_the_live_edge(song) -> None:

@@ -31,7 +31,7 @@ from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
 from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, beats_to_ease, ease_into_beats, generate,
-                           set_generation, smooth, torch_threads, variant_of, widen_slow_moves)
+                           generation_mode, smooth, torch_threads, variant_of, widen_slow_moves)
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -181,15 +181,16 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
 
     Offline: the whole file through `load_audio` and the recipe, normalised, then `mdlt.generate.generate`;
     live: `mdlt.stream.stream_dance` with `config.stream`. Either runs on `config.threads` torch threads
-    on `config.device`; both give 1 + samples // hop frames. Offline, a song longer than twice
-    `chunk_seconds` (params.yaml `features.chunk_seconds`) has its features computed in chunks. Both keep
-    `config.dynamics_fraction` of `robot`'s velocity and acceleration limits while generating. Offline,
-    the angles are then smoothed (with the σ of the model's variant), widened to `config.widening.floor`
-    of `spread` (the checkpoint's `dance_spread`; not widened without one) and eased into the beats.
+    on `config.device`, MDLT-T generating as `config.generation` (the model's own mode is put back after);
+    both give 1 + samples // hop frames. Offline, a song longer than twice `chunk_seconds` (params.yaml
+    `features.chunk_seconds`) has its features computed in chunks. Both keep `config.dynamics_fraction`
+    of `robot`'s velocity and acceleration limits while generating. Offline, the angles are then smoothed
+    (with the σ of the model's variant), widened to `config.widening.floor` of `spread` (the checkpoint's
+    `dance_spread`; not widened without one) and eased into the beats.
     """
     song = Path(song)
     dynamics = arm_dynamics(robot, config.dynamics_fraction, recipe.fps)
-    with torch_threads(config.threads):
+    with torch_threads(config.threads), generation_mode(model, config.generation):
         begin = time.perf_counter()
         sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps
         if stream:  # smoothed live with dance.stream.smoothing
@@ -227,7 +228,6 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     held_wrists(robot)
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
     model = checkpoint.build_model("cpu")
-    set_generation(model, config.generation)
     made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds,
                           robot, checkpoint.dance_spread)
     if config.widening.floor and not checkpoint.dance_spread and not stream:

@@ -93,6 +93,17 @@ def set_generation(model: nn.Module, generation: str | None) -> None:
         model.generation = check_generation(generation, model.config.context)
 
 
+@contextmanager
+def generation_mode(model: nn.Module, generation: str | None) -> Iterator[None]:
+    """Run the block with MDLT-T generating as `generation` (None: as it is), then put its mode back."""
+    was = getattr(model, "generation", None)
+    set_generation(model, generation)
+    try:
+        yield
+    finally:
+        set_generation(model, was)
+
+
 @dataclass(frozen=True)
 class SmoothingConfig:
     """σ (s) of `smooth` per model variant (params.yaml `evaluate.smoothing_s`, `dance.smoothing_s`; one
@@ -351,27 +362,27 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
         prev[:, 1:] = teacher[:, :-1]
     poses = torch.zeros_like(prev)
 
-    was_training, was_generation = model.training, getattr(model, "generation", None)
-    set_generation(model, generation)
+    was_training = model.training
     model.to(device).eval()
     try:
-        state = model.initial_state(batch, device, audio)  # offline: the whole audio, for what can use it
-        if dynamics is not None:
-            max_step, max_change = (torch.as_tensor(np.asarray(d), dtype=poses.dtype, device=device) for d in dynamics)
-            steps = torch.zeros(batch, config.pose_dim, device=device)  # the last frame's step (from rest)
-        for t in tqdm(range(t_max), desc=f"generating {batch} piece(s)", unit="frame",
-                      disable=not progress, leave=False):
-            n = int(running[t])
-            pose, state = model.step(audio[:n, t], prev[:n, t], first_rows(state, n))  # (n, 4)
-            if dynamics is not None and t > 0:
-                pose = within_dynamics(pose, poses[:n, t - 1], steps[:n], max_step, max_change)
-                steps[:n] = pose - poses[:n, t - 1]
-            poses[:n, t] = pose
-            if teacher is None and t + 1 < t_max:
-                prev[:n, t + 1] = pose
+        with generation_mode(model, generation):
+            state = model.initial_state(batch, device, audio)  # offline: the whole audio, for what can use it
+            if dynamics is not None:
+                max_step, max_change = (torch.as_tensor(np.asarray(d), dtype=poses.dtype, device=device)
+                                        for d in dynamics)
+                steps = torch.zeros(batch, config.pose_dim, device=device)  # the last frame's step (from rest)
+            for t in tqdm(range(t_max), desc=f"generating {batch} piece(s)", unit="frame",
+                          disable=not progress, leave=False):
+                n = int(running[t])
+                pose, state = model.step(audio[:n, t], prev[:n, t], first_rows(state, n))  # (n, 4)
+                if dynamics is not None and t > 0:
+                    pose = within_dynamics(pose, poses[:n, t - 1], steps[:n], max_step, max_change)
+                    steps[:n] = pose - poses[:n, t - 1]
+                poses[:n, t] = pose
+                if teacher is None and t + 1 < t_max:
+                    prev[:n, t + 1] = pose
     finally:
         model.train(was_training)
-        set_generation(model, was_generation)
 
     out = poses.cpu().numpy()
     result: list[np.ndarray] = [np.empty(0)] * batch

@@ -4,7 +4,8 @@ Frame i (centred at sample i·hop) is KNOWN once its STFT window has arrived: sa
 i·hop + n_fft/2, 33 ms after its centre at 30 720 Hz. After each chunk the newly known frames get
 features from the real recipe (`mdlt.audio.features_from_signal`) applied to a sliding buffer, the
 last `context_s` seconds of audio up to what has arrived, and each new frame is generated at once
-(`IncrementalGenerator`, the per-frame step of `mdlt.generate`). Where this differs from offline
+(`IncrementalGenerator`, the per-frame step of `mdlt.generate`; MDLT-T's crossfade windows are encoded
+from the chunk's known audio at once, as offline from the whole piece's). Where this differs from offline
 features of the whole file (the effect on the trajectory is measured by `bench/dance.py`):
 
 * The recipe's centred windows look into the future; live they see the end of the buffer instead
@@ -29,6 +30,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,7 +60,9 @@ class StreamConfig:
 
 
 class IncrementalGenerator:
-    """One piece, one frame at a time: exactly the per-frame step `mdlt.generate.generate` takes."""
+    """One piece, frame by frame as its audio becomes known: `hear` a chunk's features, then `step` each
+    of its frames; the per-frame step of `mdlt.generate.generate`, with MDLT-T's crossfade windows
+    encoded from the audio heard so far as offline from the whole piece's (`MDLTTransformer.hear`)."""
 
     def __init__(self, model: nn.Module, device: str | torch.device = "auto",
                  dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> None:
@@ -69,16 +73,29 @@ class IncrementalGenerator:
         config = model.config
         self.prev = torch.zeros(1, config.pose_dim, device=self.device)  # the zero pose before frame 0
         self.state = model.initial_state(1, self.device)
+        self.heard: deque[torch.Tensor] = deque()  # (438,) features of the heard frames not yet stepped
         self.frames = 0
         self.dynamics = None if dynamics is None else tuple(torch.as_tensor(np.asarray(d), dtype=torch.float32,
                                                                              device=self.device) for d in dynamics)
         self.last_step = torch.zeros(1, config.pose_dim, device=self.device)
 
     @torch.no_grad()
-    def step(self, features: np.ndarray) -> np.ndarray:
-        """The pose (4,) of the next frame from its normalised features (438,)."""
-        audio = torch.as_tensor(np.asarray(features, np.float32), device=self.device)[None]
-        pose, self.state = self.model.step(audio, self.prev, self.state)
+    def hear(self, features: np.ndarray) -> None:
+        """Take the normalised features (k, 438) of the next k frames, known from now on."""
+        width = self.model.config.audio_dim
+        features = np.asarray(features, np.float32)
+        if features.ndim != 2 or features.shape[1] != width:
+            raise ValueError(f"hear: features must be (frames, {width}), got {features.shape}")
+        audio = torch.as_tensor(features, device=self.device)                     # (k, 438)
+        self.state = self.model.hear(self.state, audio[None])
+        self.heard.extend(audio)
+
+    @torch.no_grad()
+    def step(self) -> np.ndarray:
+        """The pose (4,) of the next heard frame."""
+        if not self.heard:
+            raise ValueError("step: every heard frame is generated (hear the next frames' features first)")
+        pose, self.state = self.model.step(self.heard.popleft()[None], self.prev, self.state)
         if self.dynamics is not None and self.frames > 0:
             pose = within_dynamics(pose, self.prev, self.last_step, *self.dynamics)
             self.last_step = pose - self.prev
@@ -184,9 +201,10 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
             raw.append(new)
             rows = normaliser.transform(new) if len(new) else new
             start_clock = max(clock, arrival)
-            for row in rows:
+            generator.hear(rows)
+            for _ in rows:
                 # a frame is given out once it is final: at once unsmoothed, else `reach` frames later
-                for pose in smoother.push(generator.step(row)[None]):
+                for pose in smoother.push(generator.step()[None]):
                     latency.append(start_clock + time.perf_counter() - begin - known_s(len(poses)))
                     poses.append(pose)
             spent = time.perf_counter() - begin

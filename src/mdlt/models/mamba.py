@@ -186,6 +186,10 @@ class MDLTMamba(nn.Module):
         return [(torch.zeros(batch, c.d_inner, c.d_conv, device=device),
                  torch.zeros(batch, c.d_inner, c.d_state, device=device)) for _ in self.blocks]
 
+    def hear(self, state: list[BlockState], audio: torch.Tensor) -> list[BlockState]:
+        """The state once the next frames' audio is known (live): unchanged, a recurrence needs none ahead."""
+        return state
+
     def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
              state: list[BlockState]) -> tuple[torch.Tensor, list[BlockState]]:
         """One frame: audio (B, 438), prev_pose (B, 4) -> pose (B, 4) and the next state."""

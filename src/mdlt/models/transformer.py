@@ -34,9 +34,11 @@ through the layers, instead of its whole length again, and the two open windows 
 batch of two (`bench/generate.py`). Offline, when the whole piece's audio is given to `initial_state`,
 the encoder does not step at all: a window's audio is known when the window opens, so its 2h frames
 are encoded at once and their keys and values written to the decoder's cross-attention caches, and
-each frame runs the decoder alone (the same numbers, to float rounding: causal attention). A sliding
-window loses its first frame every frame, and a non-causal model's earlier outputs change as its
-window grows, so those windows are re-run.
+each frame runs the decoder alone (the same numbers, to float rounding: causal attention). Live, the
+audio arrives in chunks (`hear`): a window is encoded from the frames known when it opens, and again
+when a frame beyond them arrives (a window open across a chunk's end). A sliding window loses its
+first frame every frame, and a non-causal model's earlier outputs change as its window grows, so those
+windows are re-run.
 
 The blocks are the project's own (`Attention`, `EncoderBlock`, `DecoderBlock`: pre-norm, ReLU, as
 torch's `nn.TransformerEncoderLayer(norm_first=True)` and the published code), with torch's parameter
@@ -298,7 +300,8 @@ class MDLTTransformer(nn.Module):
         """The generation state before a piece's first frame (no frames, no open windows).
 
         audio: the pieces' whole audio (B, T, 438), when generating offline: crossfade windows are then
-        encoded whole as they open (module docstring); `step` still takes each frame's audio.
+        encoded whole as they open (module docstring); `step` still takes each frame's audio. Live, `hear`
+        gives the audio as it becomes known instead.
         """
         c = self.config
         cache = []
@@ -308,7 +311,26 @@ class MDLTTransformer(nn.Module):
                      for _ in range(len(self.encoder.layers) + 2 * len(self.decoder.layers))]
         return {"t": 0, "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
                 "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "cache": cache,
-                "ahead": audio if self._cached else None}
+                "ahead": audio if self._cached else None, "ahead_from": 0,  # the piece frame of ahead[:, 0]
+                "encoded": [(-1, 0), (-1, 0)]}  # per cache slot: (window start, frames encoded)
+
+    def hear(self, state: TransformerState, audio: torch.Tensor) -> TransformerState:
+        """The state once the audio (B, k, 438) of the next k frames is known too (live: a chunk).
+
+        Crossfade windows of a causal model are then encoded from the audio known so far when they open,
+        and again when a frame beyond that arrives (a window open across a chunk's end), so `step` runs
+        the decoder alone, as offline; the frames are the same to float rounding (causal attention).
+        Audio before the older open window's start is dropped: memory stays bounded.
+        """
+        if not self._cached:
+            return state
+        t, h = state["t"], self.config.context // 2
+        if state["ahead"] is None and t > 0:
+            raise ValueError("hear: give the audio from the piece's first frame on (or none at all)")
+        ahead = state["ahead"] if state["ahead"] is not None else audio[:, :0]
+        keep = max(0, t - t % h - h)                                  # the older open window's first frame
+        ahead = torch.cat([ahead[:, keep - state["ahead_from"]:], audio], dim=1)  # (B, frames from keep, 438)
+        return {**state, "ahead": ahead, "ahead_from": keep}
 
     @property
     def _cached(self) -> bool:
@@ -338,7 +360,7 @@ class MDLTTransformer(nn.Module):
         recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]   # (B, <=K, 4)
         windows = self.generation_windows(t)
         if self._cached and windows[0][0] + k <= self.config.max_positions:
-            pose = self._extend_windows(audio, prev_pose, t, windows, state["cache"], state.get("ahead"))
+            pose = self._extend_windows(audio, prev_pose, windows, state)
         else:
             pose = 0
             for lo, weight in windows:
@@ -348,10 +370,9 @@ class MDLTTransformer(nn.Module):
                 pose = pose + weight * self(recent_audio[:, -n:], recent_prev[:, -n:], valid, start)[:, -1]
         return pose, {**state, "t": t + 1, "audio": recent_audio, "prev": recent_prev}
 
-    def _open_window(self, ahead: torch.Tensor, lo: int, slots: list[int], cache: list[KeyValues]) -> None:
-        """Encode the window from frame lo whole, from the piece's audio `ahead` (B, T, 438), and write
-        its keys and values into the decoder's cross-attention caches at `slots`."""
-        audio = ahead[:, lo:lo + 2 * (self.config.context // 2)]                             # (B, n, 438)
+    def _open_window(self, audio: torch.Tensor, lo: int, slots: list[int], cache: list[KeyValues]) -> int:
+        """Encode the window from frame lo, its known audio (B, n <= 2h, 438), at once; write its keys
+        and values into the decoder's cross-attention caches at `slots`; give n."""
         n = audio.shape[1]
         x = self.audio_embed(audio) + self.position_embed.weight[lo:lo + n]
         memory = self._encode(x, torch.ones(n, n, dtype=torch.bool, device=audio.device).tril())  # (B, n, d)
@@ -359,23 +380,44 @@ class MDLTTransformer(nn.Module):
             key, value = block.multihead_attn._heads(memory, slice(self.config.d_model, None), 2)  # (B, H, n, d/H)
             for slot in slots:
                 keys[:, slot, :n], values[:, slot, :n] = key.transpose(1, 2), value.transpose(1, 2)
+        return n
 
-    def _extend_windows(self, audio: torch.Tensor, prev_pose: torch.Tensor, t: int,
-                        windows: list[tuple[int, float]], cache: list[KeyValues],
-                        ahead: torch.Tensor | None = None) -> torch.Tensor:
+    def _encode_known(self, ahead: torch.Tensor, ahead_from: int, starts: list[int], index: list[int],
+                      encoded: list[tuple[int, int]], cache: list[KeyValues]) -> None:
+        """(Re-)encode each slot's window (from frame starts[s]) whose encoding does not reach index[s],
+        from the audio `ahead` (B, T, 438) of frames ahead_from on; `encoded` is updated in place."""
+        h = self.config.context // 2
+        for lo in sorted(set(starts)):  # at frame 0 both slots hold window 0: encoded once
+            slots = [s for s in (0, 1) if starts[s] == lo and (encoded[s][0] != lo or encoded[s][1] <= index[s])]
+            if slots:
+                n = self._open_window(ahead[:, lo - ahead_from:lo - ahead_from + 2 * h], lo, slots, cache)
+                if n <= max(index[s] for s in slots):
+                    raise ValueError(f"generation: frame {lo + max(index[s] for s in slots)}'s audio is not "
+                                     "known yet (`hear` it first)")
+                for s in slots:
+                    encoded[s] = (lo, n)
+
+    def _extend_windows(self, audio: torch.Tensor, prev_pose: torch.Tensor, windows: list[tuple[int, float]],
+                        state: TransformerState) -> torch.Tensor:
         """Frame t's pose (B, 4): both open crossfade windows extended by frame t in one batched pass.
 
         The window starting at frame j·h (h = K // 2) lives in slot j % 2 of every layer's cache and
         holds at most 2h frames; before frame h, slot 1 repeats window 0 (weight 0). Frame t enters
         each window at index t - (window start): the newest window's is t mod h, the older one's h
         more. Keys beyond a window's frames are stale (from its slot's previous window) and masked.
-        With the piece's audio `ahead`, a window is encoded whole when it opens (`_open_window`) and
-        only the decoder steps.
+        With the audio ahead (the piece's offline, what is known live), a window is encoded at once
+        when it opens, again if frame t lies beyond what was known then (`_open_window`), and only
+        the decoder steps.
         """
+        t, cache, ahead = state["t"], state["cache"], state["ahead"]
         h, device, batch = self.config.context // 2, audio.device, audio.shape[0]
-        index, weights = [t % h] * 2, [0.0, 0.0]                                              # per slot
+        index, weights, starts = [t % h] * 2, [0.0, 0.0], [t - t % h] * 2                   # per slot
         if t >= h:
-            index[1 - (t // h) % 2] += h                                                      # the older window
+            older = 1 - (t // h) % 2
+            index[older] += h
+            starts[older] -= h
+        if ahead is not None:
+            self._encode_known(ahead, state["ahead_from"], starts, index, state["encoded"], cache)
         for lo, weight in windows:
             weights[(lo // h) % 2] += weight
         index, weights = torch.tensor(index, device=device), torch.tensor(weights, device=device)  # (2,) each
@@ -390,8 +432,6 @@ class MDLTTransformer(nn.Module):
         if ahead is None:
             memory = self._encode(both_windows(self.audio_embed(audio) + place), mask, caches)  # (B·2, 1, d)
         else:
-            if t % h == 0:  # a window opens (at frame 0 in both slots: slot 1 repeats window 0)
-                self._open_window(ahead, t, [0, 1] if t == 0 else [(t // h) % 2], cache)
             memory = None                                                                       # all in the caches
             for _ in self.encoder.layers:
                 next(caches)
