@@ -6,7 +6,9 @@
   the unbatched loop; its `crossfade` generation (params.yaml's) extends two windows by one frame
   from their cached keys and values, against re-running both windows per frame from scratch, and
   offline (`generate`: each window encoded whole when it opens, the decoder alone stepping) against
-  the same steps without the audio ahead, encoder included, as `mdlt dance --stream` runs;
+  the same steps without the audio ahead, encoder included; and live, the audio heard in 1-s chunks
+  (`MDLTTransformer.hear`, as `mdlt dance --stream` runs: windows encoded from the known frames)
+  against stepping the encoder too, as the stream did before;
   MDLT-M's recurrent step against `mambapy`'s (the same embedding and head around mambapy 1.2.0's
   Mamba and its `step`, feeding back its own poses; `pip install -e ".[bench]"`), and against
   re-running the parallel forward over the whole prefix for every new frame (cost grows with t);
@@ -58,12 +60,15 @@ def transformer_window_rerun_fps(model: torch.nn.Module, audio: np.ndarray) -> f
 
 
 @torch.no_grad()
-def streamed_fps(model: torch.nn.Module, features: list[np.ndarray]) -> float:
-    """`generate`'s frame steps without the pieces' audio ahead (equal lengths; own poses fed back)."""
+def streamed_fps(model: torch.nn.Module, features: list[np.ndarray], chunk: int = 0) -> float:
+    """`generate`'s frame steps without the pieces' audio ahead (equal lengths; own poses fed back), or
+    with each `chunk` frames' audio heard before they are stepped (`model.hear`, as the stream does)."""
     audio = torch.from_numpy(np.stack(features))
     state, pose = model.initial_state(len(features)), torch.zeros(len(features), 4)
     began = time.perf_counter()
     for t in range(audio.shape[1]):
+        if chunk and t % chunk == 0:
+            state = model.hear(state, audio[:, t:t + chunk])
         pose, state = model.step(audio[:, t], pose, state)
     return audio.numel() / audio.shape[-1] / (time.perf_counter() - began)
 
@@ -143,8 +148,11 @@ def main() -> None:
             print(f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
                   f"{single / naive:.1f}x faster")
             streamed = streamed_fps(model, ten[:1]), streamed_fps(model, ten)
-            print(f"{'':21s}  stepping the encoder too (as --stream): batch 1 {streamed[0]:8.0f}, batch 10 "
+            print(f"{'':21s}  stepping the encoder too: batch 1 {streamed[0]:8.0f}, batch 10 "
                   f"{streamed[1]:8.0f} frames/s -> offline {single / streamed[0]:.2f}x, {batched / streamed[1]:.2f}x faster")
+            heard = streamed_fps(model, ten[:1], chunk=FPS)
+            print(f"{'':21s}  heard in 1-s chunks (as --stream): batch 1 {heard:8.0f} frames/s -> "
+                  f"{heard / streamed[0]:.2f}x stepping the encoder too")
         if variant == "mamba":
             try:
                 peer = mambapy_step_fps(config, ten[0])

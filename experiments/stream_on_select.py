@@ -2,9 +2,11 @@
 
 For each variant and fold, the pipeline's best.pt dances each of the fold's `select` pieces live, as
 `mdlt dance --stream` does (`mdlt.dance.generate_poses`, the params.yaml `dance` settings), with the
-streamed smoothing on and off; the script prints, before the safety filter, AJE against the true
-dance (over the frames the pairs table has), mean jerk and the share of frames over the UR3
-acceleration limit, and the median and worst latency per frame. The `test` pieces are not touched.
+streamed smoothing on and off, and offline with the same smoothing and nothing after it (offline
+widening and easing need the whole song: off here, so that only the live features differ); the script
+prints, before the safety filter, AJE against the true dance (over the frames the pairs table has) and
+against that offline generation, mean jerk and the share of frames over the UR3 acceleration limit,
+and the median and worst latency per frame. The `test` pieces are not touched.
 
     python experiments/stream_on_select.py [--models data/models] [--folds 0 1 2]
 """
@@ -44,23 +46,29 @@ def main() -> None:
             model, normaliser, recipe = checkpoint.build_model("cpu"), checkpoint.build_normaliser(), checkpoint.feature_recipe()
             for track in sorted(checkpoint.select_tracks):
                 true = pairs[pairs["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
-                for smoothing in (False, True):
+                offline = None
+                for mode, smoothing in (("offline", True), ("live", False), ("live", True)):
                     config = dataclasses.replace(project.dance, stream=dataclasses.replace(project.dance.stream,
-                                                                                          smoothing=smoothing))
-                    made = generate_poses(music[track], model, normaliser, recipe, config, stream=True,
+                                                                                          smoothing=smoothing),
+                                                 widening=dataclasses.replace(project.dance.widening, floor=0.0),
+                                                 beat_easing=0.0)
+                    made = generate_poses(music[track], model, normaliser, recipe, config, stream=mode == "live",
                                           progress=False, robot=robot)
                     n = min(len(true), len(made.poses))
                     q = np.asarray(made.poses[:n], np.float64)
+                    offline = q if offline is None else offline
                     feasible = metrics.feasibility(q, recipe.fps, *limits)
-                    rows.append({"variant": variant, "fold": fold, "track": track, "smoothing": smoothing,
-                                 "aje": metrics.aje(q, true[:n]), "jerk": feasible["jerk"],
+                    live = made.latency_s is not None
+                    rows.append({"variant": variant, "fold": fold, "track": track, "mode": mode,
+                                 "smoothing": smoothing, "aje": metrics.aje(q, true[:n]),
+                                 "aje_vs_offline": metrics.aje(q, offline), "jerk": feasible["jerk"],
                                  "over_acceleration": feasible["over_acceleration"],
-                                 "latency_median": float(np.median(made.latency_s)),
-                                 "latency_worst": float(made.latency_s.max())})
+                                 "latency_median": float(np.median(made.latency_s)) if live else np.nan,
+                                 "latency_worst": float(made.latency_s.max()) if live else np.nan})
                     print(rows[-1], flush=True)
     table = pd.DataFrame(rows)
-    print(table.groupby(["variant", "fold", "smoothing"]).mean(numeric_only=True).to_string())
-    print(table.groupby(["variant", "smoothing"]).mean(numeric_only=True).to_string())
+    print(table.groupby(["variant", "fold", "mode", "smoothing"]).mean(numeric_only=True).to_string())
+    print(table.groupby(["variant", "mode", "smoothing"]).mean(numeric_only=True).to_string())
 
 
 if __name__ == "__main__":
