@@ -60,6 +60,12 @@ def test_streaming_features_match_offline_away_from_the_live_edge(song) -> None:
     # maximum so far: they agree closely with offline ones.
     mfcc_error = np.abs(streamed[:, :20] - offline[:, :20]).mean()
     assert mfcc_error < 0.1 * np.abs(offline[:, :20]).mean()
+    # The warm-up before a stream (first-call costs paid before the music) leaves nothing behind.
+    warmed = StreamingFeatures(config, context_s=8.0)
+    warmed.warm_up()
+    assert warmed.emitted == 0 and len(warmed.buffer) == 0
+    again = [warmed.push(samples[i:i + 15360], final=i + 15360 >= len(samples)) for i in range(0, len(samples), 15360)]
+    np.testing.assert_array_equal(np.concatenate(again), streamed)
 
 
 def test_stream_has_offline_length_and_reports_latency(song, tmp_path, capsys) -> None:

@@ -23,7 +23,9 @@ At the end of the file the remaining frames are emitted as offline does (1 + sam
 so the trajectory has the offline length.
 Latency of frame i = the time its pose is ready − the time its audio was known, on a simulated live
 clock: chunk c arrives when its last sample would (c+1)·chunk_s after the start, is processed as soon
-as it has arrived and the previous chunk is done, and the measured compute time is added.
+as it has arrived and the previous chunk is done, and the measured compute time is added. The recipe
+runs once before the clock starts (`StreamingFeatures.warm_up`: librosa's and numba's first-call
+cost, about 5 s, is paid before the music, as by a live program started ahead of it).
 """
 
 from __future__ import annotations
@@ -144,6 +146,15 @@ class StreamingFeatures:
         self.offset = 0  # song sample of buffer[0], a multiple of hop
         self.emitted = 0  # frames given out so far
 
+    def warm_up(self) -> None:
+        """Run the recipe once on a second of faint noise, its output dropped: librosa's lazy imports
+        and numba's compilation (about 5 s, once per process) then happen before the music starts,
+        not in the first chunk, whose frames would otherwise wait for them."""
+        noise = np.random.default_rng(0).normal(0.0, 1e-3, self.config.sample_rate).astype(np.float32)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            features_from_signal(noise, self.config)
+
     def push(self, samples: np.ndarray, final: bool = False) -> np.ndarray:
         """(k, 438) features of the frames newly known after `samples`; at `final`, all the rest."""
         hop = self.config.hop
@@ -182,6 +193,7 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
     from tqdm import tqdm
 
     extractor = StreamingFeatures(features, config.context_s)
+    extractor.warm_up()  # before the first chunk arrives, as a live program starts before the music
     generator = IncrementalGenerator(model, device, dynamics)
     smoother = StreamingSmoother(smoothing_frames if config.smoothing else 0.0)
     poses, latency, raw = [], [], []
