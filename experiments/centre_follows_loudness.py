@@ -27,6 +27,7 @@ from mdlt.dance import dance
 from mdlt.data.dataset import list_tracks
 from mdlt.data.other_music import write_other_music
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
+from mdlt.fileio import check_output_folder
 from mdlt.project import ProjectConfig
 
 KINDS = ("waltz-swelling", "verse-and-chorus", "electronic-speeding-up")  # the songs whose loudness changes
@@ -54,6 +55,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("data/experiments/centre_follows_loudness"))
     parser.add_argument("--seconds", type=float, default=1.0, help="σ of the Gaussian that takes the centre")
     args = parser.parse_args()
+    # write_other_music rewrites --out whole: it must not hold an input
+    check_output_folder(args.out, "--out", {"--models": args.models, "--pairs": args.pairs, "--raw": args.raw})
     project = ProjectConfig.load()
     songs = {name: path for name, path in write_other_music(args.out, project.other_music, selection=True).items()
              if name.startswith(KINDS)}

@@ -37,6 +37,7 @@ from mdlt.dance_range import dance_range
 from mdlt.data.dataset import list_tracks
 from mdlt.data.other_music import write_other_music
 from mdlt.data.schema import read_table
+from mdlt.fileio import check_output_folder, check_outputs
 from mdlt.project import ProjectConfig
 from mdlt.report.aggregate import aggregate_dance_ranges
 from mdlt.report.page import _dance_range, to_markdown
@@ -57,8 +58,11 @@ def main() -> None:
     config = project.dance
     widening = {k: v for k, v in (("floor", args.widening_floor), ("max_gain", args.widening_max_gain)) if v is not None}
     config = dataclasses.replace(config, widening=dataclasses.replace(config.widening, **widening))
-    clips = write_other_music(args.out / ("selection" if args.selection else "clips"), project.other_music,
-                              args.selection)
+    inputs = {"--models": args.models, "--evals": args.evals, "--pairs": args.pairs, "--raw": args.raw}
+    songs_dir = args.out / ("selection" if args.selection else "clips")
+    check_output_folder(songs_dir, "--out's songs folder", inputs)  # rewritten whole
+    check_outputs(inputs, {"--out's results.json": args.out / "results.json"})
+    clips = write_other_music(songs_dir, project.other_music, args.selection)
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}
     results: dict[str, list[dict]] = {}

@@ -48,17 +48,17 @@ def main() -> None:
                 true = pairs[pairs["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
                 offline = None
                 for mode, smoothing in (("offline", True), ("live", False), ("live", True)):
+                    live = mode == "live"
                     config = dataclasses.replace(project.dance, stream=dataclasses.replace(project.dance.stream,
                                                                                           smoothing=smoothing),
                                                  widening=dataclasses.replace(project.dance.widening, floor=0.0),
                                                  beat_easing=0.0)
-                    made = generate_poses(music[track], model, normaliser, recipe, config, stream=mode == "live",
+                    made = generate_poses(music[track], model, normaliser, recipe, config, stream=live,
                                           progress=False, robot=robot)
                     n = min(len(true), len(made.poses))
                     q = np.asarray(made.poses[:n], np.float64)
                     offline = q if offline is None else offline
                     feasible = metrics.feasibility(q, recipe.fps, *limits)
-                    live = made.latency_s is not None
                     rows.append({"variant": variant, "fold": fold, "track": track, "mode": mode,
                                  "smoothing": smoothing, "aje": metrics.aje(q, true[:n]),
                                  "aje_vs_offline": metrics.aje(q, offline), "jerk": feasible["jerk"],
