@@ -51,7 +51,10 @@ stages:
       - data/features/${dataset}.parquet
       - data/features/${dataset}.report.json
   retarget:
-    cmd: python stages/retarget.py --raw data/raw/${dataset} --out data/angles/${dataset}.parquet
+    # Also the other dances of each music piece (AIST++ layout: other dancers), the evaluation's human reference.
+    cmd: >-
+      python stages/retarget.py --raw data/raw/${dataset} --out data/angles/${dataset}.parquet
+      --dancers-out data/angles/${dataset}.dancers.parquet
     deps:
       - stages/retarget.py
       - src/mdlt
@@ -65,21 +68,25 @@ stages:
       - retarget.jobs
     outs:
       - data/angles/${dataset}.parquet
+      - data/angles/${dataset}.dancers.parquet
   sync:
     cmd: >-
       python stages/sync.py --features data/features/${dataset}.parquet --angles data/angles/${dataset}.parquet
       --out data/pairs/${dataset}.parquet --sidecar data/pairs/${dataset}.json
+      --dancers data/angles/${dataset}.dancers.parquet --dancers-out data/pairs/${dataset}.dancers.parquet
     deps:
       - stages/sync.py
       - src/mdlt
       - data/features/${dataset}.parquet
       - data/angles/${dataset}.parquet
+      - data/angles/${dataset}.dancers.parquet
     params:
       - dataset
       - features.fps.${dataset}
     outs:
       - data/pairs/${dataset}.parquet
       - data/pairs/${dataset}.json
+      - data/pairs/${dataset}.dancers.parquet
   folds:
     cmd: python stages/folds.py --pairs-info data/pairs/${dataset}.json --out data/folds/${protocol}.json
     deps:
@@ -147,22 +154,27 @@ stages:
       fold: ${train.folds}
     cmd: >-
       python stages/evaluate.py --model data/models/${item.variant}-${item.fold}/best.pt
-      --pairs data/pairs/${dataset}.parquet --folds data/folds/${protocol}.json --fold ${item.fold}
+      --pairs data/pairs/${dataset}.parquet --dancers data/pairs/${dataset}.dancers.parquet
+      --folds data/folds/${protocol}.json --fold ${item.fold}
       --out data/eval/${item.variant}-${item.fold}.json --angles data/eval/${item.variant}-${item.fold}.parquet
+      --deployed data/eval/${item.variant}-${item.fold}.deployed.parquet
     deps:
       - stages/evaluate.py
       - src/mdlt
       - data/models/${item.variant}-${item.fold}/best.pt
       - data/pairs/${dataset}.parquet
+      - data/pairs/${dataset}.dancers.parquet
       - data/folds/${protocol}.json
     params:
       - dataset
       - protocol
       - evaluate
+      - deploy
       - robot
     outs:
       - data/eval/${item.variant}-${item.fold}.json
       - data/eval/${item.variant}-${item.fold}.parquet
+      - data/eval/${item.variant}-${item.fold}.deployed.parquet
   other_music:
     # Music the embedded generator did not make, for dance_range below.
     cmd: python stages/other_music.py --out data/raw/other_music
@@ -184,16 +196,18 @@ stages:
     cmd: >-
       python stages/dance_range.py --model data/models/${item.variant}-${item.fold}/best.pt
       --clips data/raw/other_music --pairs data/pairs/${dataset}.parquet
-      --generated data/eval/${item.variant}-${item.fold}.parquet --out data/dance_range/${item.variant}-${item.fold}.json
+      --generated data/eval/${item.variant}-${item.fold}.deployed.parquet
+      --out data/dance_range/${item.variant}-${item.fold}.json
     deps:
       - stages/dance_range.py
       - src/mdlt
       - data/models/${item.variant}-${item.fold}/best.pt
       - data/raw/other_music
       - data/pairs/${dataset}.parquet
-      - data/eval/${item.variant}-${item.fold}.parquet
+      - data/eval/${item.variant}-${item.fold}.deployed.parquet
     params:
       - dance
+      - deploy
       - robot
       - other_music.swing_seconds
       - other_music.jobs
@@ -220,14 +234,20 @@ stages:
     outs:
       - reports/metrics.json:
           cache: false
+      - reports/headline.json:
+          cache: false
+      - reports/pieces.parquet:
+          cache: false
       - reports/index.md:
           cache: false
       - reports/index.html:
           cache: false
       - reports/media
 
+# The DVC metrics file is the headline alone (about 20 numbers), so that `dvc exp show` and `dvc metrics diff`
+# fit a terminal; the full tables are reports/metrics.json and reports/pieces.parquet.
 metrics:
-  - reports/metrics.json
+  - reports/headline.json
 
 # Training curves (dvclive, one folder per run): `dvc plots show`, `dvc plots diff`. Every fold is
 # listed; the folds a run did not train (train.folds) are reported missing and skipped.

@@ -83,14 +83,15 @@ robot:
 # Cross-validation (SPEC §6, src/mdlt/folds.py): aistpp-genre (per genre, one piece out),
 # aistpp-all (one piece per genre out), or phantomdance (contiguous blocks of sorted ids).
 # The synthetic set uses the AIST++ protocols over its genres. Every fold has three disjoint sets:
-# test (the protocol's held-out pieces, scored once by evaluate), select (taken from the training
-# side: best.pt and every tuning decision) and train (the rest).
+# test (the protocol's held-out pieces, scored once by evaluate), select (a pool held aside, the same
+# for every fold and tested by none: best.pt and every tuning decision) and train (the rest).
 protocol: aistpp-all
 folds:
-  phantomdance_folds: 10    # number of blocks for the phantomdance protocol (260 ids: 26 each)
-  select_per_genre: 1       # selection pieces per genre (AIST++ protocols); 0 = none: best.pt is the last checkpoint
-  phantomdance_select: 26   # selection ids per fold (phantomdance protocol); 0 = none
-  select_seed: 0            # seeds which training-side pieces are drawn for selection
+  phantomdance_folds: 10    # number of blocks for the phantomdance protocol (the 234 ids left: 23 or 24 each)
+  select_pieces: [5]        # piece numbers (0-5, mBR5 is 5) held aside in every genre as the select pool (AIST++
+                            # protocols; the folds test the others); [] = none: best.pt is the last checkpoint
+  phantomdance_select: 26   # ids of 260 held aside as the select pool (phantomdance protocol); 0 = none
+  select_seed: 0            # seeds which ids are drawn for the phantomdance select pool
 
 # Models (SPEC §5, src/mdlt/models/): the paper's architectures. `mdlt model-info` prints their sizes.
 model:
@@ -121,30 +122,30 @@ model:
     frame_gain: 4.0         # audio embedding input gains, as for MDLT-T (paper: 1, 1)
     tempogram_gain: 0.25
 
+# The one deployment chain (SPEC §6 `deployed`, src/mdlt/deploy/): what runs between a model's output and the
+# robot, in this order, for `mdlt dance`, --stream and the evaluation's `deployed` layer, applied to every
+# method alike. The evaluation's headline (`own`) is the model's output without it. 0 (false) turns a step off.
+deploy:
+  dynamics_fraction: 0.8    # project: each frame within this fraction of the UR3's velocity and acceleration limits
+                            # from the frame before (causal; live too)
+  smoothing_s: 0.1          # smooth: σ (s) of a zero-phase Gaussian (live: each frame given out 4σ later)
+  widening:                 # widen: the arm's slow moves (its centre) scaled up about the piece's mean, the motion on
+                            # the scale of beats kept, less where `limit_fraction` of the limits requires (offline)
+    floor: 0.8              # until the arm's spread is this share of the training dances'
+    seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
+    max_gain: 16.0          # the slow moves scaled by at most this
+  beat_easing: 0.9          # ease: re-times the angles within each beat so the arm slows into the music's beats (its
+                            # speed on a beat a tenth of its own), less where it would add a frame beyond the limits (offline)
+  ease_weak_beats: true     # ease also into the weak beats of a quiet intro and ending, which the beat tracker trims
+  limit_fraction: 1.0       # filter: the safety filter keeps within this fraction of the `robot:` limits (always on;
+                            # e.g. 0.5 for a first run on a real arm)
+
 # `mdlt dance` (SPEC §7, src/mdlt/dance.py, docs/robot.md): a song to a safe UR3 trajectory, video, URScript.
 dance:
   device: auto              # where the model runs: auto (cuda if available), cpu, cuda
   generation: crossfade     # MDLT-T: crossfade (a window every K/2 frames, each frame a blend of two) or sliding
                             # (the paper: the last K frames for every frame; jitters); models/transformer.py
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
-  limit_fraction: 1.0       # the safety filter keeps within this fraction of the `robot:` limits (e.g. 0.5 for a first run)
-  smoothing_s:              # σ (s) of a zero-phase Gaussian on the generated angles before the safety filter, per variant
-                            # (one number sets both; 0 = off, the paper); offline only, not --stream. Chosen on
-                            # selection pieces: docs/pipeline.md
-    transformer: 0.1
-    mamba: 0.083
-  dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
-                            # limits and feeds that pose back (0 = off, the paper); offline and --stream
-  widening:                 # then widens the arm's slow moves (its centre) about the song's mean, the motion on the scale
-                            # of beats kept, less where `limit_fraction` of the limits requires; offline only, not --stream
-    floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
-    seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
-    max_gain: 16.0          # the slow moves scaled by at most this; chosen on the selection songs (docs/pipeline.md)
-  beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the song's beats (its speed
-                            # on a beat a tenth of its own), halved beat by beat where it would add a frame beyond
-                            # `limit_fraction` of the limits; 0 = off, the paper; offline only, not --stream; docs/pipeline.md
-  ease_weak_beats: true     # ease also into the weak beats of a quiet intro and ending, which the beat tracker trims
-                            # from the features' `beat` (false: that column's beats only); docs/pipeline.md
   urscript:
     lookahead_time: 0.1     # s, servoj smoothing horizon (UR range 0.03-0.2): longer is smoother but lags more
     gain: 300               # servoj proportional gain (UR range 100-2000): lower is softer
@@ -158,36 +159,19 @@ dance:
     chunk_s: 1.0            # seconds of audio per chunk in --stream: latency grows with it; each chunk costs
                             # one run of the recipe on context_s + chunk_s of audio (~0.5 s on a 2-core CPU)
     context_s: 8.0          # seconds of past audio the live features see (tempogram window 6.4 s + margin)
-    smoothing: true         # smooth as offline (smoothing_s), each frame given out once the 4σ of frames its
-                            # Gaussian reaches are generated: 4σ more latency (0.4 s MDLT-T); docs/robot.md
+    smoothing: true         # smooth live as offline (deploy.smoothing_s), each frame given out once the 4σ of frames
+                            # its Gaussian reaches are generated: 4σ more latency (0.4 s); docs/robot.md
 
-# Evaluation (SPEC §6, src/mdlt/evaluate.py): the model and three baselines scored on each fold's
-# test tracks. `mdlt evaluate` does the same by hand.
+# Evaluation (SPEC §6, src/mdlt/evaluate.py): the model and the baselines scored on each fold's test tracks,
+# each in two layers: `own` (as generated) and `deployed` (through `deploy:`). `mdlt evaluate` does the same by hand.
 evaluate:
   generation: [crossfade, sliding]  # MDLT-T generated each way from the same checkpoint; the first is the headline
   seed: 0                   # draws of the random-dance baseline (a training track per validation track)
   nn_window: 60             # frames per retrieval window of the nearest-neighbour (audio) baseline
   clip_seconds: 2.0         # clip length of the kinetic features behind FID_k and Div_k
-  bas_sigma: 3.0            # frames; tolerance of the beat alignment score exp(-d²/(2σ²))
-  beat_smoothing: 5.0       # frames; Gaussian σ on the mean angular speed before motion beats are found
-  smoothing_s:              # σ (s) of a zero-phase Gaussian on the generated angles, per variant (one number sets both;
-                            # 0 = off, the paper); an inference setting, chosen on selection pieces (docs/pipeline.md);
-                            # the report also shows them unsmoothed
-    transformer: 0.1
-    mamba: 0.083
-  dynamics_fraction: 0.8    # generation keeps each frame within this fraction of the UR3's velocity and acceleration
-                            # limits and feeds that pose back (0 = off, the paper); an inference setting, chosen on
-                            # selection pieces (docs/pipeline.md)
-  widening:                 # then widens the arm's slow moves (its centre) about the piece's mean, the motion on the
-                            # scale of beats kept, less where the UR3's limits require; the report also scores it not widened
-    floor: 0.8              # until the arm's spread is this share of the training dances' (0 = off, the paper)
-    seconds: 1.0            # σ (s) of the Gaussian that takes the slow moves from the motion
-    max_gain: 16.0          # the slow moves scaled by at most this; chosen on selection songs (docs/pipeline.md)
-  beat_easing: 0.9          # then re-times the angles within each beat so the arm slows into the music's beats (the
-                            # features' `beat`), halved beat by beat where it would add a frame beyond the UR3's limits; 0 = off,
-                            # the paper; chosen on selection pieces (docs/pipeline.md); the report also scores it not eased
-  ease_weak_beats: true     # ease also into the weak beats of a quiet intro and ending, which the beat tracker trims from
-                            # `beat` (false: its beats only; BAS counts them either way); chosen on selection pieces
+  bas_sigma: 3.0            # frames; tolerance of the beat alignment scores exp(-d²/(2σ²))
+  beat_smoothing: 5.0       # frames; Gaussian σ on the mean angular speed before bas_music's motion beats (Bailando)
+  beat_order: 10            # frames; a motion beat of bas_motion is the speed's minimum this far either side (AIST++)
   device: auto              # generation device: auto (cuda if available), cpu, cuda
   threads: 1                # torch CPU threads while generating (frame-by-frame steps are small: more are slower); 0 = torch's default
 

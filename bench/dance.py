@@ -48,7 +48,7 @@ from mdlt.metrics import aje
 from mdlt.models import build_model
 from mdlt.project import ProjectConfig
 from mdlt.robot import RobotConfig
-from mdlt.robot.safety import Limits, limit_trajectory
+from mdlt.deploy import DeployConfig, WideningConfig, deploy
 
 RATE = 44100
 FEATURE_GROUPS = {"mfcc": (0, 20), "dmfcc": (20, 40), "chroma": (40, 52), "onset": (52, 53), "beat": (53, 54),
@@ -86,10 +86,22 @@ def first_seconds(song: Path, seconds: float | None, out: Path) -> Path:
     return out
 
 
-def live_and_offline(song: Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig):
-    """The unfiltered poses of `song` streamed live and generated offline, as `mdlt dance` makes them."""
-    return tuple(generate_poses(song, model, normaliser, recipe, config, stream=live, progress=False)
-                 for live in (True, False))
+def live_and_offline(song: Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig,
+                     chain: DeployConfig = DeployConfig()):
+    """The poses of `song` before the safety filter, streamed live (projected and smoothed by the live chain)
+    and generated offline (projected and smoothed by the same chain's steps), as `mdlt dance` makes them."""
+    live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False, chain=chain)
+    offline = generate_poses(song, model, normaliser, recipe, config, stream=False, progress=False, chain=chain)
+    causal = dataclasses.replace(chain, widening=WideningConfig(0.0), beat_easing=0.0, limit_fraction=1.0)
+    offline.poses = deploy(offline.poses, recipe.fps, RobotConfig(), causal).poses  # the steps live runs too
+    return live, offline
+
+
+def filtered(q: np.ndarray, fps: float, limit_fraction: float) -> np.ndarray:
+    """`q` through the deployment chain's safety filter alone."""
+    alone = DeployConfig(dynamics_fraction=0.0, smoothing_s=0.0, widening=WideningConfig(0.0), beat_easing=0.0,
+                         limit_fraction=limit_fraction)
+    return deploy(q, fps, RobotConfig(), alone).poses
 
 
 def validation(args: argparse.Namespace) -> int:
@@ -113,7 +125,6 @@ def validation(args: argparse.Namespace) -> int:
         raise SystemExit(f"{pairs_path}: its feature columns are not those of the checkpoint's recipe")
     config = project.dance
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
     print(f"model {ckpt} ({checkpoint.variant}, step {checkpoint.step}, fold {run.get('fold')}); "
           f"test tracks {', '.join(val)}; music {raw}, true poses {pairs_path}")
     print(f"stream: chunk {config.stream.chunk_s} s, context {config.stream.context_s} s; "
@@ -144,7 +155,7 @@ def validation(args: argparse.Namespace) -> int:
                              f"was made from other audio; scored on the overlap")
             n = min(len(frames), len(offline.poses))
             true = true_rows[list(ANGLE_COLUMNS)].to_numpy(np.float64)[:n]
-            safe = [limit_trajectory(q, 1 / recipe.fps, limits)[0][:n] for q in (live.poses, offline.poses)]
+            safe = [filtered(q, recipe.fps, 1.0)[:n] for q in (live.poses, offline.poses)]
             row = [aje(live.poses[:n], true), aje(offline.poses[:n], true), aje(live.poses[:n], offline.poses[:n]),
                    aje(safe[0], true), aje(safe[1], true), aje(safe[0], safe[1])]
             rows.append(row)
@@ -181,7 +192,8 @@ def main() -> int:
         config = ProjectConfig.load("params.yaml").dance
         if config.threads > 0:  # as `mdlt dance` does (dance.threads): small per-frame steps
             torch.set_num_threads(config.threads)
-        result = run_dance(song, ckpt, tmp / "dance.parquet", config, progress=False)
+        result = run_dance(song, ckpt, tmp / "dance.parquet", config, progress=False,
+                           chain=ProjectConfig.load("params.yaml").deploy)
         table, fps = result.table, result.fps
         seconds = args.minutes * 60
         print(f"song: {seconds:.0f} s ({args.minutes:g} min), 44.1 kHz stereo; model {ckpt}")
@@ -200,10 +212,10 @@ def main() -> int:
         clip = first_seconds(song, args.stream_seconds, tmp / "clip.wav")
         checkpoint, recipe = load_dance_checkpoint(ckpt)
         model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-        live, offline = live_and_offline(clip, model, normaliser, recipe, config)
+        live, offline = live_and_offline(clip, model, normaliser, recipe, config, ProjectConfig.load("params.yaml").deploy)
         offline_features = offline.features
-        limits = Limits.from_robot(RobotConfig(), joints=4, fraction=config.limit_fraction)
-        safe_live, safe_offline = (limit_trajectory(q, 1 / recipe.fps, limits)[0] for q in (live.poses, offline.poses))
+        chain = ProjectConfig.load("params.yaml").deploy
+        safe_live, safe_offline = (filtered(q, recipe.fps, chain.limit_fraction) for q in (live.poses, offline.poses))
         print(f"stream ({args.stream_seconds:g} s, chunk {config.stream.chunk_s} s, context {config.stream.context_s} s): "
               f"{live.features_s:.1f} s of compute = {live.duration_s / live.features_s:.2f}× real time; latency per frame "
               f"median {1000 * np.median(live.latency_s):.0f} ms, worst {1000 * live.latency_s.max():.0f} ms")

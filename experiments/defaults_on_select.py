@@ -19,7 +19,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from mdlt.evaluate import evaluate_files
+from mdlt.evaluate import evaluate_files, summary
 from mdlt.folds import fold_sets
 from mdlt.project import ProjectConfig, load_params
 from mdlt.train import train_fold
@@ -51,7 +51,7 @@ ARMS = {
     "seed1": {"train.seed": 1},
     "seed2": {"train.seed": 2},
 }
-COLUMNS = ("aje", "over_acceleration", "jerk", "bas", "fid_k")
+COLUMNS = ("aje", "over_acceleration", "jerk", "bas_music", "beat_lock", "fid_k")
 
 
 def with_overrides(params: dict, overrides: dict) -> dict:
@@ -100,11 +100,12 @@ def main() -> None:
             result = evaluate_files(run / "best.pt", args.pairs, tracks=select, config=eval_config,
                                     robot_config=project.robot, allow_select=True,
                                     progress=False)
-            scores = result["methods"]["model"]["all"]
+            own = summary(result, "own")  # the models' own output: what a default of theirs changes
+            scores = own["model"]
             rows.append({"arm": arm, "variant": variant, "fold": args.fold, "best_step": result["step"],
                          **{c: scores[c] for c in COLUMNS},
-                         "mean_pose_aje": result["methods"]["mean_pose"]["all"]["aje"],
-                         "truth_over_acceleration": result["methods"]["ground_truth"]["all"]["over_acceleration"]})
+                         "mean_pose_aje": own["mean_pose"]["aje"],
+                         "truth_over_acceleration": own["ground_truth"]["over_acceleration"]})
             print(json.dumps(rows[-1]), flush=True)
             args.out.mkdir(parents=True, exist_ok=True)  # after every run: a stopped sweep keeps its rows
             (args.out / f"select-fold{args.fold}-{'-'.join(args.variants)}.json").write_text(

@@ -22,6 +22,7 @@ LAYERS = [
     ["mdlt.data.*", "mdlt.skeleton", "mdlt.audio", "mdlt.audio.*", "mdlt.robot", "mdlt.robot.*"],  # data, robot
     ["mdlt.retarget", "mdlt.pose_figure", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics",
      "mdlt.baselines"],                                                                     # tables, scores
+    ["mdlt.deploy", "mdlt.deploy.*"],                                                      # the robot's side
     ["mdlt.models", "mdlt.models.*"],                                                      # the two variants
     ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
     ["mdlt.train", "mdlt.train.*"],

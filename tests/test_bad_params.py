@@ -53,10 +53,10 @@ def test_synthetic_section_is_checked(values: dict, message: str) -> None:
 
 
 @pytest.mark.parametrize(("section", "values", "message"), [
-    ("evaluate", {"floor": -0.5}, r"params\.yaml: evaluate\.widening: widening needs floor >= 0"),
-    ("dance", {"max_gain": 0.5}, r"params\.yaml: dance\.widening: widening needs .* max_gain >= 1"),
-    ("dance", {"seconds": 0}, r"dance\.widening: widening needs .* seconds > 0"),
-    ("evaluate", {"gain": 2}, r"evaluate\.widening: unknown key"),
+    ("deploy", {"floor": -0.5}, r"params\.yaml: deploy\.widening: widening needs floor >= 0"),
+    ("deploy", {"max_gain": 0.5}, r"params\.yaml: deploy\.widening: widening needs .* max_gain >= 1"),
+    ("deploy", {"seconds": 0}, r"deploy\.widening: widening needs .* seconds > 0"),
+    ("deploy", {"gain": 2}, r"deploy\.widening: unknown key"),
 ])
 def test_widening_is_checked_where_it_is(section: str, values: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
@@ -125,6 +125,9 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("retarget", "smpl_gender", 3, r"retarget\.smpl_gender must be a string"),
     ("robot.render", "lookat", [1, 2], r"robot\.render\.lookat must be a list of 3"),
     ("folds", "select_seed", "zero", r"folds\.select_seed must be an integer"),
+    ("folds", "select_pieces", [5, 6], r"folds\.select_pieces must be a list of piece numbers 0\.\.5"),
+    ("folds", "select_pieces", 5, r"folds\.select_pieces must be a list, got 5"),
+    ("folds", "select_per_genre", 1, r"folds: unknown key\(s\) select_per_genre"),
     ("model", "mamba2", {}, r"model: unknown variant\(s\) mamba2"),
     ("model.transformer", "causal_encoder", "yes", r"model\.transformer\.causal_encoder must be true or false"),
     ("train", "rolout_passes", 2, r"train: unknown key\(s\) rolout_passes"),
@@ -134,14 +137,11 @@ def test_relative_paths_in_a_params_file_are_relative_to_its_folder(tmp_path: Pa
     ("dance.video", "fps", float("inf"), r"dance\.video\.fps must be a finite number"),
     ("dance.stream", "chunks", 1, r"dance\.stream: unknown key\(s\) chunks"),
     ("dance.video", "quality", 0, r"dance\.video\.quality must be 1 to 10"),
-    ("evaluate", "smoothing_s", float("nan"), r"evaluate\.smoothing_s must be a finite number"),
-    ("evaluate", "smoothing_s", -0.1, r"evaluate: smoothing_s must be a finite number >= 0"),
-    ("evaluate.smoothing_s", "mamba", -0.1, r"evaluate\.smoothing_s: mamba must be a finite number >= 0"),
-    ("dance.smoothing_s", "mambo", 0.1, r"dance\.smoothing_s: unknown key\(s\) mambo"),
-    ("evaluate", "dynamics_fraction", 1.5, r"evaluate: need .*0 <= dynamics_fraction <= 1"),
-    ("dance", "dynamics_fraction", -0.1, r"0 <= dance\.dynamics_fraction <= 1"),
-    ("evaluate", "beat_easing", 1.5, r"evaluate: need .*0 <= beat_easing <= 1"),
-    ("dance", "beat_easing", -0.2, r"0 <= dance\.beat_easing <= 1"),
+    ("deploy", "smoothing_s", -0.1, r"deploy needs .*smoothing_s >= 0"),
+    ("deploy", "dynamics_fraction", 1.5, r"deploy needs 0 <= dynamics_fraction <= 1"),
+    ("deploy", "beat_easing", -0.2, r"deploy needs .*0 <= beat_easing <= 1"),
+    ("deploy", "limit_fraction", 0.0, r"deploy needs .*0 < limit_fraction <= 1"),
+    ("dance", "smoothing_s", 0.1, r"dance: unknown key\(s\) smoothing_s"),
     ("other_music", "seconds", 1, r"params\.yaml: other_music: seconds must be 4 to 600"),
     ("other_music", "swing", 2, r"other_music: unknown key\(s\) swing"),
     ("other_music", "jobs", -2, r"params\.yaml: other_music: jobs must be 0 \(all cores\) or more"),

@@ -15,7 +15,7 @@ import torch
 
 from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio, with_weak_edge_beats
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from mdlt.generate import WideningConfig
+from mdlt.deploy import DeployConfig, WideningConfig, deploy_piece
 from mdlt.cli import main
 from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
 from mdlt.models import MambaConfig, TransformerConfig, build_model
@@ -23,6 +23,7 @@ from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, limit_excess
 from test_urscript import parse_program
 
+CHAIN_OFF = DeployConfig(dynamics_fraction=0.0, smoothing_s=0.0, widening=WideningConfig(0.0), beat_easing=0.0)  # nothing after the model but the filter
 SONG_SECONDS = 7.0
 SMALL = {"transformer": TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
                                           dropout=0.0, context=8, max_positions=512),
@@ -154,10 +155,10 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0,  # as `generate` gives
-                         widening=WideningConfig(0.0))
-    offline = generate_poses(song, model, normaliser, recipe, config, progress=False)
-    live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False)
+    config = DanceConfig(device="cpu")
+    offline = generate_poses(song, model, normaliser, recipe, config, progress=False)  # the model's own output
+    live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False,
+                          chain=CHAIN_OFF)
     assert offline.poses.shape == live.poses.shape == (421, 4)  # 1 + 7 s · 30 720 Hz // 512
     assert offline.features.shape == live.features.shape == (421, 438)
     assert offline.latency_s is None and live.latency_s.shape == (421,) and live.generation_s == 0.0
@@ -171,8 +172,14 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     # (0.11 rad with this untrained model), but they follow the same music.
     assert 0.01 < aje(live.poses, offline.poses) < 0.5
     safe, _ = limit_trajectory(offline.poses, 1 / recipe.fps, Limits.from_robot(RobotConfig(), joints=4))
-    table = dance(song, checkpoints["transformer"], config, progress=False).table
+    table = dance(song, checkpoints["transformer"], config, progress=False, chain=CHAIN_OFF).table
     np.testing.assert_allclose(table[["q1", "q2", "q3", "q4"]].to_numpy(), safe, atol=1e-6)
+    # With the chain on, `dance` is `deploy_piece` of the model's own output: the evaluation's deployed layer.
+    chain = DeployConfig()
+    danced = dance(song, checkpoints["transformer"], config, progress=False, chain=chain)
+    expected, _ = deploy_piece(offline.poses, offline.features, recipe, RobotConfig(), chain, checkpoint.dance_spread)
+    np.testing.assert_array_equal(danced.table[["q1", "q2", "q3", "q4"]].to_numpy(), expected.poses)
+    assert danced.changed == expected.changed and "deployment chain" in danced.summary()
 
 
 @pytest.mark.parametrize("stream", [False, True])
@@ -185,14 +192,14 @@ def test_mdlt_t_generates_as_dance_generation_says_whatever_mode_it_was_built_in
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["transformer"])
     normaliser = checkpoint.build_normaliser()
-    config = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0,
-                         widening=WideningConfig(0.0))
+    config = DanceConfig(device="cpu")
     made = {}
     for built, asked in [("sliding", "crossfade"), ("crossfade", "crossfade"), ("crossfade", "sliding")]:
         model = checkpoint.build_model()
         model.generation = built
         made[built, asked] = generate_poses(song, model, normaliser, recipe,
-                                            dataclasses.replace(config, generation=asked), stream, False).poses
+                                            dataclasses.replace(config, generation=asked), stream, False,
+                                            chain=CHAIN_OFF).poses
         assert model.generation == built
     np.testing.assert_allclose(made["sliding", "crossfade"], made["crossfade", "crossfade"], atol=1e-6)
     assert aje(made["crossfade", "sliding"], made["crossfade", "crossfade"]) > 1e-3  # the modes differ
@@ -203,20 +210,21 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
 
     checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    raw = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0)
-    made = generate_poses(song, model, normaliser, recipe, raw, progress=False)
-    eased = generate_poses(song, model, normaliser, recipe, dataclasses.replace(raw, beat_easing=0.5), progress=False)
+    config = DanceConfig(device="cpu")
+    made = generate_poses(song, model, normaliser, recipe, config, progress=False)
     beats = np.flatnonzero(made.features[:, list(recipe.columns).index("beat")] > 0.5)
     assert len(beats) >= 8  # the test song's beat tracker finds its beats
-    np.testing.assert_allclose(eased.poses[beats], made.poses[beats], atol=1e-6)  # each beat keeps its pose
+    projected = dataclasses.replace(CHAIN_OFF, dynamics_fraction=0.8)  # the untrained model's output is too fast
+    easing = dataclasses.replace(projected, beat_easing=0.5)
+    danced = dance(song, checkpoints["mamba"], config, progress=False, chain=easing)
+    plain = dance(song, checkpoints["mamba"], config, progress=False, chain=projected)
+    eased_q, plain_q = (d.table[["q1", "q2", "q3", "q4"]].to_numpy() for d in (danced, plain))
+    np.testing.assert_array_equal(danced.eased_beats, beats)  # `mdlt dance` says which beats it eased into
+    assert danced.changed["ease"] > 0.5 and "ease" not in plain.changed  # (each beat keeping its pose: test_deploy)
     between = np.setdiff1d(np.arange(beats[0], beats[-1]), beats)
-    assert np.abs(eased.poses[between] - made.poses[between]).max() > 1e-4       # the timing between them moved
-    # `mdlt dance` says which beats it eased into
-    danced = dance(song, checkpoints["mamba"], dataclasses.replace(raw, beat_easing=0.5), progress=False)
-    np.testing.assert_array_equal(danced.eased_beats, beats)
+    assert np.abs(eased_q[between] - plain_q[between]).max() > 1e-4       # the timing between them moved
     assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s to {beats[-1] / 60:.1f} s" \
         in danced.summary()
-    plain = dance(song, checkpoints["mamba"], raw, progress=False)
     assert plain.eased_beats is None and "eased into" not in plain.summary()
 
 
@@ -229,8 +237,8 @@ def test_a_quiet_intro_is_eased_into_the_weak_beats_the_beat_column_drops(song, 
     sf.write(quiet_start, audio, rate)
     checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    raw = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0)
-    made = generate_poses(quiet_start, model, normaliser, recipe, raw, progress=False)
+    config = DanceConfig(device="cpu")
+    made = generate_poses(quiet_start, model, normaliser, recipe, config, progress=False)
     columns = list(recipe.columns)
     column = np.flatnonzero(made.features[:, columns.index("beat")] > 0.5)
     assert column[0] > 3 * 60  # no beat in the column before the music is loud
@@ -238,35 +246,14 @@ def test_a_quiet_intro_is_eased_into_the_weak_beats_the_beat_column_drops(song, 
     beats = with_weak_edge_beats(made.features[:, columns.index("onset")], column, recipe)
     intro = beats[beats < column[0]]
     assert len(intro) >= 5 and np.all(np.abs(np.diff(beats) - 31.3) <= 1.5)
-    eased = dance(quiet_start, checkpoints["mamba"], dataclasses.replace(raw, beat_easing=0.5), progress=False)
+    easing = dataclasses.replace(CHAIN_OFF, beat_easing=0.5)
+    eased = dance(quiet_start, checkpoints["mamba"], config, progress=False, chain=easing)
     np.testing.assert_array_equal(eased.eased_beats, beats)
     assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s" in eased.summary()
-    eased_poses = generate_poses(quiet_start, model, normaliser, recipe, dataclasses.replace(raw, beat_easing=0.5),
-                                 progress=False).poses
-    np.testing.assert_allclose(eased_poses[intro], made.poses[intro], atol=1e-6)  # each beat keeps its pose
-    in_intro = np.setdiff1d(np.arange(intro[0], column[0]), beats)
-    assert np.abs(eased_poses[in_intro] - made.poses[in_intro]).max() > 1e-4  # the intro's timing moved
-    # With dance.ease_weak_beats false, the column's beats only: the intro is not eased.
-    column_only = dataclasses.replace(raw, beat_easing=0.5, ease_weak_beats=False)
-    np.testing.assert_array_equal(dance(quiet_start, checkpoints["mamba"], column_only, progress=False).eased_beats,
-                                  column)
-    plain_intro = generate_poses(quiet_start, model, normaliser, recipe, column_only, progress=False).poses[in_intro]
-    np.testing.assert_allclose(plain_intro, made.poses[in_intro], atol=1e-6)
-
-
-def test_offline_dance_is_smoothed_with_its_variants_sigma(song, checkpoints) -> None:
-    from mdlt.dance import DanceConfig, generate_poses, load_dance_checkpoint
-    from mdlt.generate import SmoothingConfig, smooth
-
-    checkpoint, recipe = load_dance_checkpoint(checkpoints["mamba"])
-    model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
-    raw = DanceConfig(device="cpu", smoothing_s=0.0, dynamics_fraction=0.0, beat_easing=0.0, widening=WideningConfig(0.0))
-    made = generate_poses(song, model, normaliser, recipe, raw, progress=False).poses
-    for sigmas, sigma in (((0.1, 0.0), 0.0), ((0.0, 0.1), 0.1)):  # (MDLT-T's, MDLT-M's)
-        config = dataclasses.replace(raw, smoothing_s=SmoothingConfig(*sigmas))
-        poses = generate_poses(song, model, normaliser, recipe, config, progress=False).poses
-        np.testing.assert_allclose(poses, smooth(made, sigma * recipe.fps), atol=1e-6)
-    assert np.abs(smooth(made, 0.1 * recipe.fps) - made).max() > 1e-3  # so the two cases differ
+    # With deploy.ease_weak_beats false, the column's beats only: the intro is not eased.
+    column_only = dataclasses.replace(easing, ease_weak_beats=False)
+    np.testing.assert_array_equal(dance(quiet_start, checkpoints["mamba"], config, progress=False,
+                                        chain=column_only).eased_beats, column)
 
 
 def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, tmp_path) -> None:
@@ -276,9 +263,10 @@ def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, t
     quiet = load_checkpoint(checkpoints["mamba"])
     quiet.state_dict["head.weight"] = 0.02 * quiet.state_dict["head.weight"]
     path = save_checkpoint(quiet, tmp_path / "quiet.pt")
-    own = DanceConfig(device="cpu", beat_easing=0.0, widening=WideningConfig(0.0))
+    config = DanceConfig(device="cpu")
+    own = DeployConfig(beat_easing=0.0, widening=WideningConfig(0.0))
     widened = dataclasses.replace(own, widening=WideningConfig(0.8, 1.0, 100.0))
-    made = {config.widening.floor: dance(song, path, config, progress=False) for config in (own, widened)}
+    made = {chain.widening.floor: dance(song, path, config, progress=False, chain=chain) for chain in (own, widened)}
     q = {floor: m.table[["q1", "q2", "q3", "q4"]].to_numpy() for floor, m in made.items()}
     assert np.linalg.norm(q[0.0].std(axis=0)) < 0.1 * np.linalg.norm(quiet.dance_spread)
     assert np.linalg.norm(q[0.8].std(axis=0)) == pytest.approx(0.8 * np.linalg.norm(quiet.dance_spread), rel=1e-3)
@@ -286,7 +274,7 @@ def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, t
     np.testing.assert_allclose(made[0.8].range_share, q[0.8].std(axis=0) / quiet.dance_spread, rtol=1e-9)
     # A checkpoint from before the spread was kept says that it dances unwidened.
     old = save_checkpoint(dataclasses.replace(quiet, dance_spread=[]), tmp_path / "old.pt")
-    with pytest.warns(UserWarning, match="predates dance.widening"):
-        unwidened = dance(song, old, widened, progress=False)
+    with pytest.warns(UserWarning, match="predates deploy.widening"):
+        unwidened = dance(song, old, config, progress=False, chain=widened)
     np.testing.assert_array_equal(unwidened.table.to_numpy(), made[0.0].table.to_numpy())
     assert unwidened.range_share is None and "training dances' range" not in unwidened.summary()

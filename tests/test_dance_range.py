@@ -19,7 +19,7 @@ from mdlt.dance import DanceConfig, dance
 from mdlt.dance_range import dance_range, motion_figures, swing, training_spreads
 from mdlt.data.other_music import CLIPS, OtherMusicConfig, selection_variation, write_other_music
 from mdlt.data.schema import ANGLE_COLUMNS
-from mdlt.generate import WideningConfig
+from mdlt.deploy import DeployConfig, WideningConfig
 from test_dance import make_checkpoint, make_song
 
 FPS = 60.0
@@ -147,12 +147,13 @@ def test_dance_range_measures_what_mdlt_dance_does(tmp_path) -> None:
     path = save_checkpoint(dataclasses.replace(checkpoint, train_tracks=["mA", "mB"]), tmp_path / "trained.pt")
     pairs, generated = _pairs_and_generated(["mA", "mB"], ["mT"])
     clips = {"song": song, "other": make_song(tmp_path / "other.wav", 5.0, seed=3)}
-    config = DanceConfig(device="cpu", widening=WideningConfig(0.0))
-    result = dance_range(path, clips, pairs, generated, config, other=OtherMusicConfig(jobs=2), progress=False)
+    config, chain = DanceConfig(device="cpu"), DeployConfig(widening=WideningConfig(0.0))
+    result = dance_range(path, clips, pairs, generated, config, other=OtherMusicConfig(jobs=2), progress=False,
+                         chain=chain)
     assert result["variant"] == "mamba"
     rows = {(r["kind"], r["music"]): r for r in result["rows"]}
     assert set(rows) == {("other music", "song"), ("other music", "other"), ("test piece", "mT"), ("true dance", "mT")}
-    made = dance(song, path, config, progress=False)  # what `mdlt dance` prints
+    made = dance(song, path, config, progress=False, chain=chain)  # what `mdlt dance` prints
     np.testing.assert_allclose(rows["other music", "song"]["range"], made.range_share
                                * np.asarray(checkpoint.dance_spread) / training_spreads(pairs, ["mA", "mB"], FPS, 2.0)[0],
                                rtol=1e-6)

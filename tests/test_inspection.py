@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from mdlt.data.schema import write_table
-from mdlt.folds import write_folds
+from mdlt.folds import FoldsConfig, write_folds
 from mdlt.sync import sync_tables
 from test_sync import angles_of, features_of
 
@@ -68,9 +68,10 @@ def test_summary_reports_an_invalid_table(tmp_path: Path) -> None:
 
 def test_summary_of_a_folds_file(tmp_path: Path) -> None:
     path = tmp_path / "aistpp-all.json"
-    write_folds([f"m{g}{i}" for g in ("BR", "HO") for i in range(3)], "aistpp-all", path)
+    # Piece 2 held aside for selection: the folds test pieces 0 and 1.
+    write_folds([f"m{g}{i}" for g in ("BR", "HO") for i in range(3)], "aistpp-all", path, FoldsConfig(select_pieces=[2]))
     from mdlt.inspection import summarise
 
     text = summarise(path)
-    assert "3 folds of protocol aistpp-all over 6 tracks" in text
+    assert "2 folds of protocol aistpp-all over 6 tracks" in text
     assert "all-1: train   2, select   2 (mBR2, mHO2), test   2: mBR1, mHO1" in text

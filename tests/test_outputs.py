@@ -61,15 +61,15 @@ def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tables: dict, 
 
 def test_a_stage_script_reports_a_user_error_in_one_line(tmp_path: Path) -> None:
     params = tmp_path / "params.yaml"
-    params.write_text("dataset: synthetic\nprotocol: aistpp-all\nfolds: {select_per_genre: -1}\n")
+    params.write_text("dataset: synthetic\nprotocol: aistpp-all\nfolds: {select_pieces: [6]}\n")
     pairs_info = tmp_path / "pairs.json"
     pairs_info.write_text('{"per_track": {"mBR0": 10, "mBR1": 10, "mBR2": 10}}')
     run = subprocess.run([sys.executable, str(ROOT / "stages" / "folds.py"), "--params", str(params),
                           "--pairs-info", str(pairs_info), "--out", str(tmp_path / "folds.json")],
                          capture_output=True, text=True, cwd=tmp_path)
     assert run.returncode == 2
-    assert run.stderr.strip() == ("stage folds: error: params.yaml: folds.select_per_genre must be an integer >= 0, "
-                                  "got -1")
+    assert run.stderr.strip() == ("stage folds: error: params.yaml: folds.select_pieces must be a list of piece "
+                                  "numbers 0..5, got [6]")
     assert not (tmp_path / "folds.json").exists()
 
 

@@ -14,7 +14,6 @@ import yaml
 from mdlt.audio import FeatureConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.folds import read_folds, write_folds
-from mdlt.generate import SmoothingConfig
 from mdlt.project import ProjectConfig
 from mdlt.train import VariantWeights, train_fold
 
@@ -70,12 +69,9 @@ def test_every_switch_of_the_paper_command_has_the_papers_value() -> None:
     for key, value in PAPER_MAMBA.items():
         assert getattr(paper.models["mamba"], key) == value, f"model.mamba.{key}"
     # All of the training side trains (no selection set): the paper's figure is its own selection rule.
-    assert paper.folds.select_per_genre == 0
-    off = SmoothingConfig(0.0, 0.0)
-    assert (paper.evaluate.generation, paper.evaluate.smoothing_s, paper.evaluate.dynamics_fraction,
-            paper.evaluate.beat_easing, paper.evaluate.widening.floor) == (("sliding",), off, 0.0, 0.0, 0.0)
-    assert (paper.dance.generation, paper.dance.smoothing_s, paper.dance.dynamics_fraction,
-            paper.dance.beat_easing, paper.dance.widening.floor) == ("sliding", off, 0.0, 0.0, 0.0)
+    assert paper.folds.select_pieces == ()
+    # The paper's own output is the evaluation's `own` layer: nothing after the model to switch off.
+    assert (paper.evaluate.generation, paper.dance.generation) == (("sliding",), "sliding")
 
 
 def test_the_default_is_not_the_paper() -> None:

@@ -121,7 +121,7 @@ def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistp
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["dataset"] = "aistpp"
     params["data"]["aistpp"]["root"] = str(root)
-    params["folds"]["select_per_genre"] = 0  # 3 pieces cannot spare selection pieces (docs/pipeline.md)
+    params["folds"]["select_pieces"] = []  # 3 pieces cannot spare selection pieces (docs/pipeline.md)
     params["train"].update(steps=2, eval_every=2, folds=[0, 1])
     params["model"]["transformer"].update(d_model=16, heads=2, feedforward=32, encoder_layers=1, decoder_layers=1)
     params["model"]["mamba"].update(d_model=16, layers=1)

@@ -12,43 +12,41 @@ import pytest
 import soundfile as sf
 
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
-from mdlt.evaluate import METHODS, SUMMARY_METRICS
+from mdlt.evaluate import TRACK_METRICS
 from mdlt.report import ReportConfig, aggregate, write_report
 from mdlt.robot import RenderConfig, RobotConfig
 
 FPS = 60
 TRACK_FRAMES = {"mBR1": 150, "mHO1": 120}
-# AJE per (method, fold); every other summary metric is AJE × its index + 1 (so the numbers differ).
+# AJE per (method, fold), the same on both pieces; every other metric is AJE × its index + 1 (so they differ);
+# the deployed layer adds 0.01 to every value.
 AJE = {"model": {"transformer": (0.2, 0.4), "mamba": (0.3, 0.3)}, "mean_pose": (0.5, 0.5),
-       "random_dance": (0.6, 0.4), "nearest_neighbour": (0.45, 0.55), "ground_truth": (0.0, 0.0)}
-BAS = {"model": 0.5, "mean_pose": 0.0, "random_dance": 0.3, "nearest_neighbour": 0.6, "ground_truth": 0.9}
+       "random_dance": (0.6, 0.4), "nearest_neighbour": (0.45, 0.55), "second_dancer": (0.1, 0.1),
+       "ground_truth": (0.0, 0.0)}
+METHODS = ("model", "mean_pose", "random_dance", "nearest_neighbour", "second_dancer", "ground_truth")
 
 
-def _summary(aje: float, bas: float) -> dict:
-    values = {m: aje * (i + 1) for i, m in enumerate(SUMMARY_METRICS)}
-    values.update(bas=bas, clips=4)
-    return values
+def _row(track: str, method: str, layer: str, aje: float) -> dict:
+    values = {m: aje * (i + 1) + 0.01 * (layer == "deployed") for i, m in enumerate(TRACK_METRICS)}
+    return {"track": track, "genre": track[1:3], "method": method, "layer": layer, **values}
 
 
 def _result(variant: str, fold: int) -> dict:
-    methods = {}
-    if variant == "transformer":  # the same checkpoint generated the other way: AJE 0.1 higher
-        methods["model_sliding"] = {"per_track": {}, "all": _summary(AJE["model"][variant][fold] + 0.1, 0.4),
-                                    "genres": {}}
-    for method in METHODS:
-        aje = AJE[method][variant][fold] if method == "model" else AJE[method][fold]
-        summary = _summary(aje, BAS[method])
-        methods[method] = {"per_track": {}, "all": summary,
-                           "genres": {"BR": _summary(aje - 0.1 * (method != "ground_truth"), BAS[method]),
-                                      "HO": summary}}
-    # the random dance eased as the models are: the same AJE + 0.05, a BAS above every other baseline's
-    eased = _summary(AJE["random_dance"][fold] + 0.05, 0.7)
-    methods["random_dance_eased"] = {"per_track": {}, "all": eased, "genres": {"BR": eased, "HO": eased}}
-    return {"version": 1, "variant": variant, "step": 100, "fps": FPS, "fold": f"all-{fold}", "fold_index": fold,
-            "config": {"clip_seconds": 2.0, "nn_window": 60}, "generation": "crossfade" if variant == "transformer" else None,
-            "select_tracks": [f"mBR{fold + 2}", f"mHO{fold + 2}"], "selection": "select",
+    rows = []
+    for layer in ("own", "deployed"):
+        for method in (*METHODS, *(["model_sliding"] if variant == "transformer" else [])):
+            aje = (AJE["model"][variant][fold] + 0.1 * (method == "model_sliding") if method.startswith("model")
+                   else AJE[method][fold])
+            rows += [_row(t, method, layer, aje - 0.1 * (t == "mBR1" and method != "ground_truth"))
+                     for t in TRACK_FRAMES]
+    methods = sorted({r["method"] for r in rows})
+    return {"version": 2, "variant": variant, "step": 100, "fps": FPS, "fold": f"all-{fold}", "fold_index": fold,
+            "config": {"clip_seconds": 2.0, "nn_window": 60}, "deploy": {"dynamics_fraction": 0.8, "smoothing_s": 0.1},
+            "generation": "crossfade" if variant == "transformer" else None,
+            "select_tracks": ["mBR5", "mHO5"], "selection": "select",
             "tracks": [{"track": t, "genre": t[1:3], "frames": n} for t, n in TRACK_FRAMES.items()],
-            "methods": methods}
+            "methods": methods, "changed": {m: {"project": 0.1, "smooth": 0.5, "filter": 0.0} for m in methods},
+            "rows": rows}
 
 
 def _angles(n: int, scale: float) -> np.ndarray:
@@ -82,6 +80,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict:
             generated = pairs[["track", "frame", "t"]].copy()
             generated[list(ANGLE_COLUMNS)] = np.concatenate([_angles(n, 0.8) for n in TRACK_FRAMES.values()]).astype(np.float32)
             write_table(generated, evals / f"{variant}-{fold}.parquet", "angles")
+            write_table(generated, evals / f"{variant}-{fold}.deployed.parquet", "angles")
             live = models / f"{variant}-{fold}" / "live" / "plots" / "metrics"
             (live / "select").mkdir(parents=True)
             (live / "select" / "aje.tsv").write_text("step\taje\n0\t0.9\n100\t0.5\n")  # dvclive 3 layout
@@ -107,50 +106,51 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"metrics": metrics, "out": out, "evals": evals, "ranges": ranges}
 
 
-def test_metrics_json_holds_mean_and_std_across_folds(report: dict) -> None:
+def test_metrics_json_holds_both_layers_with_intervals(report: dict) -> None:
     metrics = json.loads((report["out"] / "metrics.json").read_text())
     assert metrics == json.loads(json.dumps(report["metrics"]))
-    t_aje = metrics["transformer"]["all"]["aje"]
-    assert (t_aje["mean"], t_aje["std"], t_aje["folds"]) == pytest.approx((0.3, 0.1 * 2 ** 0.5, 2))  # sample std
-    assert metrics["mamba"]["all"]["aje"]["std"] == pytest.approx(0.0)
-    assert metrics["transformer"]["genres"]["BR"]["aje"]["mean"] == pytest.approx(0.2)
-    assert metrics["baselines"]["random_dance"]["all"]["aje"]["mean"] == pytest.approx(0.5)
-    assert metrics["baselines"]["random_dance"]["all"]["fid"]["mean"] == pytest.approx(1.0)  # 2 × AJE
-    assert metrics["generation"]["transformer"] == "crossfade"
-    assert metrics["transformer_sliding"]["all"]["aje"]["mean"] == pytest.approx(0.4)
+    t_aje = metrics["own"]["transformer"]["aje"]
+    # pieces: fold 0 (0.1, 0.2), fold 1 (0.3, 0.4): mean 0.25, std of the fold means (0.15, 0.35), 4 pieces
+    assert (t_aje["mean"], t_aje["std"], t_aje["n"]) == pytest.approx((0.25, 0.2 / 2 ** 0.5, 4))
+    lo, hi = t_aje["ci95"]
+    assert 0.1 <= lo < 0.25 < hi <= 0.4  # a bootstrap interval inside the pieces' range
+    assert metrics["deployed"]["transformer"]["aje"]["mean"] == pytest.approx(0.26)
+    assert metrics["own"]["random_dance"]["fid"]["mean"] == pytest.approx(2 * 0.45)  # (AJE 0.45) × 2
+    assert metrics["own"]["transformer_sliding"]["aje"]["mean"] == pytest.approx(0.35)
+    assert set(metrics["own"]) == {"transformer", "transformer_sliding", "mamba", "mean_pose", "random_dance",
+                                   "nearest_neighbour", "second_dancer", "ground_truth"}
+    assert metrics["floor_aje"] == pytest.approx(0.05 / 2 ** 0.5)  # the second dancer's AJE (0, 0.1 per piece)
+    gap = metrics["differences"]["own"]["transformer"]["mean_pose"]["aje"]
+    assert gap["mean"] == pytest.approx(-0.2) and gap["significant"] and gap["ci95"][1] < 0
+    assert metrics["genres"]["transformer"]["BR"]["aje"]["mean"] == pytest.approx(0.2)
     assert metrics["paper_selection"]["transformer"]["mean"] == pytest.approx(0.25)
-    assert metrics["paper_selection"]["mamba"]["std"] == pytest.approx(0.0)
-    # AJE bar: 0.3 / 0.5 - 1 = -40 % against the mean pose; 0.3 / 0.5 - 1 against the random dance
-    bar = metrics["aje_bar"]["transformer"]
-    assert (bar["vs_mean_pose"], bar["vs_random_dance"], bar["bar"], bar["met"]) == pytest.approx((-0.4, -0.4, -0.2, True))
-    # best baseline on AJE: the nearest neighbour and the random dance tie at 0.5; on BAS it is the eased random
-    # dance (0.7), above the nearest neighbour (0.6), which the model (0.5) does not beat either
-    assert list(metrics["baselines"]) == ["mean_pose", "random_dance", "nearest_neighbour", "random_dance_eased"]
-    assert metrics["baselines"]["random_dance_eased"]["all"]["aje"]["mean"] == pytest.approx(0.55)
-    bas = metrics["vs_best_baseline"]["transformer"]["bas"]
-    assert bas["baseline"] == "random_dance_eased" and not bas["better"]
-    assert bas["relative"] == pytest.approx(0.5 / 0.7 - 1)
-    assert sorted(bas["beats"]) == ["mean_pose", "random_dance"]
-    assert metrics["vs_best_baseline"]["transformer"]["aje"]["baseline"] != "random_dance_eased"
-    div = metrics["vs_best_baseline"]["transformer"]["div_k"]  # nearest the ground truth's 0
-    assert div["baseline"] == "mean_pose" and div["better"]
+    assert metrics["seeds"] == [0] and metrics["changed"]["transformer"]["smooth"] == 0.5
+    bar = metrics["aje_bar"]["transformer"]  # 0.25 / 0.45 − 1 against the mean pose (0.4, 0.5 per piece)
+    assert bar["vs_mean_pose"] == pytest.approx(0.25 / 0.45 - 1) and bar["met"]
+    pieces = pd.read_parquet(report["out"] / "pieces.parquet")
+    assert len(pieces) == 2 * 2 * 2 * 8  # folds × pieces × layers × methods (baselines once per fold)
+    assert {"fold", "seed", "track", "method", "layer", *TRACK_METRICS} <= set(pieces.columns)
 
 
-def test_markdown_has_the_paper_layout_and_the_standing(report: dict) -> None:
+def test_headline_json_is_small_enough_for_dvc_exp_show(report: dict) -> None:
+    headline = json.loads((report["out"] / "headline.json").read_text())
+
+    def leaves(node) -> int:
+        return sum(leaves(v) for v in node.values()) if isinstance(node, dict) else 1
+
+    assert 15 <= leaves(headline) <= 25
+    assert headline["own"]["transformer"]["aje"] == pytest.approx(0.25)
+    assert headline["deployed"]["mamba"]["fid_k"] == pytest.approx(0.3 * 3 + 0.01 - 0.1 * 3 / 2 + 0.0, abs=1)
+
+
+def test_markdown_leads_with_the_own_layer(report: dict) -> None:
     text = (report["out"] / "index.md").read_text()
     assert "**The data set is synthetic**" in text
-    assert ("| All genres | 0.300 ± 0.141 | 0.600 ± 0.283 | 0.250 ± 0.141 | 0.300 ± 0.000 | 0.600 ± 0.000 "
-            "| 0.250 ± 0.000 |") in text
-    assert "| mBR | 0.200 ± 0.141 | 0.400 ± 0.283 | — |" in text
-    assert "AJE, paper's selection (optimistic)" in text
-    assert "| MDLT-T (sliding, same checkpoints) | 0.400 ± 0.141 |" in text
-    assert "fold all-0: selection mBR2, mHO2 (best.pt: select); test mBR1, mHO1" in text
-    assert "paper AJE" not in text  # the synthetic set is not the paper's
-    assert "AJE vs mean pose: −40 % (bar: −20 %)" in text and "**met**" in text
-    assert "| random dance | 0.500 ± 0.141 |" in text
-    assert "| random dance, eased into the beats | 0.550 ± 0.141 |" in text
-    assert "BAS to nearest neighbour (audio), random dance, eased into the beats" in text  # where a baseline wins
-    assert "beats all 4 baselines on:" in text
+    assert text.index("The models' own dance (headline)") < text.index("Deployed: what the deployment chain adds")
+    assert "| MDLT-T | 0.250 [" in text and "| second dancer | 0.050 [" in text
+    assert "| MDLT-T − mean pose | −0.200 [" in text or "| MDLT-T − mean pose | -0.200 [" in text
+    assert "AJE, paper's selection (optimistic)" in text and "paper AJE" not in text
+    assert "fold all-0: selection mBR5, mHO5 (best.pt: select); test mBR1, mHO1" in text
     assert "![learning curves from dvclive](media/learning_curves.png)" in text
 
 
@@ -209,30 +209,12 @@ def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None
     from mdlt.report import load_evaluations
     from mdlt.report.page import _main_table
 
-    metrics = aggregate(load_evaluations(report["evals"], [0, 1]))
+    metrics, _ = aggregate(load_evaluations(report["evals"], [0, 1]))
     header, rows = _main_table(metrics, ["transformer", "mamba"], "aistpp")
     assert "MDLT-T paper AJE" in header
     assert rows[0][3:5] == ["0.58 ± 0.10", "1.32 ± 0.64"] and rows[1][0] == "mBR"
     header, rows = _main_table(metrics, ["transformer", "mamba"], "phantomdance")
     assert [r[0] for r in rows] == ["PhantomDance"] and rows[0][3] == "0.87 ± 0.02"
-
-
-def test_an_evaluation_not_eased_stands_against_the_three_baselines(report: dict) -> None:
-    """Without the beat easing (`evaluate.beat_easing` 0) no eased random dance is scored, and the
-    models stand against SPEC's three baselines: on BAS the nearest neighbour is then the best."""
-    from mdlt.report import load_evaluations
-    from mdlt.report.page import _standing
-
-    results = load_evaluations(report["evals"], [0, 1])
-    for fold_results in results.values():
-        for result in fold_results:
-            del result["methods"]["random_dance_eased"]
-    metrics = aggregate(results)
-    assert list(metrics["baselines"]) == ["mean_pose", "random_dance", "nearest_neighbour"]
-    bas = metrics["vs_best_baseline"]["transformer"]["bas"]
-    assert bas["baseline"] == "nearest_neighbour" and bas["relative"] == pytest.approx(0.5 / 0.6 - 1)
-    sentences = _standing(metrics, ["transformer", "mamba"])[1]
-    assert any(s.startswith("**MDLT-T** beats all 3 baselines on:") for s in sentences)
 
 
 def test_missing_fold_results_are_an_error(report: dict, tmp_path: Path) -> None:
@@ -247,11 +229,11 @@ def test_missing_fold_results_are_an_error(report: dict, tmp_path: Path) -> None
 def test_one_fold_reports_no_spread(report: dict, tmp_path: Path) -> None:
     """A single fold has no measurable spread: its std is None in metrics.json and n/a on the page."""
     results = {v: [json.loads((report["evals"] / f"{v}-0.json").read_text())] for v in ("transformer", "mamba")}
-    metrics = aggregate(results, ReportConfig(), {"transformer": [0.15], "mamba": [None]})
-    assert metrics["transformer"]["all"]["aje"] == {"mean": pytest.approx(0.2), "std": None, "folds": 1}
-    assert metrics["paper_selection"]["mamba"] == {"mean": None, "std": None, "folds": 0}
+    metrics, _ = aggregate(results, ReportConfig(), {"transformer": [0.15], "mamba": [None]})
+    assert metrics["own"]["transformer"]["aje"]["std"] is None and metrics["own"]["transformer"]["aje"]["n"] == 2
+    assert metrics["paper_selection"]["mamba"] == {"mean": None, "std": None, "n": 0}
     from mdlt.report.page import _pm
-    assert _pm(metrics["transformer"]["all"]["aje"]) == "0.200 ± n/a"
+    assert _pm(metrics["own"]["transformer"]["aje"]) == "0.150 ± n/a"
 
 
 def test_mdlt_report_writes_what_the_stage_writes(report: dict, tmp_path: Path) -> None:
@@ -268,29 +250,6 @@ def test_mdlt_report_writes_what_the_stage_writes(report: dict, tmp_path: Path) 
                  "--out", str(out), "--params", str(params)]) == 0
     assert json.loads((out / "metrics.json").read_text()) == json.loads((report["out"] / "metrics.json").read_text())
     assert (out / "index.md").read_text() == (report["out"] / "index.md").read_text()
-
-
-def test_the_methods_table_says_which_rows_are_eased_into_the_beats(report: dict) -> None:
-    from mdlt.report.page import _methods_table
-
-    metrics = json.loads((report["out"] / "metrics.json").read_text())
-    metrics["beat_easing"] = {"transformer": 0.5, "mamba": 0.5}
-    metrics["smoothing_s"] = {"transformer": 0.083, "mamba": 0.083}
-    metrics["transformer_not_eased"] = metrics["transformer_unsmoothed"] = metrics["transformer_sliding"]
-    names = [row[0] for row in _methods_table(metrics, ["transformer", "mamba"])[1]]
-    assert "MDLT-T (crossfade, smoothed σ 0.083 s, eased into the beats (0.5))" in names
-    assert "MDLT-T (sliding, smoothed σ 0.083 s, eased into the beats (0.5), same checkpoints)" in names
-    assert "MDLT-T (not eased, smoothed σ 0.083 s, same checkpoints)" in names
-    assert "MDLT-T (unsmoothed and not eased, same checkpoints)" in names
-    # With the widening, each row says which of the three settings it lacks.
-    metrics["widening_floor"] = {"transformer": 0.8, "mamba": 0.8}
-    metrics["transformer_not_widened"] = metrics["transformer_sliding"]
-    names = [row[0] for row in _methods_table(metrics, ["transformer", "mamba"])[1]]
-    widened = "widened to 0.8 of the training dances' spread"
-    assert f"MDLT-T (crossfade, smoothed σ 0.083 s, {widened}, eased into the beats (0.5))" in names
-    assert "MDLT-T (not widened, smoothed σ 0.083 s, eased into the beats (0.5), same checkpoints)" in names
-    assert f"MDLT-T (not eased, smoothed σ 0.083 s, {widened}, same checkpoints)" in names
-    assert "MDLT-T (unsmoothed, not widened and not eased, same checkpoints)" in names
 
 
 def test_the_report_shows_how_far_the_arm_moves_on_other_music(report: dict, tmp_path: Path) -> None:

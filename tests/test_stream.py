@@ -10,8 +10,12 @@ import pytest
 from mdlt.audio import FeatureConfig, extract_features
 from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
-from mdlt.generate import generate, smooth
-from mdlt.stream import IncrementalGenerator, StreamConfig, StreamingFeatures, StreamingSmoother, stream_dance
+from mdlt.deploy import DeployConfig, LiveChain
+from mdlt.deploy.steps import StreamingSmoother, project_dynamics, smooth
+from mdlt.generate import generate
+from mdlt.robot import RobotConfig
+from mdlt.robot.safety import Limits
+from mdlt.stream import IncrementalGenerator, StreamConfig, StreamingFeatures, stream_dance
 from test_dance import make_checkpoint, make_song
 
 
@@ -110,11 +114,12 @@ def test_a_smoothed_stream_is_the_stream_smoothed_later_by_its_reach(song, tmp_p
     checkpoint = load_checkpoint(make_checkpoint(tmp_path / "m.pt", "transformer", song))
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
     config = StreamConfig(chunk_s=0.5, context_s=4.0)
-    plain = stream_dance(song, model, normaliser, FeatureConfig(), dataclasses.replace(config, smoothing=False),
-                         device="cpu", progress=False, smoothing_frames=6.0)
+    plain = stream_dance(song, model, normaliser, FeatureConfig(), config, device="cpu", progress=False)
+    chain = DeployConfig(smoothing_s=0.1)  # 6 frames at 60 fps
     smoothed = stream_dance(song, model, normaliser, FeatureConfig(), config, device="cpu", progress=False,
-                            smoothing_frames=6.0)
-    np.testing.assert_allclose(smoothed.poses, smooth(plain.poses, 6.0), atol=1e-6)
+                            live=LiveChain(60.0, RobotConfig(), chain))
+    projected = project_dynamics(plain.poses, Limits.from_robot(RobotConfig(), 4, chain.dynamics_fraction).per_frame(60))
+    np.testing.assert_allclose(smoothed.poses, smooth(projected, 6.0), atol=1e-6)
     assert np.abs(np.diff(smoothed.poses, 2, axis=0)).mean() < 0.5 * np.abs(np.diff(plain.poses, 2, axis=0)).mean()
     # Each frame waits for the 24 frames its Gaussian reaches (0.4 s at 60 fps), or for the end.
     reach_s = 24 / 60

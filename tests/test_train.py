@@ -21,8 +21,8 @@ from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
 from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
-from mdlt.folds import read_folds, write_folds
-from mdlt.generate import dance_spread
+from mdlt.folds import FoldsConfig, read_folds, write_folds
+from mdlt.deploy import dance_spread
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
 from mdlt.train import (TrackSet, TrainConfig, VariantWeights, draw_window_ends, drop_tempogram, gather_windows,
                         precision, rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
@@ -63,7 +63,8 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, pd.DataF
     root = tmp_path_factory.mktemp("train_data")
     table = _pairs_table()
     write_table(table, root / "pairs.parquet", "pairs")
-    write_folds(TRACKS, "aistpp-all", root / "folds.json")  # fold k tests piece k of each genre, selects one more
+    # Piece 2 of each genre held aside for selection; fold k tests piece k (0, 1) of each genre.
+    write_folds(TRACKS, "aistpp-all", root / "folds.json", FoldsConfig(select_pieces=[2]))
     return root / "pairs.parquet", root / "folds.json", table
 
 
@@ -359,10 +360,10 @@ def test_each_variant_trains_with_its_own_swing_weight(data, tmp_path: Path) -> 
 
 
 def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_path: Path) -> None:
-    _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2}), fold=2)
+    _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2}), fold=1)
     checkpoint = load_checkpoint(tmp_path / "best.pt", "mamba")
     table = data[2]
-    fold = read_folds(data[1])[2]
+    fold = read_folds(data[1])[1]
     train_tracks = fold["train"]
     assert checkpoint.train_tracks == train_tracks and len(train_tracks) == 2  # neither select nor test tracks
     normaliser = checkpoint.build_normaliser()
@@ -391,8 +392,8 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
     pairs, folds, table = data
     with pytest.raises(FileNotFoundError, match="no such folds file"):
         train_fold(pairs, tmp_path / "none.json", 0, "mamba", tmp_path / "m", SMALL["mamba"], FeatureConfig(), FAST)
-    with pytest.raises(ValueError, match=r"fold index 3 is out of range \(the file has 3 folds"):
-        _train(data, tmp_path / "m", "mamba", fold=3)
+    with pytest.raises(ValueError, match=r"fold index 2 is out of range \(the file has 2 folds"):
+        _train(data, tmp_path / "m", "mamba", fold=2)
     fewer = tmp_path / "fewer.parquet"
     write_table(table[table["track"] != "mHO2"], fewer, "pairs")
     with pytest.raises(ValueError, match=r"names track\(s\) \['mHO2'\] that .*fewer.parquet does not hold"):
@@ -425,10 +426,10 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
 def test_cli_train_runs_the_stage_call(data, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     pairs, folds, _ = data
     params = yaml_params(tmp_path)
-    assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "2", "--variant", "transformer",
+    assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "1", "--variant", "transformer",
                  "--out", str(tmp_path / "model"), "--params", str(params)]) == 0
-    assert "transformer all-2: step 4" in capsys.readouterr().out
-    assert load_checkpoint(tmp_path / "model" / "best.pt", "transformer").train_tracks == read_folds(folds)[2]["train"]
+    assert "transformer all-1: step 4" in capsys.readouterr().out
+    assert load_checkpoint(tmp_path / "model" / "best.pt", "transformer").train_tracks == read_folds(folds)[1]["train"]
     assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "9", "--variant", "mamba",
                  "--out", str(tmp_path / "model"), "--params", str(params)]) == 2
     assert "fold index 9 is out of range" in capsys.readouterr().err
@@ -479,9 +480,8 @@ def test_test_pieces_cannot_change_which_checkpoint_is_best(data, tmp_path: Path
 def test_without_a_selection_set_best_is_the_last_checkpoint(tmp_path: Path) -> None:
     table = _pairs_table()
     write_table(table, tmp_path / "pairs.parquet", "pairs")
-    from mdlt.folds import FoldsConfig
 
-    write_folds(TRACKS, "aistpp-all", tmp_path / "folds.json", FoldsConfig(select_per_genre=0))
+    write_folds(TRACKS, "aistpp-all", tmp_path / "folds.json", FoldsConfig(select_pieces=()))
     summary = train_fold(tmp_path / "pairs.parquet", tmp_path / "folds.json", 0, "mamba", tmp_path / "m",
                          SMALL["mamba"], FeatureConfig(), TrainConfig(**{**FAST.__dict__, "steps": 6, "eval_every": 3}),
                          progress=False)

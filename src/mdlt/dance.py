@@ -3,7 +3,8 @@
 song → features with exactly the checkpoint's recipe (`Checkpoint.features`; any file librosa/soundfile
 reads, any rate or channel count, resampled by `mdlt.audio.load_audio`) → the checkpoint's normaliser
 → `mdlt.generate.generate` (or, with `stream`, `mdlt.stream.stream_dance`; both in `generate_poses`)
-→ the safety filter (`mdlt.robot.safety`, always on) → a table at the model's fps:
+→ the deployment chain (`mdlt.deploy`, params.yaml `deploy:`; its safety filter always on) → a table at
+the model's fps:
 
     t                  seconds, frame i at i / fps
     q1..q4             the safe arm angles (rad) that drive the first four joints
@@ -19,7 +20,6 @@ from __future__ import annotations
 import sys
 import time
 import warnings
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,13 +28,13 @@ import pandas as pd
 
 from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
-from mdlt.data.schema import ANGLE_COLUMNS, beat_frames
+from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.fileio import atomic_path, check_outputs, check_suffix
-from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, beats_to_ease, ease_into_beats, generate,
-                           generation_mode, smooth, torch_threads, variant_of, widen_slow_moves)
+from mdlt.deploy import DeployConfig, LiveChain, deploy_piece
+from mdlt.generate import generate, generation_mode, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
-from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
+from mdlt.robot.safety import SafetyReport
 from mdlt.robot.urscript import URScriptConfig, write_urscript
 from mdlt.robot.video import write_video
 from mdlt.stream import StreamConfig, stream_dance
@@ -61,35 +61,18 @@ class VideoConfig:
 
 @dataclass(frozen=True)
 class DanceConfig:
-    """`params.yaml: dance`; defaults match it."""
+    """`params.yaml: dance`; defaults match it. What runs after the model is `deploy:` (`mdlt.deploy`)."""
 
     device: str = "auto"  # where the model runs: auto (cuda if available), cpu, cuda
     generation: str = "crossfade"  # MDLT-T: crossfade or sliding (the paper's); an inference setting
     threads: int = 1  # torch CPU threads while generating (frame-by-frame steps are small); 0 = torch's default
-    limit_fraction: float = 1.0  # the safety filter keeps within this fraction of the robot limits
-    smoothing_s: float | SmoothingConfig = field(default_factory=SmoothingConfig)  # σ (s) of the zero-phase Gaussian
-                              # on the generated angles, per variant or one for both; offline only (not --stream)
-    dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
-                                    # acceleration limits, feeding that pose back (offline and --stream); 0 = off
-    widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves widened
-                              # to a share of the training dances' spread (mdlt.generate.widen_slow_moves), less
-                              # where `limit_fraction` of the limits requires; offline only (not --stream)
-    beat_easing: float = 0.9  # re-times the angles within each beat so the arm slows into the song's beats, after
-                              # widening, at most this strength and less where `limit_fraction` of the limits
-                              # requires (mdlt.generate.ease_into_beats); offline only (not --stream); 0 = off
-    ease_weak_beats: bool = True  # the easing also into the weak beats of a quiet intro and ending, which the beat
-                                  # tracker trims from the features' `beat` (mdlt.audio.with_weak_edge_beats)
     urscript: URScriptConfig = field(default_factory=URScriptConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "smoothing_s", SmoothingConfig.of_setting(self.smoothing_s))
-        if (not 0 < self.limit_fraction <= 1 or self.threads < 0
-                or not 0 <= self.dynamics_fraction <= 1 or not 0 <= self.beat_easing <= 1):
-            raise ValueError("params.yaml: dance.limit_fraction must be in (0, 1], dance.threads >= 0, "
-                             "0 <= dance.dynamics_fraction <= 1 and "
-                             f"0 <= dance.beat_easing <= 1, got {self}")
+        if self.threads < 0:
+            raise ValueError(f"params.yaml: dance.threads must be >= 0, got {self.threads}")
         check_generation(self.generation, 2, "params.yaml: dance.generation")
 
 
@@ -101,13 +84,14 @@ class Dance:
     fps: float
     duration_s: float  # of the audio
     safety: SafetyReport
+    changed: dict[str, float]  # each deployment step's share of changed frames (`mdlt.deploy`)
     features_s: float  # wall time of the feature extraction (offline) or of the whole stream
     generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
     latency_s: np.ndarray | None = None  # per frame, with stream
     range_share: np.ndarray | None = None  # each joint's std as a share of the training dances' spread (the
                                            # checkpoint's dance_spread; None without one)
     eased_beats: np.ndarray | None = None  # frames of the music's beats the dance was eased into (offline, with
-                                           # beat_easing; None otherwise)
+                                           # deploy.beat_easing; None otherwise)
 
     @property
     def joints(self) -> np.ndarray:
@@ -130,6 +114,8 @@ class Dance:
             beats = self.eased_beats / self.fps
             lines.append(f"eased into the music's {len(beats)} beats from {beats[0]:.1f} s to {beats[-1]:.1f} s"
                          if len(beats) else "no beats found in the music: the dance is not eased")
+        lines.append("deployment chain, share of frames changed: "
+                     + ", ".join(f"{step} {100 * share:.1f} %" for step, share in self.changed.items()))
         lines.append(self.safety.summary())
         return "\n".join(lines)
 
@@ -162,65 +148,53 @@ def trajectory_table(arm: np.ndarray, fps: float, robot: RobotConfig) -> pd.Data
 
 @dataclass
 class Generated:
-    """The unfiltered poses of one song and what they took (`generate_poses`)."""
+    """The poses of one song before the deployment chain's offline steps (`generate_poses`)."""
 
-    poses: np.ndarray  # (T, 4) generated arm angles, rad, before the safety filter
+    poses: np.ndarray  # (T, 4) offline: the model's own output; streamed: the live chain's final frames
     features: np.ndarray  # (T, F) the raw features they were generated from (live ones when streamed)
     duration_s: float  # of the audio
     features_s: float  # wall time of the feature extraction (offline) or of the whole stream
     generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
     latency_s: np.ndarray | None = None  # per frame, when streamed
-    beats: np.ndarray | None = None  # offline: frames of the music's beats the easing takes (the features' `beat`,
-                                     # with its weak edge beats if dance.ease_weak_beats)
+    live: LiveChain | None = None  # the stream's chain, which `finish`es it
+
+
+def song_features(song: Path, recipe: FeatureConfig, chunk_seconds: float, progress: bool) -> tuple[np.ndarray, float]:
+    """The raw features (T, F) of a whole song with the checkpoint's recipe, and its duration (s)."""
+    samples = load_audio(song, recipe)
+    duration = len(samples) / recipe.sample_rate
+    if progress:  # one library call, no bar: say what is taking the time
+        print(f"features of {song.name} ({duration:.0f} s of audio) ...", file=sys.stderr, flush=True)
+    return check_finite(features_from_signal(samples, recipe, chunk_seconds), str(song)), duration
 
 
 def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
                    stream: bool = False, progress: bool = True, chunk_seconds: float = CHUNK_SECONDS,
-                   robot: RobotConfig = RobotConfig(), spread: Sequence[float] = ()) -> Generated:
-    """The poses `mdlt dance` generates for `song` before its safety filter, offline or live (`stream`).
-
-    Offline: the whole file through `load_audio` and the recipe, normalised, then `mdlt.generate.generate`;
-    live: `mdlt.stream.stream_dance` with `config.stream`. Either runs on `config.threads` torch threads
-    on `config.device`, MDLT-T generating as `config.generation` (the model's own mode is put back after);
-    both give 1 + samples // hop frames. Offline, a song longer than twice `chunk_seconds` (params.yaml
-    `features.chunk_seconds`) has its features computed in chunks. Both keep `config.dynamics_fraction`
-    of `robot`'s velocity and acceleration limits while generating. Offline, the angles are then smoothed
-    (with the σ of the model's variant), widened to `config.widening.floor` of `spread` (the checkpoint's
-    `dance_spread`; not widened without one) and eased into the beats.
-    """
+                   robot: RobotConfig = RobotConfig(), chain: DeployConfig = DeployConfig()) -> Generated:
+    """The poses `mdlt dance` generates for `song`, offline (the model's own output, `mdlt.generate.generate`
+    on the song's normalised features) or live (`stream`: `mdlt.stream.stream_dance` with `config.stream`,
+    the chain's causal steps run frame by frame). Either runs on `config.threads` torch threads on
+    `config.device`, MDLT-T generating as `config.generation` (the model's own mode is put back after);
+    both give 1 + samples // hop frames. Offline, a song longer than twice `chunk_seconds` has its
+    features computed in chunks."""
     song = Path(song)
-    dynamics = arm_dynamics(robot, config.dynamics_fraction, recipe.fps)
     with torch_threads(config.threads), generation_mode(model, config.generation):
         begin = time.perf_counter()
-        sigma = config.smoothing_s.of(variant_of(model)) * recipe.fps
-        if stream:  # smoothed live with dance.stream.smoothing
-            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, dynamics,
-                                  sigma)
+        if stream:
+            live = LiveChain(recipe.fps, robot, chain, config.stream.smoothing)
+            result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, live)
             return Generated(result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0,
-                             result.latency_s)
-        samples = load_audio(song, recipe)
-        duration = len(samples) / recipe.sample_rate
-        if progress:  # one library call, no bar: say what is taking the time
-            print(f"features of {song.name} ({duration:.0f} s of audio) ...", file=sys.stderr, flush=True)
-        raw = check_finite(features_from_signal(samples, recipe, chunk_seconds), str(song))
+                             result.latency_s, live)
+        raw, duration = song_features(song, recipe, chunk_seconds, progress)
         features_s = time.perf_counter() - begin
         begin = time.perf_counter()
-        poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress,
-                         dynamics=dynamics)[0]
-        poses = smooth(poses, sigma)  # the whole song at once (live: StreamingSmoother, frame by frame)
-        columns = list(recipe.columns)
-        beats = beats_to_ease(raw[:, columns.index("onset")], beat_frames(raw[:, columns.index("beat")]), recipe,
-                              config.beat_easing, config.ease_weak_beats)  # a quiet intro's beats too
-        limits = arm_dynamics(robot, config.limit_fraction, recipe.fps)  # no more work for the safety filter
-        if len(spread):  # offline only: it needs the whole song
-            poses = widen_slow_moves(poses, np.asarray(spread), config.widening, recipe.fps, limits)
-        poses = ease_into_beats(poses, beats, config.beat_easing, limits)  # offline only: needs the next beat
-        return Generated(poses, raw, duration, features_s, time.perf_counter() - begin, beats=beats)
+        poses = generate(model, [normaliser.transform(raw)], device=config.device, progress=progress)[0]
+        return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
 
 
 def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = DanceConfig(),
           robot: RobotConfig = RobotConfig(), variant: str | None = None, stream: bool = False,
-          progress: bool = True, chunk_seconds: float = CHUNK_SECONDS) -> Dance:
+          progress: bool = True, chunk_seconds: float = CHUNK_SECONDS, chain: DeployConfig = DeployConfig()) -> Dance:
     """Generate the safe dance of `song` with the checkpoint (see the module docstring)."""
     song = Path(song)
     if not song.is_file():
@@ -229,17 +203,19 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
     model = checkpoint.build_model("cpu")
     made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds,
-                          robot, checkpoint.dance_spread)
-    if config.widening.floor and not checkpoint.dance_spread and not stream:
-        warnings.warn(f"{checkpoint_path}: the checkpoint predates dance.widening (no dance_spread); the dance is "
-                      "not widened (retrain, or set dance.widening.floor 0 to silence this)", stacklevel=2)
-    limits = Limits.from_robot(robot, joints=4, fraction=config.limit_fraction)
-    safe, report = limit_trajectory(made.poses, 1.0 / recipe.fps, limits)
+                          robot, chain)
+    if chain.widening.floor and not checkpoint.dance_spread and not stream:
+        warnings.warn(f"{checkpoint_path}: the checkpoint predates deploy.widening (no dance_spread); the dance is "
+                      "not widened (retrain, or set deploy.widening.floor 0 to silence this)", stacklevel=2)
+    if made.live is not None:  # streamed: projected and smoothed live, widening and easing need the whole song
+        deployed, eased = made.live.finish(made.poses), None
+    else:
+        deployed, eased = deploy_piece(made.poses, made.features, recipe, robot, chain, checkpoint.dance_spread)
+    safe = deployed.poses
     spread = np.asarray(checkpoint.dance_spread, np.float64)
     share = safe.std(axis=0) / np.maximum(spread, 1e-12) if len(spread) else None
-    eased = made.beats if config.beat_easing else None  # None when streamed: not eased
-    return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, report, made.features_s,
-                 made.generation_s, made.latency_s, share, eased)
+    return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, deployed.safety,
+                 deployed.changed, made.features_s, made.generation_s, made.latency_s, share, eased)
 
 
 def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
@@ -256,14 +232,14 @@ def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
 def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, config: DanceConfig = DanceConfig(),
               robot: RobotConfig = RobotConfig(), video: str | Path | None = None,
               urscript: str | Path | None = None, variant: str | None = None, stream: bool = False,
-              progress: bool = True, chunk_seconds: float = CHUNK_SECONDS) -> Dance:
+              progress: bool = True, chunk_seconds: float = CHUNK_SECONDS, chain: DeployConfig = DeployConfig()) -> Dance:
     """`mdlt dance`: generate, then write the trajectory and the optional video and URScript."""
     check_outputs({"the song": song, "the checkpoint": checkpoint_path},
                   {"--out": out, "--video": video, "--urscript": urscript})
     check_suffix(out, TRAJECTORY_SUFFIXES, "--out")
     if video is not None:
         check_suffix(video, (".mp4",), "--video")
-    result = dance(song, checkpoint_path, config, robot, variant, stream, progress, chunk_seconds)
+    result = dance(song, checkpoint_path, config, robot, variant, stream, progress, chunk_seconds, chain)
     write_trajectory(result.table, out)
     if urscript is not None:
         write_urscript(result.joints, result.fps, urscript, config.urscript)

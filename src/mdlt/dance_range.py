@@ -30,7 +30,7 @@ from mdlt.dance import DanceConfig, dance
 from mdlt.data.other_music import OtherMusicConfig
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
 from mdlt.fileio import atomic_path, check_outputs
-from mdlt.generate import dance_spread
+from mdlt.deploy import DeployConfig, dance_spread
 from mdlt.robot import RobotConfig
 from mdlt.workers import one_torch_thread, parallel_map, resolve_jobs
 
@@ -64,9 +64,9 @@ def motion_figures(arm: np.ndarray, fps: float, spreads: tuple[np.ndarray, np.nd
 
 
 def _danced(song: Path, checkpoint_path: Path, config: DanceConfig, robot: RobotConfig,
-            spreads: tuple[np.ndarray, np.ndarray], seconds: float) -> dict[str, Any]:
+            spreads: tuple[np.ndarray, np.ndarray], seconds: float, chain: DeployConfig) -> dict[str, Any]:
     """One clip danced: its figures (a worker's task)."""
-    made = dance(song, checkpoint_path, config, robot, progress=False)
+    made = dance(song, checkpoint_path, config, robot, progress=False, chain=chain)
     arm = made.table[list(ANGLE_COLUMNS)].to_numpy(np.float64)
     return {**motion_figures(arm, made.fps, spreads, seconds),
             "filter_share": made.safety.frames_changed / max(made.safety.frames, 1),
@@ -75,7 +75,8 @@ def _danced(song: Path, checkpoint_path: Path, config: DanceConfig, robot: Robot
 
 def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.DataFrame, generated: pd.DataFrame,
                 config: DanceConfig = DanceConfig(), robot: RobotConfig = RobotConfig(),
-                other: OtherMusicConfig = OtherMusicConfig(), progress: bool = True) -> dict[str, Any]:
+                other: OtherMusicConfig = OtherMusicConfig(), progress: bool = True,
+                chain: DeployConfig = DeployConfig()) -> dict[str, Any]:
     """The figures (module docstring) of the checkpoint dancing to each of `clips` (name -> audio), of
     its `generated` test pieces (an angles table) and of their true dances in `pairs`."""
     checkpoint_path = Path(checkpoint_path)
@@ -88,7 +89,7 @@ def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.D
     spreads = training_spreads(pairs, list(checkpoint.train_tracks), fps, other.swing_seconds)
     workers = min(resolve_jobs(other.jobs, "params.yaml: other_music.jobs"), len(clips))
     names = list(clips)
-    calls = [(clips[n], checkpoint_path, config, robot, spreads, other.swing_seconds) for n in names]
+    calls = [(clips[n], checkpoint_path, config, robot, spreads, other.swing_seconds, chain) for n in names]
     # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
     done = parallel_map(_danced, calls, workers, "spawn", one_torch_thread)
     figures = dict(tqdm(done, total=len(calls), desc=f"{checkpoint.variant} dancing to other music", unit="clip",
@@ -108,7 +109,7 @@ def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.D
 def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path: str | Path,
                       generated_path: str | Path, out: str | Path, config: DanceConfig = DanceConfig(),
                       robot: RobotConfig = RobotConfig(), other: OtherMusicConfig = OtherMusicConfig(),
-                      progress: bool = True) -> dict[str, Any]:
+                      progress: bool = True, chain: DeployConfig = DeployConfig()) -> dict[str, Any]:
     """`dance_range` on files: every .wav in `clips_dir`, the pairs table, the `evaluate` stage's angles
     table; the result written atomically as JSON to `out`."""
     clips_dir = Path(clips_dir)
@@ -121,7 +122,7 @@ def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path:
                    **{f"the clip {name}": path for name, path in clips.items()}}, {"the result": out})
     load_checkpoint(model_path)  # a bad checkpoint is named before the tables are read
     result = dance_range(model_path, clips, read_table(pairs_path, "pairs"), read_table(generated_path, "angles"),
-                         config, robot, other, progress)
+                         config, robot, other, progress, chain)
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(result, indent=1) + "\n")
     return result

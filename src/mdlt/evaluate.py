@@ -1,30 +1,34 @@
-"""Evaluation of a trained model and three baselines on held-out tracks (SPEC §6, the `evaluate` stage).
+"""Evaluation of a trained model and the baselines on held-out tracks (SPEC §6, the `evaluate` stage).
 
 The tracks scored are a fold's `test` pieces: never the checkpoint's training pieces, and never the
 selection pieces its best.pt was chosen on (both refused). Scoring the selection pieces themselves is
 allowed only when asked for (`allow_select`, `mdlt evaluate --select-pieces`): that is for tuning
 decisions, and the result says so (`scored`).
 
-Every method is scored the same way on the same tracks, with the checkpoint's own normaliser:
+Every method is scored the same way on the same tracks, with the checkpoint's own normaliser, in two
+layers:
 
-    model              the checkpoint, generating autoregressively from the music (`mdlt.generate`);
-                       MDLT-T with each mode of `generation` from the same checkpoint: the first is
-                       `model`, the others `model_<mode>` (an inference setting, no retraining)
+    own        the method's trajectory as it is: for the model, `mdlt.generate.generate`'s output with
+               nothing after it
+    deployed   the same trajectory through the one deployment chain (`mdlt.deploy.deploy_piece`, what
+               `mdlt dance` runs: projection, smoothing, widening, easing, safety filter)
+
+    model              the checkpoint generating from the music; MDLT-T with each mode of `generation`
+                       from the same checkpoint: the first is `model`, the others `model_<mode>`
     mean_pose, random_dance, nearest_neighbour   the baselines (`mdlt.baselines`), from the
                        checkpoint's training pieces
-    random_dance_eased the random dance eased into the beats as the model is (with `beat_easing`):
-                       what the easing alone brings to BAS
-    ground_truth       the true dance, as a reference (its Div_k, BAS and feasibility are the targets)
+    second_dancer      another dancer's dance of the same music (the dancers table), where there is one
+    ground_truth       the true dance, as a reference
 
-Per track: AJE, the paper's FID (rad²), BAS and the feasibility figures. Per summary (all tracks,
-and each genre): the means of those over tracks, plus FID_k and Div_k over the clips of its tracks.
+A row per (track, method, layer) holds every metric of `TRACK_METRICS` (`mdlt.metrics`); FID_k and Div_k
+are those of the piece's clips against the clips of the fold's training dances.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,89 +40,73 @@ from mdlt import metrics
 from mdlt.baselines import BASELINES, mean_pose, nearest_neighbour, random_dance
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table, write_table
+from mdlt.deploy import DeployConfig, dance_spread, deploy_piece
 from mdlt.fileio import atomic_path, check_outputs
 from mdlt.folds import fold_sets
-from mdlt.generate import (SmoothingConfig, WideningConfig, arm_dynamics, beats_to_ease, dance_spread, ease_into_beats,
-                           generate, smooth, torch_threads, widen_slow_moves)
+from mdlt.generate import generate, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import RobotConfig, Ur3
+from mdlt.sync import second_dancer
 
-RESULT_VERSION = 1
-METHODS = ("model", *BASELINES, "ground_truth")
-TRACK_METRICS = ("aje", "fid", "bas", "over_velocity", "over_acceleration", "jerk", "tracking_rms")
-SUMMARY_METRICS = ("aje", "fid", "fid_k", "div_k", "bas", "over_velocity", "over_acceleration", "jerk", "tracking_rms")
+RESULT_VERSION = 2
+LAYERS = ("own", "deployed")
+METHODS = ("model", *BASELINES, "second_dancer", "ground_truth")
+TRACK_METRICS = ("aje", "fid", "fid_k", "div_k", "bas_music", "bas_motion", "beat_lock", "range", "over_velocity",
+                 "over_acceleration", "jerk", "tracking_rms")
 
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """Evaluation settings; defaults match params.yaml `evaluate:`."""
+    """Evaluation settings; defaults match params.yaml `evaluate:`. What runs after the model is `deploy:`."""
 
     generation: tuple[str, ...] = ("crossfade", "sliding")  # MDLT-T's modes, each scored; the first is `model`
     seed: int = 0               # draws of the random-dance baseline
     nn_window: int = 60         # frames per retrieval window of the nearest-neighbour baseline
     clip_seconds: float = 2.0   # clip length for the kinetic features of FID_k and Div_k
-    bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment score
-    beat_smoothing: float = 5.0  # frames; Gaussian σ applied to the angular speed before finding motion beats
-    smoothing_s: float | SmoothingConfig = field(default_factory=SmoothingConfig)  # σ (s) of the zero-phase Gaussian
-                                # on generated angles (mdlt.generate.smooth), per variant or one for both; 0 = off
-    dynamics_fraction: float = 0.8  # generation keeps each frame within this fraction of the UR3 velocity and
-                                    # acceleration limits, feeding that pose back (mdlt.generate); 0 = off
-    widening: WideningConfig = field(default_factory=WideningConfig)  # after smoothing, the arm's slow moves
-                                # widened to a share of the training dances' spread (mdlt.generate.widen_slow_moves)
-    beat_easing: float = 0.9    # re-times the generated angles within each beat so the arm slows into the music's
-                                # beats (mdlt.generate.ease_into_beats), after widening, at most this strength and
-                                # less where the UR3's limits require; 0 = off (the paper)
-    ease_weak_beats: bool = True  # the easing also into the weak beats of a quiet intro and ending that the `beat`
-                                  # column drops (mdlt.audio.with_weak_edge_beats); BAS counts the column's either way
+    bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment scores
+    beat_smoothing: float = 5.0  # frames; Gaussian σ on the angular speed before bas_music's motion beats (Bailando)
+    beat_order: int = 10        # frames either side a motion beat of bas_motion is the minimum of (AIST++, 60 fps)
     device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
     threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
 
     def __post_init__(self) -> None:
         generation = (self.generation,) if isinstance(self.generation, str) else tuple(self.generation)
         object.__setattr__(self, "generation", generation)
-        object.__setattr__(self, "smoothing_s", SmoothingConfig.of_setting(self.smoothing_s))
         if not generation or len(set(generation)) < len(generation):
             raise ValueError(f"params.yaml: evaluate.generation must list distinct modes, got {list(generation)}")
         for mode in generation:
             check_generation(mode, 2, "params.yaml: evaluate.generation")
         if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
-                or self.threads < 0 or not 0 <= self.dynamics_fraction <= 1 or not 0 <= self.beat_easing <= 1):
+                or self.beat_order < 1 or self.threads < 0):
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
-                             f"threads >= 0, 0 <= dynamics_fraction <= 1, 0 <= beat_easing <= 1; got {self}")
+                             f"beat_order >= 1 and threads >= 0; got {self}")
 
 
 # --- Scoring -------------------------------------------------------------------------------------
 
 
-def score_track(q: np.ndarray, true: np.ndarray, music_beats: np.ndarray, fps: float,
+def score_track(q: np.ndarray, true: np.ndarray, music_beats: np.ndarray, reference: np.ndarray, fps: float,
                 config: EvalConfig, robot) -> dict[str, float]:
-    """The per-track metrics of generated angles `q` (T, 4) against the true ones."""
+    """Every metric of generated angles `q` (T, 4) against the true ones; `reference` holds the kinetic
+    clip features of the fold's training dances (FID_k, Div_k)."""
     limits = robot.config
+    clip = max(3, int(round(config.clip_seconds * fps)))
+    clips = metrics.clip_features([q], fps, clip, (limits.wrist_2, limits.wrist_3))
+    enough = len(clips) >= 2
+    bailando_beats = metrics.motion_beats(q, config.beat_smoothing)
     return {
         "aje": metrics.aje(q, true),
         "fid": metrics.fid_paper(q, true),
-        "bas": metrics.beat_alignment(music_beats, metrics.motion_beats(q, config.beat_smoothing), config.bas_sigma),
+        "fid_k": metrics.fid_k(clips, reference) if enough else float("nan"),
+        "div_k": metrics.div_k(clips, reference) if enough else float("nan"),
+        "bas_music": metrics.beat_alignment(music_beats, bailando_beats, config.bas_sigma),
+        "bas_motion": metrics.bas_motion(music_beats, metrics.motion_beats_aistpp(q, config.beat_order),
+                                         config.bas_sigma),
+        "beat_lock": metrics.beat_lock(music_beats, bailando_beats, len(q), config.bas_sigma),
+        "range": metrics.motion_range(q, true),
         **metrics.feasibility(q, fps, limits.velocity_limits, limits.acceleration_limits),
         "tracking_rms": metrics.tracking_error(q, fps, robot),
     }
-
-
-def summarise(per_track: dict[str, dict[str, float]], angles: dict[str, np.ndarray], true: dict[str, np.ndarray],
-              tracks: list[str], fps: float, config: EvalConfig, wrists: tuple[float, float]) -> dict[str, float]:
-    """Means over `tracks` of the per-track metrics (BAS over tracks with music beats), plus FID_k and
-    Div_k of their clips (z-scored by the true clips); FID_k/Div_k are NaN with fewer than 2 clips."""
-    summary = {}
-    for name in TRACK_METRICS:
-        values = np.array([per_track[t][name] for t in tracks], dtype=np.float64)
-        summary[name] = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
-    clip = max(3, int(round(config.clip_seconds * fps)))
-    generated = metrics.clip_features([angles[t] for t in tracks], fps, clip, wrists)
-    reference = metrics.clip_features([true[t] for t in tracks], fps, clip, wrists)
-    enough = len(generated) >= 2 and len(reference) >= 2
-    summary["fid_k"] = metrics.fid_k(generated, reference) if enough else float("nan")
-    summary["div_k"] = metrics.div_k(generated, reference) if enough else float("nan")
-    summary["clips"] = len(generated)
-    return {name: summary[name] for name in (*SUMMARY_METRICS, "clips")}
 
 
 def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
@@ -144,115 +132,120 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
 
 
 def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
-                 beats: dict[str, np.ndarray], tracks: list[str], train_tracks: list[str], fps: float,
-                 config: EvalConfig, robot_config: RobotConfig, progress: bool) -> tuple[dict[str, list[np.ndarray]], tuple]:
-    """Every method's angles of `tracks`: the model in each generation mode (smoothed, widened and eased
-    into the `beats`; the headline mode also without the widening, without the easing and as generated),
-    the baselines (the random dance also eased) and the ground truth; and the modes, the headline first."""
+                 tracks: list[str], train_tracks: list[str], config: EvalConfig, progress: bool,
+                 dancers: pd.DataFrame | None = None) -> tuple[dict[str, list[np.ndarray]], tuple]:
+    """Every method's own angles of `tracks` (module docstring) and MDLT-T's modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
-    dynamics = arm_dynamics(robot_config, config.dynamics_fraction, fps)
     with torch_threads(config.threads):
         runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
-                               generation=mode, dynamics=dynamics) for mode in modes}
-    sigma = config.smoothing_s.of(checkpoint.variant) * fps
-    smoothed = {mode: [smooth(q, sigma) for q in runs[mode]] for mode in modes}
-    limits = arm_dynamics(robot_config, 1.0, fps)  # widening and easing add no frame beyond the UR3's limits
+                               generation=mode) for mode in modes}
     train_angles = [true[t] for t in train_tracks]
-    spread = np.asarray(checkpoint.dance_spread) if checkpoint.dance_spread else dance_spread(train_angles)
-    widened = {mode: [widen_slow_moves(q, spread, config.widening, fps, limits) for q in smoothed[mode]]
-               for mode in modes}
-
-    def eased(angles: list[np.ndarray]) -> list[np.ndarray]:
-        return [ease_into_beats(q, beats[t], config.beat_easing, limits) for t, q in zip(tracks, angles)]
-
     lengths = [len(true[t]) for t in tracks]
-    random = random_dance(train_angles, lengths, np.random.default_rng(config.seed))
+    others = [None if dancers is None else second_dancer(dancers, t, len(true[t])) for t in tracks]
     methods = {
-        "model": eased(widened[modes[0]]),
-        **{f"model_{mode}": eased(widened[mode]) for mode in modes[1:]},
-        **({"model_not_widened": eased(smoothed[modes[0]])} if config.widening.floor else {}),  # its own amplitude
-        **({"model_not_eased": widened[modes[0]]} if config.beat_easing else {}),  # the model's own timing
-        **({"model_unsmoothed": runs[modes[0]]}  # as generated
-           if sigma or config.beat_easing or config.widening.floor else {}),
+        "model": runs[modes[0]],
+        **{f"model_{mode}": runs[mode] for mode in modes[1:]},
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
-        "random_dance": random,
-        # the same draws eased as the models are: what the easing brings without a model
-        **({"random_dance_eased": eased(random)} if config.beat_easing else {}),
+        "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
         "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
                                                [norm[t] for t in tracks], config.nn_window),
+        **({"second_dancer": others} if all(o is not None for o in others) else {}),
         "ground_truth": [true[t] for t in tracks],
     }
     return methods, modes
 
 
 def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], config: EvalConfig = EvalConfig(),
-             robot_config=None, progress: bool = True, allow_select: bool = False) -> tuple[dict[str, Any], pd.DataFrame]:
-    """Generate `tracks` with the checkpoint's model, score it and the baselines on them.
+             robot_config: RobotConfig | None = None, progress: bool = True, allow_select: bool = False,
+             chain: DeployConfig = DeployConfig(),
+             dancers: pd.DataFrame | None = None) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
+    """Generate `tracks` with the checkpoint's model, score it and the baselines on them in both layers.
 
-    Returns the result (JSON-ready: per-track and summary metrics per method) and the generated angles
-    (of `model`) as an angles table. The checkpoint's normaliser is applied to every method's audio; its
-    training tracks (which must be in `pairs` and disjoint from `tracks`) feed the baselines. `tracks`
-    must not hold the checkpoint's selection tracks either, unless `allow_select` (tuning only).
+    Returns the result (JSON-ready: a row of metrics per track, method and layer, and each deployment
+    step's share of changed frames per method) and the model's angles per layer as angles tables. The
+    checkpoint's normaliser is applied to every method's audio; its training tracks (which must be in
+    `pairs` and disjoint from `tracks`) feed the baselines and the FID_k reference. `dancers` (the
+    dancers table) gives the second dancer. `tracks` must not hold the checkpoint's selection tracks
+    either, unless `allow_select` (tuning only).
     """
     robot_config = robot_config or RobotConfig()
     tracks, train_tracks, selected = check_tracks(checkpoint, pairs, tracks, allow_select)
-    feature_config = checkpoint.feature_recipe()
-    fps = float(feature_config.fps)
-    columns = list(feature_config.columns)
+    recipe = checkpoint.feature_recipe()
+    fps = float(recipe.fps)
+    columns = list(recipe.columns)
     normaliser = checkpoint.build_normaliser()
     rows = {t: r.sort_values("frame") for t, r in pairs[pairs["track"].isin([*tracks, *train_tracks])].groupby("track")}
+    raw = {t: rows[t][columns].to_numpy(np.float64) for t in tracks}
     norm = {t: normaliser.transform(r[columns].to_numpy(np.float64)) for t, r in rows.items()}
     true = {t: r[list(ANGLE_COLUMNS)].to_numpy(np.float64) for t, r in rows.items()}
     music_beats = {t: beat_frames(rows[t]["beat"]) for t in tracks}
-    eased_into = {t: beats_to_ease(rows[t]["onset"].to_numpy(), music_beats[t], feature_config, config.beat_easing,
-                                   config.ease_weak_beats) for t in tracks}
     genre_of = {t: r["genre"].iloc[0] if isinstance(r["genre"].iloc[0], str) else None for t, r in rows.items()}
-    methods, modes = trajectories(checkpoint, norm, true, eased_into, tracks, train_tracks, fps, config,
-                                  robot_config, progress)
-    genres = sorted({genre_of[t] for t in tracks} - {None})
+    own, modes = trajectories(checkpoint, norm, true, tracks, train_tracks, config, progress, dancers)
+    train_angles = [true[t] for t in train_tracks]
+    spread = np.asarray(checkpoint.dance_spread) if checkpoint.dance_spread else dance_spread(train_angles)
+    deployed, changed = {}, {}
+    for method, paths in own.items():
+        done = [deploy_piece(q, raw[t], recipe, robot_config, chain, spread)[0] for t, q in zip(tracks, paths)]
+        deployed[method] = [d.poses for d in done]
+        changed[method] = {step: float(np.mean([d.changed[step] for d in done])) for step in done[0].changed}
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
+    clip = max(3, int(round(config.clip_seconds * fps)))
+    reference = metrics.clip_features(train_angles, fps, clip, wrists)
     result: dict[str, Any] = {
         "version": RESULT_VERSION, "variant": checkpoint.variant, "step": checkpoint.step, "fps": fps,
-        "config": dataclasses.asdict(config), "generation": modes[0], "train_tracks": train_tracks,
-        "select_tracks": list(checkpoint.select_tracks), "selection": checkpoint.selection,
-        "scored": "select" if selected else "test",
+        "config": dataclasses.asdict(config), "deploy": dataclasses.asdict(chain), "generation": modes[0],
+        "train_tracks": train_tracks, "select_tracks": list(checkpoint.select_tracks),
+        "selection": checkpoint.selection, "scored": "select" if selected else "test",
         "tracks": [{"track": t, "genre": genre_of[t], "frames": len(true[t])} for t in tracks],
-        "methods": {},
+        "methods": list(own), "changed": changed, "rows": [],
     }
+    layers = {"own": own, "deployed": deployed}
     with Ur3(robot_config) as robot:
-        bar = tqdm(total=len(methods) * len(tracks), desc="scoring", unit="track", disable=not progress, leave=False)
-        for method, paths in methods.items():
-            angles = {t: np.asarray(q, np.float64) for t, q in zip(tracks, paths)}
-            per_track = {}
-            for t in tracks:
-                per_track[t] = score_track(angles[t], true[t], music_beats[t], fps, config, robot)
-                bar.update()
-            result["methods"][method] = {
-                "per_track": per_track,
-                "all": summarise(per_track, angles, true, tracks, fps, config, wrists),
-                "genres": {g: summarise(per_track, angles, true, [t for t in tracks if genre_of[t] == g],
-                                        fps, config, wrists) for g in genres},
-            }
+        bar = tqdm(total=len(own) * len(tracks) * len(LAYERS), desc="scoring", unit="track", disable=not progress,
+                   leave=False)
+        for layer, methods in layers.items():
+            for method, paths in methods.items():
+                for t, q in zip(tracks, paths):
+                    scores = score_track(np.asarray(q, np.float64), true[t], music_beats[t], reference, fps, config,
+                                         robot)
+                    result["rows"].append({"track": t, "genre": genre_of[t], "method": method, "layer": layer,
+                                           **scores})
+                    bar.update()
         bar.close()
-    table = pd.concat([rows[t][["track", "frame", "t"]] for t in tracks], ignore_index=True)
-    table[list(ANGLE_COLUMNS)] = np.concatenate(methods["model"]).astype(np.float32)
-    return result, table
+    tables = {}
+    for layer, methods in layers.items():
+        table = pd.concat([rows[t][["track", "frame", "t"]] for t in tracks], ignore_index=True)
+        table[list(ANGLE_COLUMNS)] = np.concatenate(methods["model"]).astype(np.float32)
+        tables[layer] = table
+    return result, tables
+
+
+def summary(result: dict[str, Any], layer: str = "own") -> dict[str, dict[str, float]]:
+    """Per method, the mean over the result's tracks of each metric in `layer` (NaN where none is defined)."""
+    frame = pd.DataFrame(result["rows"])
+    frame = frame[frame["layer"] == layer]
+    means = frame.groupby("method", sort=False)[list(TRACK_METRICS)].mean()
+    return {m: {k: float(v) for k, v in means.loc[m].items()} for m in means.index}
 
 
 def evaluate_files(model_path: str | Path, pairs_path: str | Path, tracks: list[str] | None = None,
                    folds_path: str | Path | None = None, fold: int | None = None,
                    config: EvalConfig = EvalConfig(), robot_config=None, out: str | Path | None = None,
                    angles_out: str | Path | None = None, progress: bool = True,
-                   allow_select: bool = False) -> dict[str, Any]:
+                   allow_select: bool = False, chain: DeployConfig = DeployConfig(),
+                   dancers_path: str | Path | None = None,
+                   deployed_out: str | Path | None = None) -> dict[str, Any]:
     """`evaluate` on files: the tracks given, a fold's test tracks (the checkpoint's training and
     selection tracks must be the fold's), or else every pairs track the checkpoint neither trained
-    nor was selected on. Writes the result JSON and the generated angles (angles schema) atomically
-    when paths are given."""
-    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the folds file": folds_path},
-                  {"the result": out, "the angles table": angles_out})
+    nor was selected on. Writes the result JSON and the model's angles (angles schema) of the own
+    (`angles_out`) and the deployed layer (`deployed_out`) atomically when paths are given."""
+    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the folds file": folds_path,
+                   "the dancers table": dancers_path},
+                  {"the result": out, "the angles table": angles_out, "the deployed angles table": deployed_out})
     checkpoint = load_checkpoint(model_path)
     pairs = read_table(pairs_path, "pairs")
+    dancers = read_table(dancers_path, "dancers") if dancers_path is not None else None
     fold_name = None
     if fold is not None:
         if folds_path is None:
@@ -266,13 +259,14 @@ def evaluate_files(model_path: str | Path, pairs_path: str | Path, tracks: list[
         tracks = tracks or sets["test"]
     if not tracks:
         tracks = sorted(set(pairs["track"]) - set(checkpoint.train_tracks) - set(checkpoint.select_tracks))
-    result, table = evaluate(checkpoint, pairs, tracks, config, robot_config, progress, allow_select)
+    result, tables = evaluate(checkpoint, pairs, tracks, config, robot_config, progress, allow_select, chain, dancers)
     result.update(checkpoint=str(model_path), fold=fold_name, fold_index=fold)
     if out is not None:
         with atomic_path(out) as tmp:
             tmp.write_text(json.dumps(_json_ready(result), indent=1) + "\n")
-    if angles_out is not None:
-        write_table(table, angles_out, "angles")
+    for layer, path in (("own", angles_out), ("deployed", deployed_out)):
+        if path is not None:
+            write_table(tables[layer], path, "angles")
     return result
 
 
@@ -290,11 +284,12 @@ def _json_ready(value: Any) -> Any:
 
 
 def format_table(result: dict[str, Any]) -> str:
-    """A plain-text table of the summary metrics over all tracks, one row per method."""
-    header = f"{'method':<18}" + "".join(f"{m:>18}" for m in SUMMARY_METRICS)
+    """A plain-text table of the mean metrics over the result's tracks: a row per method and layer."""
+    shown = ("aje", "fid_k", "div_k", "bas_music", "bas_motion", "beat_lock", "range", "jerk", "over_acceleration")
+    header = f"{'method':<20}{'layer':<10}" + "".join(f"{m:>18}" for m in shown)
     lines = [header, "-" * len(header)]
-    for method, scores in result["methods"].items():
-        cells = (scores["all"][m] for m in SUMMARY_METRICS)
-        lines.append(f"{method:<18}" + "".join(f"{'n/a' if v is None or not np.isfinite(v) else f'{v:.4g}':>18}"
-                                              for v in cells))
+    for layer in LAYERS:
+        for method, scores in summary(result, layer).items():
+            lines.append(f"{method:<20}{layer:<10}" + "".join(
+                f"{'n/a' if v is None or not np.isfinite(v) else f'{v:.4g}':>18}" for v in (scores[m] for m in shown)))
     return "\n".join(lines)

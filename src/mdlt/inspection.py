@@ -34,7 +34,7 @@ def _load(path: Path) -> tuple[pd.DataFrame, str]:
 
 
 def summarise_table(path: str | Path, track: str | None = None) -> str:
-    """A text summary of a features, angles or pairs table (optionally one track of it).
+    """A text summary of a features, angles, pairs or dancers table (optionally one track of it).
 
     Validation problems are reported in the summary rather than raised, so that a broken table
     can still be looked at.
@@ -50,6 +50,8 @@ def summarise_table(path: str | Path, track: str | None = None) -> str:
         if track not in set(table["track"]):
             raise ValueError(f"{path}: no track {track!r} (tracks: {sorted(set(table['track']))[:10]}…)")
         table = table[table["track"] == track]
+    if table.empty:  # a dancers table of a data set without other dances
+        return f"{path}: {kind} table, {status}\nrows 0: no other dances"
     frames = table.groupby("track").size()
     durations = table.groupby("track")["t"].agg(lambda t: float(t.max() - t.min()))
     step = float(np.median(np.diff(table["t"].to_numpy()[:1000]))) if len(table) > 1 else 0.0
@@ -60,6 +62,10 @@ def summarise_table(path: str | Path, track: str | None = None) -> str:
         f"frames per track: min {frames.min()}, median {int(frames.median())}, max {frames.max()}",
         f"duration: {durations.sum():.1f} s in all, per track {durations.min():.1f}–{durations.max():.1f} s",
     ]
+    if "dancer" in table:
+        dances = table.groupby("track")["dancer"].nunique()
+        lines.append(f"other dances: {int(dances.sum())} (per track {dances.min()}–{dances.max()}); "
+                     "frames per track count every dancer's")
     if "genre" in table and table["genre"].notna().any():
         genres = table.groupby("genre")["track"].nunique()
         lines.append("genres: " + ", ".join(f"{g} ({n} tracks)" for g, n in genres.items()))
@@ -103,10 +109,14 @@ def plot_track(path: str | Path, out: str | Path, track: str | None = None) -> P
 
     path = Path(path)
     table, kind = _load(path)
+    if table.empty:
+        raise ValueError(f"{path}: the {kind} table has no rows to plot")
     track = track if track is not None else sorted(set(table["track"]))[0]
     rows = table[table["track"] == track].sort_values("frame")
     if rows.empty:
         raise ValueError(f"{path}: no track {track!r}")
+    if "dancer" in rows:  # a dancers table: the track's first other dance
+        rows = rows[rows["dancer"] == min(rows["dancer"])]
     families = column_families([str(c) for c in table.columns])
     panels = [name for name in ("angles", "onset", "mfcc", "chroma", "tempo") if name in families]
     fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.2 * len(panels) + 0.6), sharex=True, squeeze=False)

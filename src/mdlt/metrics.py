@@ -111,20 +111,28 @@ def _zscore(features: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return (features - reference.mean(axis=0)) / np.where(std > 1e-12, std, 1.0)
 
 
-def fid_k(generated: np.ndarray, true: np.ndarray) -> float:
-    """FID_k: Fréchet distance of Gaussians fitted to clip features (n, F), both z-scored by the true
-    clips' statistics. Needs at least 2 clips on each side (the covariance may be rank-deficient)."""
-    generated, true = np.atleast_2d(generated), np.atleast_2d(true)
-    if len(generated) < 2 or len(true) < 2 or generated.shape[1] != true.shape[1]:
-        raise ValueError(f"fid_k: need (n >= 2, F) clip features on both sides, got {generated.shape} and {true.shape}")
-    g, t = _zscore(generated, true), _zscore(true, true)
-    return frechet_distance(g.mean(0), np.cov(g, rowvar=False), t.mean(0), np.cov(t, rowvar=False))
+def fid_k(generated: np.ndarray, reference: np.ndarray) -> float:
+    """FID_k: Fréchet distance of Gaussians fitted to clip features (n, F), both z-scored by the
+    reference clips' statistics. Needs at least 2 clips on each side (the covariance may be rank-deficient).
+
+    `reference` is meant to be the clip features of the fold's TRAINING dances, as Bailando and FACT
+    take their statistics from the training motions, not the few test clips.
+    """
+    generated, reference = np.atleast_2d(generated), np.atleast_2d(reference)
+    if len(generated) < 2 or len(reference) < 2 or generated.shape[1] != reference.shape[1]:
+        raise ValueError(f"fid_k: need (n >= 2, F) clip features on both sides, got {generated.shape} and {reference.shape}")
+    g, r = _zscore(generated, reference), _zscore(reference, reference)
+    return frechet_distance(g.mean(0), np.cov(g, rowvar=False), r.mean(0), np.cov(r, rowvar=False))
 
 
-def div_k(features: np.ndarray, true: np.ndarray) -> float:
-    """Div_k: mean Euclidean distance between all pairs of clips (n, F), z-scored by the true clips'
-    statistics (so the generated and the true diversity are on one scale)."""
-    z = _zscore(np.atleast_2d(features), np.atleast_2d(true))
+def div_k(features: np.ndarray, reference: np.ndarray) -> float:
+    """Div_k: mean Euclidean distance between all pairs of clips (n, F), z-scored by the reference
+    clips' statistics (so the generated and the true diversity are on one scale).
+
+    `reference` is meant to be the clip features of the fold's TRAINING dances (Bailando/FACT:
+    statistics from the training motions), not the few test clips.
+    """
+    z = _zscore(np.atleast_2d(features), np.atleast_2d(reference))
     if len(z) < 2:
         raise ValueError(f"div_k: need at least 2 clips, got {len(z)}")
     distances = np.sqrt(np.maximum(((z[:, None, :] - z[None, :, :]) ** 2).sum(-1), 0.0))
@@ -150,19 +158,106 @@ def motion_beats(q: np.ndarray, sigma: float = 5.0) -> np.ndarray:
     return minima + 1
 
 
+def _mean_gaussian_to_nearest(points: np.ndarray, targets: np.ndarray, sigma: float) -> float:
+    """Mean over `points` of exp(-d² / (2σ²)), d the distance to the nearest of `targets` (both non-empty)."""
+    targets = np.sort(targets)
+    right = np.clip(np.searchsorted(targets, points), 0, len(targets) - 1)
+    left = np.clip(right - 1, 0, len(targets) - 1)
+    d = np.minimum(np.abs(points - targets[left]), np.abs(points - targets[right]))
+    return float(np.mean(np.exp(-(d**2) / (2 * sigma**2))))
+
+
 def beat_alignment(music_beats: np.ndarray, motion_beat_frames: np.ndarray, sigma: float = 3.0) -> float:
-    """BAS: mean over music beats (frame indices) of exp(-d² / (2σ²)), d the distance in frames to the
-    nearest motion beat. 0 when there are no motion beats; NaN when there are no music beats (undefined)."""
+    """BAS, reported as bas_music: Bailando (Siyao et al. 2022, its metrics code,
+    lisiyao21/Bailando `utils/beat_align_score.py`): mean over MUSIC beats (frame indices) of
+    exp(-d² / (2σ²)), d the distance in frames to the nearest motion beat. The motion beats it is
+    given are those of `motion_beats(q, sigma=5)` (Gaussian-smoothed mean angular speed minima).
+    0 when there are no motion beats; NaN when there are no music beats (undefined)."""
     music = np.asarray(music_beats, dtype=np.float64).ravel()
-    motion = np.sort(np.asarray(motion_beat_frames, dtype=np.float64).ravel())
+    motion = np.asarray(motion_beat_frames, dtype=np.float64).ravel()
     if len(music) == 0:
         return float("nan")
     if len(motion) == 0:
         return 0.0
-    right = np.clip(np.searchsorted(motion, music), 0, len(motion) - 1)
-    left = np.clip(right - 1, 0, len(motion) - 1)
-    d = np.minimum(np.abs(music - motion[left]), np.abs(music - motion[right]))
-    return float(np.mean(np.exp(-(d**2) / (2 * sigma**2))))
+    return _mean_gaussian_to_nearest(music, motion, sigma)
+
+
+def motion_beats_aistpp(q: np.ndarray, order: int = 10) -> np.ndarray:
+    """Motion beats as the AIST++/FACT code finds them (`motion_peak_onehot`, google-research/mint
+    `tools/calculate_beat_scores.py`), returned as frame indices.
+
+    The velocity envelope is, per frame, the sum over joints of the velocity magnitude, with
+    velocity[0] = 0 and velocity[t] = q[t] - q[t-1] (for joint angles: the wrapped difference's
+    absolute value per joint); the beats are `scipy.signal.argrelextrema(envelope, np.less,
+    order=order)`: strict minima over `order` frames either side (10 for 60 fps). Frames within
+    `order` of the start never qualify (envelope[0] = 0), nor does a flat minimum of equal values.
+    """
+    from scipy.signal import argrelextrema
+
+    if order < 1:
+        raise ValueError(f"motion_beats_aistpp: order must be >= 1, got {order}")
+    q = _checked_trajectory(q, "motion_beats_aistpp", min_frames=2)
+    envelope = np.zeros(len(q))
+    envelope[1:] = np.abs(wrap_angle(np.diff(q, axis=0))).sum(axis=1)
+    return argrelextrema(envelope, np.less, order=order)[0]
+
+
+def bas_motion(music_beats: np.ndarray, motion_beat_frames: np.ndarray, sigma: float = 3.0) -> float:
+    """BAS as the AIST++/FACT code computes it (`alignment_score`, google-research/mint
+    `tools/calculate_beat_scores.py`): mean over MOTION beats of exp(-d² / (2σ²)), d the distance in
+    frames to the nearest music beat. 0.0 when there are no motion beats (checked first, as that
+    code does); NaN when there are no music beats (that code fails there)."""
+    music = np.asarray(music_beats, dtype=np.float64).ravel()
+    motion = np.asarray(motion_beat_frames, dtype=np.float64).ravel()
+    if len(motion) == 0:
+        return 0.0
+    if len(music) == 0:
+        return float("nan")
+    return _mean_gaussian_to_nearest(motion, music, sigma)
+
+
+def beat_lock(music_beats: np.ndarray, motion_beat_frames: np.ndarray, n_frames: int,
+              sigma: float = 3.0) -> float:
+    """Beat lock (SPEC §6): `beat_alignment` (music-beat convention) minus its mean with the music
+    beats shifted by ¼, ½ and ¾ of their median interval, so about 0 for motion that ignores where
+    this music's beats are. Shifted beats outside [0, n_frames) are dropped (a shift left with none
+    is left out of the mean). NaN with fewer than 2 music beats."""
+    music = np.sort(np.asarray(music_beats, dtype=np.float64).ravel())
+    if len(music) < 2:
+        return float("nan")
+    interval = float(np.median(np.diff(music)))
+    base = beat_alignment(music, motion_beat_frames, sigma)
+    shifted = []
+    for fraction in (0.25, 0.5, 0.75):
+        beats = music + fraction * interval
+        beats = beats[(beats >= 0) & (beats < n_frames)]
+        if len(beats):
+            shifted.append(beat_alignment(beats, motion_beat_frames, sigma))
+    if not shifted:
+        return float("nan")
+    return float(base - np.mean(shifted))
+
+
+def circular_spread(q: np.ndarray) -> np.ndarray:
+    """Each joint's spread (J,) over the frames of q (T, J), radians: the RMS of its wrapped distance
+    from the joint's circular mean (as `mdlt.generate.dance_spread` computes it)."""
+    q = _checked_trajectory(q, "circular_spread", min_frames=1)
+    centre = np.arctan2(np.sin(q).mean(0), np.cos(q).mean(0))
+    return np.sqrt(np.mean(wrap_angle(q - centre) ** 2, axis=0))
+
+
+def motion_range(q: np.ndarray, true: np.ndarray) -> float:
+    """Per joint, the `circular_spread` of the generated angles q (T, J) over that of the true dance
+    (T', J), averaged over joints; a true joint with spread <= 1e-12 is left out (NaN if all are)."""
+    q = _checked_trajectory(q, "motion_range", min_frames=1)
+    true = _checked_trajectory(true, "motion_range", min_frames=1)
+    if q.shape[1] != true.shape[1]:
+        raise ValueError(f"motion_range: joint counts differ, got {q.shape} and {true.shape}")
+    generated_spread, true_spread = circular_spread(q), circular_spread(true)
+    moving = true_spread > 1e-12
+    if not moving.any():
+        return float("nan")
+    return float(np.mean(generated_spread[moving] / true_spread[moving]))
 
 
 # --- Feasibility on the UR3 -------------------------------------------------------------------

@@ -20,6 +20,7 @@ import yaml
 from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_chunk_seconds
 from mdlt.config import DATASETS, read_section
 from mdlt.dance import DanceConfig
+from mdlt.deploy import DeployConfig
 from mdlt.data.download import AistppSource, DataSource, PhantomDanceSource
 from mdlt.data.fetch import FetchConfig
 from mdlt.data.other_music import OtherMusicConfig
@@ -34,7 +35,7 @@ from mdlt.train import TrainConfig
 from mdlt.workers import resolve_jobs
 
 SECTIONS = ("dataset", "protocol", "data", "features", "retarget", "robot", "folds", "model", "train",
-            "dance", "evaluate", "other_music", "report")
+            "deploy", "dance", "evaluate", "other_music", "report")
 SOURCES: dict[str, type] = {"synthetic": SynthConfig, "aistpp": AistppSource, "phantomdance": PhantomDanceSource}
 FEATURE_RUN_KEYS = ("jobs", "chunk_seconds")  # keys of `features:` that say how the recipe runs, not what it computes
 DEFAULT_FPS = {"synthetic": 60.0, "aistpp": 60.0, "phantomdance": 30.0}  # features.fps (PhantomDance: the paper's)
@@ -76,6 +77,7 @@ class ProjectConfig:
         default_factory=lambda: {variant: config_cls() for variant, (config_cls, _) in VARIANTS.items()})
     train: TrainConfig = TrainConfig()
     train_folds: tuple[int, ...] = (0, 1, 2)      # train.folds: the folds the pipeline trains
+    deploy: DeployConfig = DeployConfig()
     dance: DanceConfig = DanceConfig()
     evaluate: EvalConfig = EvalConfig()
     other_music: OtherMusicConfig = OtherMusicConfig()
@@ -124,6 +126,7 @@ class ProjectConfig:
             folds=read_section(FoldsConfig, params.get("folds"), "folds"),
             models={variant: read_model_config(variant, models.get(variant)) for variant in VARIANTS},
             train=read_section(TrainConfig, train, "train", ignore=("folds",)), train_folds=tuple(train_folds),
+            deploy=read_section(DeployConfig, params.get("deploy"), "deploy"),
             dance=read_section(DanceConfig, params.get("dance"), "dance"),
             evaluate=read_section(EvalConfig, params.get("evaluate"), "evaluate"),
             other_music=read_section(OtherMusicConfig, params.get("other_music"), "other_music"),

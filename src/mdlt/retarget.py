@@ -43,10 +43,10 @@ import pandas as pd
 from tqdm import tqdm
 
 from mdlt.data.aistpp import load_motion as load_aistpp
-from mdlt.data.dataset import Track, list_tracks, load_track_motion
+from mdlt.data.dataset import OtherDance, Track, list_tracks, load_other_motion, load_track_motion
 from mdlt.data.motion import Motion
 from mdlt.data.phantomdance import load_motion as load_phantomdance
-from mdlt.data.schema import ANGLE_COLUMNS
+from mdlt.data.schema import ANGLE_COLUMNS, empty_dancers
 from mdlt.skeleton import (
     BUNDLED_SKELETONS,
     COCO_FOR_SMPL,
@@ -283,10 +283,16 @@ def angles_table(track: str, angles: np.ndarray, times: np.ndarray) -> pd.DataFr
 # --- Data sets ---------------------------------------------------------------------------------
 
 
-def _track_table(dataset: str, config: RetargetConfig, track: Track) -> tuple[pd.DataFrame, str | None]:
-    motion = load_track_motion(dataset, track, rest_joints(config))
+def _dance_table(dataset: str, config: RetargetConfig, track: Track,
+                 other: OtherDance | None = None) -> tuple[pd.DataFrame, str | None]:
+    """The angles rows of a track's own dance, or of `other` (another dance of its music) with `dancer`."""
+    motion = (load_track_motion(dataset, track, rest_joints(config)) if other is None
+              else load_other_motion(dataset, other))
     *_, angles, report = joints_and_angles(motion, config)
-    return angles_table(track.track, angles, motion.frame_times()), report
+    table = angles_table(track.track, angles, motion.frame_times())
+    if other is not None:
+        table.insert(1, "dancer", other.sequence)
+    return table, report
 
 
 def retarget_dataset(
@@ -296,19 +302,36 @@ def retarget_dataset(
 
     Tracks come from `mdlt.data.dataset.list_tracks`, sorted by name; each at its motion's own rate.
     """
+    return retarget_with_dancers(dataset, raw_dir, config, progress, others=False)[0]
+
+
+def retarget_with_dancers(dataset: str, raw_dir: str | Path, config: RetargetConfig = RetargetConfig(),
+                          progress: bool = True, others: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """`retarget_dataset`'s angles table and the dancers table of the tracks' other dances (`Track.others`),
+    in one pool of workers.
+
+    The dancers table holds the angles rows of every other dance, `track` its music id and `dancer` its
+    sequence name, sorted by track then dancer; it has no rows where there are no other dances
+    (PhantomDance), or when `others` is False (they are then not retargeted).
+    """
     tracks = list_tracks(dataset, raw_dir)
     if not tracks:
         raise ValueError(f"{raw_dir}: no tracks to retarget")
-    workers = min(resolve_jobs(config.jobs, "retarget.jobs"), len(tracks))
+    calls = [(dataset, config, t, None) for t in tracks]
+    calls += [(dataset, config, t, o) for t in tracks for o in t.others] if others else []
+    workers = min(resolve_jobs(config.jobs, "retarget.jobs"), len(calls))
     # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
-    results = parallel_map(_track_table, [(dataset, config, t) for t in tracks], workers, "spawn", one_torch_thread)
-    tables: list[pd.DataFrame | None] = [None] * len(tracks)
-    bar = tqdm(results, total=len(tracks), desc=f"retarget {dataset}", unit="track", disable=not progress)
-    for i, (table, report) in bar:
+    results = parallel_map(_dance_table, calls, workers, "spawn", one_torch_thread)
+    tables: list[pd.DataFrame | None] = [None] * len(calls)
+    unit = "dance" if others else "track"
+    for i, (table, report) in tqdm(results, total=len(calls), desc=f"retarget {dataset}", unit=unit,
+                                   disable=not progress):
         tables[i] = table
         if report:
-            warnings.warn(report, stacklevel=2)
-    return pd.concat(tables, ignore_index=True)
+            warnings.warn(report, stacklevel=3)
+    dancers = tables[len(tracks):]
+    return (pd.concat(tables[: len(tracks)], ignore_index=True),
+            pd.concat(dancers, ignore_index=True) if dancers else empty_dancers())
 
 
 def load_motion_file(path: str | Path, config: RetargetConfig = RetargetConfig()) -> Motion:

@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from mdlt.audio import FeatureConfig, Normaliser, check_finite, features_from_signal, read_blocks
-from mdlt.generate import smooth, within_dynamics
+from mdlt.deploy import LiveChain
 from mdlt.models import MDLTMamba, MDLTTransformer, resolve_device
 
 
@@ -51,7 +51,7 @@ class StreamConfig:
 
     chunk_s: float = 1.0  # seconds of audio per chunk; latency grows with it, and it must exceed the compute per chunk
     context_s: float = 8.0  # seconds of past audio the features see (>= tempogram window 6.4 s + margin)
-    smoothing: bool = True  # smooth as offline (dance.smoothing_s), each frame given out once the frames its
+    smoothing: bool = True  # smooth as offline (deploy.smoothing_s), each frame given out once the frames its
                             # Gaussian reaches (4σ) are generated: 4σ more latency
 
     def __post_init__(self) -> None:
@@ -66,8 +66,7 @@ class IncrementalGenerator:
     of its frames; the per-frame step of `mdlt.generate.generate`, with MDLT-T's crossfade windows
     encoded from the audio heard so far as offline from the whole piece's (`MDLTTransformer.hear`)."""
 
-    def __init__(self, model: nn.Module, device: str | torch.device = "auto",
-                 dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    def __init__(self, model: nn.Module, device: str | torch.device = "auto") -> None:
         if not isinstance(model, (MDLTTransformer, MDLTMamba)):
             raise ValueError(f"expected an MDLT model, got {type(model).__name__}")
         self.device = resolve_device(device)
@@ -77,9 +76,6 @@ class IncrementalGenerator:
         self.state = model.initial_state(1, self.device)
         self.heard: deque[torch.Tensor] = deque()  # (438,) features of the heard frames not yet stepped
         self.frames = 0
-        self.dynamics = None if dynamics is None else tuple(torch.as_tensor(np.asarray(d), dtype=torch.float32,
-                                                                             device=self.device) for d in dynamics)
-        self.last_step = torch.zeros(1, config.pose_dim, device=self.device)
 
     @torch.no_grad()
     def hear(self, features: np.ndarray) -> None:
@@ -98,42 +94,9 @@ class IncrementalGenerator:
         if not self.heard:
             raise ValueError("step: every heard frame is generated (hear the next frames' features first)")
         pose, self.state = self.model.step(self.heard.popleft()[None], self.prev, self.state)
-        if self.dynamics is not None and self.frames > 0:
-            pose = within_dynamics(pose, self.prev, self.last_step, *self.dynamics)
-            self.last_step = pose - self.prev
         self.frames += 1
         self.prev = pose
         return pose[0].cpu().numpy()
-
-
-class StreamingSmoother:
-    """`mdlt.generate.smooth` frame by frame: frame i is final once frame i + r has been generated, r the
-    reach of its Gaussian (scipy's: int(4σ + 0.5) frames), and then equals the offline smoothing of the
-    same poses (the edges as offline: the first frames see the start, the last ones are given out at the end)."""
-
-    def __init__(self, sigma_frames: float) -> None:
-        if sigma_frames < 0:
-            raise ValueError(f"smoothing must be >= 0 frames, got {sigma_frames}")
-        self.sigma = float(sigma_frames)
-        self.reach = int(4.0 * self.sigma + 0.5) if self.sigma else 0
-        self.buffer: np.ndarray | None = None  # the poses from frame `first` on, all the next frame's Gaussian needs
-        self.first = 0
-        self.emitted = 0  # frames given out so far
-
-    def push(self, poses: np.ndarray, final: bool = False) -> np.ndarray:
-        """The smoothed frames that became final with `poses` (k, J) newly generated; at `final`, all the rest."""
-        poses = np.asarray(poses, np.float64)
-        self.buffer = poses if self.buffer is None else np.concatenate([self.buffer, poses])
-        total = self.first + len(self.buffer)
-        stop = total if final else max(self.emitted, total - self.reach)
-        if stop == self.emitted:
-            return self.buffer[:0]
-        lo, hi = max(0, self.emitted - self.reach), min(total, stop + self.reach)  # what their Gaussians reach
-        out = smooth(self.buffer[lo - self.first:hi - self.first], self.sigma)[self.emitted - lo:stop - lo]
-        self.emitted = stop
-        keep = max(0, stop - self.reach)  # memory stays bounded however long the stream
-        self.buffer, self.first = self.buffer[keep - self.first:], keep
-        return out
 
 
 class StreamingFeatures:
@@ -177,7 +140,7 @@ class StreamingFeatures:
 
 @dataclass
 class StreamResult:
-    poses: np.ndarray  # (T, 4) generated joint angles, rad (smoothed with `smoothing_frames`)
+    poses: np.ndarray  # (T, 4) joint angles, rad: the model's own, or the live chain's final frames
     features: np.ndarray  # (T, 438) the raw live features they were generated from
     latency_s: np.ndarray  # (T,) pose ready − audio known, on the simulated live clock
     compute_s: float  # wall time spent on features and generation
@@ -186,16 +149,14 @@ class StreamResult:
 
 def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, features: FeatureConfig,
                  config: StreamConfig = StreamConfig(), device: str | torch.device = "auto",
-                 progress: bool = True, dynamics: tuple[np.ndarray, np.ndarray] | None = None,
-                 smoothing_frames: float = 0.0) -> StreamResult:
-    """Generate while reading `path` chunk by chunk (see the module docstring); with `config.smoothing`,
-    smooth at σ = `smoothing_frames` as frames become final (`StreamingSmoother`)."""
+                 progress: bool = True, live: LiveChain | None = None) -> StreamResult:
+    """Generate while reading `path` chunk by chunk (see the module docstring); with `live`, each pose goes
+    through the deployment chain's causal steps and is given out once final (`mdlt.deploy.LiveChain`)."""
     from tqdm import tqdm
 
     extractor = StreamingFeatures(features, config.context_s)
     extractor.warm_up()  # before the first chunk arrives, as a live program starts before the music
-    generator = IncrementalGenerator(model, device, dynamics)
-    smoother = StreamingSmoother(smoothing_frames if config.smoothing else 0.0)
+    generator = IncrementalGenerator(model, device)
     poses, latency, raw = [], [], []
     clock = 0.0  # simulated live time at which the processing of the previous chunk ended
     compute = 0.0
@@ -216,14 +177,15 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
             generator.hear(rows)
             for _ in rows:
                 # a frame is given out once it is final: at once unsmoothed, else `reach` frames later
-                for pose in smoother.push(generator.step()[None]):
+                pose = generator.step()
+                for pose in (live.push(pose) if live is not None else pose[None]):
                     latency.append(start_clock + time.perf_counter() - begin - known_s(len(poses)))
                     poses.append(pose)
             spent = time.perf_counter() - begin
             compute += spent
             clock = start_clock + spent
             bar.update(len(rows))
-    for pose in smoother.push(np.zeros((0, model.config.pose_dim)), final=True):  # the last `reach` frames
+    for pose in (live.flush() if live is not None else ()):  # the last `reach` frames
         latency.append(clock - known_s(len(poses)))
         poses.append(pose)
     return StreamResult(np.stack(poses), np.concatenate(raw), np.asarray(latency), compute,

@@ -172,25 +172,37 @@ def _add_retarget(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--raw", type=Path, help="instead of MOTION: every track of this raw folder of params.yaml's "
                                             "data set (the retarget stage; tracks are music ids)")
     p.add_argument("--out", required=True, type=Path, help="output parquet file (track = file name stem)")
+    p.add_argument("--dancers-out", type=Path, help="with --raw: also the other dances of each music piece, a "
+                                                    "dancers table (the retarget stage's <dataset>.dancers.parquet)")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
                    help="settings from its retarget section, if the file exists (default: params.yaml)")
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.schema import write_table
         from mdlt.project import ProjectConfig
-        from mdlt.retarget import retarget_dataset, retarget_files
+        from mdlt.retarget import retarget_dataset, retarget_files, retarget_with_dancers
 
         _check_files_or_raw(args.motions, "MOTION", args.raw, args.params)
+        if args.dancers_out is not None and args.raw is None:
+            raise ValueError("--dancers-out needs --raw: motion files by hand have no other dances")
         project = ProjectConfig.load(args.params, required=False)
         config = project.retarget
+        dancers = None
         if args.raw is not None:
-            check_outputs({"--raw": args.raw}, {"--out": args.out})
-            table = retarget_dataset(project.dataset, args.raw, config)
+            check_outputs({"--raw": args.raw}, {"--out": args.out, "--dancers-out": args.dancers_out})
+            if args.dancers_out is not None:
+                table, dancers = retarget_with_dancers(project.dataset, args.raw, config)
+            else:
+                table = retarget_dataset(project.dataset, args.raw, config)
         else:
             check_outputs({f"the motion {m}": m for m in args.motions}, {"--out": args.out})
             table = retarget_files(args.motions, config)
         write_table(table, args.out, "angles")
         print(f"wrote {len(table)} frames of {table['track'].nunique()} tracks to {args.out}")
+        if dancers is not None:
+            write_table(dancers, args.dancers_out, "dancers")
+            print(f"wrote {len(dancers)} frames of {dancers.groupby(['track', 'dancer']).ngroups} other dances "
+                  f"to {args.dancers_out}")
 
     p.set_defaults(func=run)
 
@@ -233,10 +245,18 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="where the defaults come from")
     p.add_argument("--out", required=True, type=Path, help="pairs parquet")
     p.add_argument("--sidecar", type=Path, help="JSON summary (default: OUT with .json)")
+    p.add_argument("--dancers", type=Path, help="also pair this dancers table of retarget (the other dances) ...")
+    p.add_argument("--dancers-out", type=Path, help="... into this dancers table on the audio frames")
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.project import ProjectConfig
-        from mdlt.sync import write_pairs
+        from mdlt.sync import write_dancer_pairs, write_pairs
+
+        if (args.dancers is None) != (args.dancers_out is None):
+            raise ValueError("give both --dancers and --dancers-out, or neither")
+        sidecar = args.sidecar or args.out.with_suffix(".json")
+        check_outputs({"--features": args.features, "--angles": args.angles, "--dancers": args.dancers},
+                      {"--out": args.out, "--sidecar": sidecar, "--dancers-out": args.dancers_out})
 
         if args.dataset is None or args.fps is None:
             if not args.params.is_file():
@@ -247,9 +267,12 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
             fps = args.fps if args.fps is not None else project.recipes[dataset].fps
         else:
             dataset, fps = args.dataset, args.fps
-        pairs = write_pairs(args.features, args.angles, dataset, fps, args.out,
-                            args.sidecar or args.out.with_suffix(".json"))
+        pairs = write_pairs(args.features, args.angles, dataset, fps, args.out, sidecar)
         print(f"wrote {len(pairs)} frames of {pairs['track'].nunique()} tracks to {args.out}")
+        if args.dancers is not None:
+            dancers = write_dancer_pairs(args.features, args.dancers, args.dancers_out)
+            print(f"wrote {len(dancers)} frames of {dancers.groupby(['track', 'dancer']).ngroups} other dances "
+                  f"to {args.dancers_out}")
 
     p.set_defaults(func=run)
 
@@ -263,10 +286,12 @@ def _add_folds(sub: argparse._SubParsersAction) -> None:
     tracks.add_argument("--pairs", type=Path, help="a pairs parquet (its tracks are used)")
     tracks.add_argument("--pairs-info", type=Path, help="or the sync stage's JSON sidecar of one")
     p.add_argument("--n-folds", type=int, help="phantomdance protocol: number of folds")
-    p.add_argument("--select-per-genre", type=int,
-                   help="AIST++ protocols: selection pieces per genre (0: no selection set)")
-    p.add_argument("--phantomdance-select", type=int, help="phantomdance protocol: selection ids per fold (0: none)")
-    p.add_argument("--select-seed", type=int, help="seed of the draw of the selection pieces")
+    p.add_argument("--select-pieces", type=int, nargs="*", metavar="N",
+                   help="AIST++ protocols: piece numbers (0-5) held aside in every genre as every fold's selection "
+                        "set (none given: no selection set)")
+    p.add_argument("--phantomdance-select", type=int,
+                   help="phantomdance protocol: ids held aside as every fold's selection set (0: none)")
+    p.add_argument("--select-seed", type=int, help="seed of the draw of the phantomdance selection ids")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
                    help="protocol and the folds section's defaults, if the file exists (default: params.yaml)")
     p.add_argument("--out", required=True, type=Path)
@@ -286,7 +311,7 @@ def _add_folds(sub: argparse._SubParsersAction) -> None:
         project = ProjectConfig.load(args.params, required=False)
         protocol = args.protocol or project.protocol
         config = project.folds
-        overrides = {"phantomdance_folds": args.n_folds, "select_per_genre": args.select_per_genre,
+        overrides = {"phantomdance_folds": args.n_folds, "select_pieces": args.select_pieces,
                      "phantomdance_select": args.phantomdance_select, "select_seed": args.select_seed}
         config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
         if args.pairs is not None:

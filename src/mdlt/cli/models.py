@@ -70,9 +70,12 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--select-pieces", action="store_true",
                    help="allow scoring the checkpoint's own selection tracks (for tuning decisions, not results)")
     p.add_argument("--out", type=Path, help="write the full result as JSON")
-    p.add_argument("--angles", type=Path, help="write the generated angles (angles parquet)")
+    p.add_argument("--angles", type=Path, help="write the model's own angles (angles parquet)")
+    p.add_argument("--deployed", type=Path, help="write the model's angles after the deployment chain (angles parquet)")
+    p.add_argument("--dancers", type=Path, help="the dancers table (sync's <dataset>.dancers.parquet): scores the "
+                   "second dancer of each track")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="evaluate and robot sections, if the file exists (default: params.yaml)")
+                   help="evaluate, deploy and robot sections, if the file exists (default: params.yaml)")
 
     def run(args: argparse.Namespace) -> None:
         import dataclasses
@@ -86,7 +89,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
             config = dataclasses.replace(config, generation=tuple(args.generation))
         result = evaluate_files(args.model, args.pairs, tracks=args.tracks, folds_path=args.folds, fold=args.fold,
                                 config=config, robot_config=project.robot, out=args.out,
-                                angles_out=args.angles, allow_select=args.select_pieces)
+                                angles_out=args.angles, allow_select=args.select_pieces, chain=project.deploy,
+                                dancers_path=args.dancers, deployed_out=args.deployed)
         print(f"{result['variant']} checkpoint at step {result['step']}, {len(result['tracks'])} track(s):")
         print(format_table(result))
 
@@ -127,7 +131,7 @@ def _add_dance_range(sub: argparse._SubParsersAction) -> None:
                    help="the checkpoint's generated test pieces (the angles parquet of mdlt evaluate --angles)")
     p.add_argument("--out", required=True, type=Path, help="the figures, as JSON")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="dance, robot and other_music sections, if the file exists (default: params.yaml)")
+                   help="dance, deploy, robot and other_music sections, if the file exists (default: params.yaml)")
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.dance_range import dance_range_files, format_rows
@@ -135,7 +139,7 @@ def _add_dance_range(sub: argparse._SubParsersAction) -> None:
 
         project = ProjectConfig.load(args.params, required=False)
         result = dance_range_files(args.model, args.clips, args.pairs, args.generated, args.out, project.dance,
-                                   project.robot, project.other_music)
+                                   project.robot, project.other_music, chain=project.deploy)
         print(format_rows(result["rows"]))
 
     p.set_defaults(func=run)
@@ -154,7 +158,7 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--generation", choices=("crossfade", "sliding"),
                    help="MDLT-T's generation (default: params.yaml dance.generation)")
     p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="dance and robot sections, if the file exists (default: params.yaml)")
+                   help="dance, deploy and robot sections, if the file exists (default: params.yaml)")
 
     def run(args: argparse.Namespace) -> None:
         import dataclasses
@@ -170,7 +174,7 @@ def _add_dance(sub: argparse._SubParsersAction) -> None:
             config = dataclasses.replace(config, generation=args.generation)
         result = run_dance(args.song, args.model, args.out, config, project.robot,
                            video=args.video, urscript=args.urscript, variant=args.variant, stream=args.stream,
-                           chunk_seconds=project.feature_chunk_seconds)
+                           chunk_seconds=project.feature_chunk_seconds, chain=project.deploy)
         print(result.summary())
         print("wrote " + ", ".join(str(p) for p in (args.out, args.video, args.urscript) if p is not None))
 

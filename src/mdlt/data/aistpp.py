@@ -96,6 +96,19 @@ def select_pairs(sequences: list[str], ignore: list[str]) -> dict[str, str]:
     return dict(sorted(pairs.items()))
 
 
+def select_others(sequences: list[str], ignore: list[str]) -> dict[str, list[str]]:
+    """The other dances of each music piece: music id -> the usable sequences `select_pairs` does not keep.
+
+    The same rule's candidates (not in `ignore`, sorted by name) after the first, which is the pair's
+    own dance; music ids with a single usable sequence are absent.
+    """
+    ignored = set(ignore)
+    by_music: dict[str, list[str]] = {}
+    for name in sorted(set(sequences) - ignored):
+        by_music.setdefault(SequenceName.parse(name).music_id, []).append(name)
+    return {music: names[1:] for music, names in sorted(by_music.items()) if len(names) > 1}
+
+
 @dataclass(frozen=True)
 class Pair:
     """One selected music–dance pair and the files it lives in."""
@@ -170,6 +183,21 @@ class AistppLayout:
             result.append(Pair(music_id, sequence, motion, audio, k2d if k2d.is_file() else None))
         if not result:
             raise ValueError(f"{self.root}: no music–dance pairs selected (genres: {genres})")
+        return result
+
+    def others(self) -> dict[str, list[tuple[str, Path, Path | None]]]:
+        """Music id -> its other dances (`select_others`) as (sequence, motion path, keypoints2d path or None),
+        each checked to have its motion."""
+        result = {}
+        for music_id, sequences in select_others(self.sequences(), self.ignore_list()).items():
+            dances = []
+            for sequence in sequences:
+                motion, k2d = self.motion_path(sequence), self.keypoints2d_path(sequence)
+                if not motion.is_file():
+                    raise FileNotFoundError(f"{motion}: motion of listed sequence {sequence} (another dance of "
+                                            f"{music_id}) is missing")
+                dances.append((sequence, motion, k2d if k2d.is_file() else None))
+            result[music_id] = dances
         return result
 
 

@@ -1,15 +1,18 @@
 """The schemas of the project's parquet tables, used by every writer and reader.
 
-Three tables, documented column by column in docs/data.md:
+Four tables, documented column by column in docs/data.md:
 
     features  track, frame, t, <feature columns>                 data/features/<dataset>.parquet
     angles    track, frame, t, q1..q4                             data/angles/<dataset>.parquet
     pairs     track, genre, frame, t, <feature columns>, q1..q4   data/pairs/<dataset>.parquet
+    dancers   track, dancer, frame, t, q1..q4                     data/angles/<dataset>.dancers.parquet
+                                                                  data/pairs/<dataset>.dancers.parquet
 
 The feature columns are `mfcc_00..`, `dmfcc_00..`, `chroma_00..11`, `onset`, `beat`, `tempo_000..`
 (438 with the default recipe). A table is refused, with a message naming the file and the problem,
 when a column is missing or extra, a dtype is wrong, a value is NaN or infinite, or a (track, frame)
-key repeats.
+key repeats (a (track, dancer, frame) key in a dancers table). A dancers table, the other dances of
+each music piece (`dancer`: the sequence name), may have no rows: PhantomDance has no other dances.
 """
 
 from __future__ import annotations
@@ -24,8 +27,10 @@ from mdlt.fileio import atomic_path
 
 SCHEMA_VERSION = 1
 ANGLE_COLUMNS = ("q1", "q2", "q3", "q4")
-KINDS = ("features", "angles", "pairs")
-_INDEX = {"features": ("track", "frame", "t"), "angles": ("track", "frame", "t"), "pairs": ("track", "genre", "frame", "t")}
+KINDS = ("features", "angles", "pairs", "dancers")
+_INDEX = {"features": ("track", "frame", "t"), "angles": ("track", "frame", "t"), "pairs": ("track", "genre", "frame", "t"),
+          "dancers": ("track", "dancer", "frame", "t")}
+_STRINGS = ("track", "genre", "dancer")  # the string columns a table may have
 
 
 def feature_columns(n_mfcc: int = 20, tempogram_win: int = 384) -> tuple[str, ...]:
@@ -60,8 +65,18 @@ def expected_columns(kind: str, columns: list[str] | None = None) -> tuple[str, 
     if kind not in KINDS:
         raise ValueError(f"unknown table kind {kind!r}: expected one of {', '.join(KINDS)}")
     features = _feature_columns_in(columns or [])
-    body = {"features": features, "angles": ANGLE_COLUMNS, "pairs": (*features, *ANGLE_COLUMNS)}[kind]
+    body = {"features": features, "angles": ANGLE_COLUMNS, "pairs": (*features, *ANGLE_COLUMNS),
+            "dancers": ANGLE_COLUMNS}[kind]
     return (*_INDEX[kind], *body)
+
+
+def empty_dancers() -> pd.DataFrame:
+    """A dancers table with no rows (a data set without other dances), its columns of the right dtypes."""
+    table = pd.DataFrame({"track": pd.Series([], dtype=str), "dancer": pd.Series([], dtype=str),
+                          "frame": pd.Series([], dtype=np.int64), "t": pd.Series([], dtype=np.float64)})
+    for name in ANGLE_COLUMNS:
+        table[name] = pd.Series([], dtype=np.float32)
+    return table
 
 
 def detect_kind(columns: list[str]) -> str:
@@ -73,8 +88,8 @@ def detect_kind(columns: list[str]) -> str:
     if has_features:
         return "features"
     if has_angles:
-        return "angles"
-    raise ValueError(f"not one of the project's tables (features, angles, pairs): columns {columns[:8]}…")
+        return "dancers" if "dancer" in columns else "angles"
+    raise ValueError(f"not one of the project's tables (features, angles, pairs, dancers): columns {columns[:8]}…")
 
 
 def validate(table: pd.DataFrame, kind: str, source: str | Path = "table") -> pd.DataFrame:
@@ -88,17 +103,18 @@ def validate(table: pd.DataFrame, kind: str, source: str | Path = "table") -> pd
         raise ValueError(f"{source}: not a valid {kind} table: {'; '.join(parts)}")
     if columns != list(expected):
         raise ValueError(f"{source}: {kind} columns are out of order (expected {list(expected[:6])}…)")
-    if len(table) == 0:
+    if len(table) == 0 and kind != "dancers":
         raise ValueError(f"{source}: the {kind} table has no rows")
 
     def dtype_error(column: str, want: str) -> ValueError:
         return ValueError(f"{source}: column {column!r} must be {want}, got {table[column].dtype}")
 
-    for column in ("track", "genre"):
+    for column in _STRINGS:
         if column in table and not (pd.api.types.is_string_dtype(table[column]) or table[column].isna().all()):
             raise dtype_error(column, "strings")
-    if table["track"].isna().any():
-        raise ValueError(f"{source}: column 'track' has missing values")
+    for column in ("track", "dancer"):
+        if column in table and table[column].isna().any():
+            raise ValueError(f"{source}: column {column!r} has missing values")
     if not pd.api.types.is_integer_dtype(table["frame"]):
         raise dtype_error("frame", "integers")
     if (table["frame"] < 0).any():
@@ -122,13 +138,12 @@ def validate(table: pd.DataFrame, kind: str, source: str | Path = "table") -> pd
             )
     if not np.isfinite(table["t"].to_numpy()).all():
         raise ValueError(f"{source}: column 't' has NaN/inf values")
-    duplicated = table.duplicated(["track", "frame"])
+    key = [c for c in ("track", "dancer", "frame") if c in _INDEX[kind]]
+    duplicated = table.duplicated(key)
     if duplicated.any():
         first = table[duplicated].iloc[0]
-        raise ValueError(
-            f"{source}: {int(duplicated.sum())} duplicate (track, frame) keys, "
-            f"first ({first['track']!r}, {int(first['frame'])})"
-        )
+        shown = ", ".join(repr(first[c]) if c != "frame" else str(int(first[c])) for c in key)
+        raise ValueError(f"{source}: {int(duplicated.sum())} duplicate ({', '.join(key)}) keys, first ({shown})")
     return table
 
 
@@ -148,7 +163,7 @@ def write_table(table: pd.DataFrame, path: str | Path, kind: str) -> Path:
     """Validate `table` as `kind` and write it to `path` as parquet, atomically."""
     validate(table, kind, path)
     floats = [str(c) for c in table.columns if table[c].dtype in (np.float32, np.float64)]
-    strings = [c for c in ("track", "genre") if c in table]
+    strings = [c for c in _STRINGS if c in table]
     with atomic_path(path) as tmp:
         # Byte-stream split suits float columns (about half the size of dictionary encoding).
         table.to_parquet(tmp, index=False, compression="zstd", use_dictionary=strings, use_byte_stream_split=floats)

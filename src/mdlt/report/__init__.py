@@ -2,12 +2,14 @@
 
 Writes into one folder:
 
-    metrics.json  mean ± sample std across folds (on each fold's test pieces) per variant, baseline and
-                  metric (all tracks and per genre), MDLT-T's other generation modes, the paper's
-                  selection figure (lowest test AJE over training, optimistic, labelled), how each
-                  variant stands against the best baseline, the AJE bar, and (with `dance_range_dir`)
-                  how far each variant moves the arm on music the generator did not make
-                  (`dance_range`); `dvc metrics` reads it
+    metrics.json  `own.<method>.<metric>` and `deployed.<method>.<metric>`, each {mean, std, ci95, n}
+                  (mean over test pieces, std across folds × seeds, bootstrap interval over pieces),
+                  the models' differences to the baselines with intervals, the paper's layout per genre,
+                  each deployment step's share of changed frames, floor_aje, seeds, the paper's
+                  selection figure, the AJE bar, and (with `dance_range_dir`) how far each variant
+                  moves the arm on music the generator did not make (`dance_range`)
+    headline.json the few numbers `dvc exp show` and `dvc metrics diff` show (the DVC metrics file)
+    pieces.parquet a row per (fold, seed, track, method, layer) with every metric
     index.md      the report in Markdown; index.html the same page, self-contained but for its media
                   (relative links, no scripts or styles from the internet)
     media/        learning curves (from the dvclive files), predicted vs true angles, the UR3 video (MP4
@@ -33,7 +35,7 @@ import numpy as np
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import EvalConfig
 from mdlt.fileio import atomic_path, check_output_folder
-from mdlt.report.aggregate import (PAPER, VARIANT_NAMES, ReportConfig, aggregate, aggregate_dance_ranges,
+from mdlt.report.aggregate import (PAPER, VARIANT_NAMES, ReportConfig, aggregate, aggregate_dance_ranges, headline,
                                    load_dance_ranges, load_evaluations, load_paper_selection)
 from mdlt.report.figures import find_audio, plot_angles, plot_beats, plot_dance_range, plot_learning_curves
 from mdlt.report.page import report_blocks, to_html, to_markdown, summary_text
@@ -61,7 +63,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     check_output_folder(out_dir, "the report folder", {k: p for k, p in inputs.items() if p is not None})
     results = load_evaluations(evals_dir, folds)
     variants = list(results)
-    metrics = aggregate(results, config, load_paper_selection(models_dir, folds, tuple(results)))
+    metrics, pieces = aggregate(results, config, load_paper_selection(models_dir, folds, tuple(results)))
     if dance_range_dir is not None:
         metrics["dance_range"] = aggregate_dance_ranges(load_dance_ranges(dance_range_dir, folds, tuple(results)))
     metrics["dataset"], metrics["protocol"], metrics["folds"] = dataset, protocol, len(folds)
@@ -76,7 +78,7 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     fps = float(first["fps"])
     pairs = read_table(pairs_path, "pairs")
     true = pairs.loc[pairs["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
-    predicted = {VARIANT_NAMES[v]: _read_angles(evals_dir / f"{v}-{folds[0]}.parquet", track)
+    predicted = {VARIANT_NAMES[v]: _read_angles(evals_dir / f"{v}-{folds[0]}.parquet", track)  # own layer
                  for v in variants if track in {t["track"] for t in results[v][0]["tracks"]}}
     angles_png = plot_angles(true, predicted, fps, track, media / f"angles_{track}.png")
     music_beats = beat_frames(pairs.loc[pairs["track"] == track].sort_values("frame")["beat"])
@@ -86,7 +88,8 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
     range_png = (plot_dance_range(metrics["dance_range"], VARIANT_NAMES, media / "dance_range.png")
                  if metrics.get("dance_range") else None)
-    video = write_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.parquet", track), true], fps,
+    video = write_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.deployed.parquet", track), true],
+                        fps,
                         find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
                         config.video_fps, config.video_seconds, robot_config or RobotConfig(), progress=progress)
 
@@ -95,6 +98,10 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     title = f"mdlt report: {dataset}"
     with atomic_path(out_dir / "metrics.json") as tmp:
         tmp.write_text(json.dumps(metrics, indent=1) + "\n")
+    with atomic_path(out_dir / "headline.json") as tmp:
+        tmp.write_text(json.dumps(headline(metrics), indent=1) + "\n")
+    with atomic_path(out_dir / "pieces.parquet") as tmp:
+        pieces.to_parquet(tmp, index=False)
     with atomic_path(out_dir / "index.md") as tmp:
         tmp.write_text(to_markdown([("h", 1, title), *blocks]))
     with atomic_path(out_dir / "index.html") as tmp:

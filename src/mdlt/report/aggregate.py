@@ -1,5 +1,7 @@
-"""The fold results aggregated: mean ± sample std across folds per variant, baseline, metric and genre,
-how each variant stands against the best baseline, and the paper's published numbers to set beside them."""
+"""The fold results aggregated (SPEC §6): a row per (fold, seed, track, method, layer) (`pieces_table`),
+then per layer, method and metric the mean over pieces, the sample std across folds × seeds and a
+bootstrap 95 % interval over pieces; the models' differences to the baselines with their intervals; the
+paper's published numbers to set beside them."""
 
 from __future__ import annotations
 
@@ -11,23 +13,24 @@ from typing import Any
 
 import numpy as np
 
-from mdlt.baselines import BASELINES
+import pandas as pd
+
 from mdlt.dance_range import KINDS
-from mdlt.evaluate import SUMMARY_METRICS
+from mdlt.evaluate import LAYERS, RESULT_VERSION, TRACK_METRICS
 
 VARIANTS = ("transformer", "mamba")
 VARIANT_NAMES = {"transformer": "MDLT-T", "mamba": "MDLT-M"}
-# The baselines a variant stands against: SPEC's three, and the random dance eased as the models are
-# (where the evaluation eased them).
-STANDING_BASELINES = (*BASELINES, "random_dance_eased")
-METHOD_NAMES = {**VARIANT_NAMES, "mean_pose": "mean pose", "random_dance": "random dance",
-                "random_dance_eased": "random dance, eased into the beats", "nearest_neighbour": "nearest neighbour (audio)",
-                "ground_truth": "ground truth"}
-METRIC_NAMES = {"aje": "AJE (rad)", "fid": "FID (rad²)", "fid_k": "FID_k", "div_k": "Div_k", "bas": "BAS",
+BASELINES = ("mean_pose", "random_dance", "nearest_neighbour", "second_dancer")  # what the models stand against
+METHOD_NAMES = {**VARIANT_NAMES, "transformer_sliding": "MDLT-T (sliding)", "mean_pose": "mean pose",
+                "random_dance": "random dance", "nearest_neighbour": "nearest neighbour (audio)",
+                "second_dancer": "second dancer", "ground_truth": "ground truth"}
+METRIC_NAMES = {"aje": "AJE (rad)", "fid": "FID (rad²)", "fid_k": "FID_k", "div_k": "Div_k", "bas_music": "BAS (music)",
+                "bas_motion": "BAS (motion)", "beat_lock": "beat lock", "range": "range",
                 "over_velocity": "over vel. limit", "over_acceleration": "over acc. limit",
                 "jerk": "jerk (rad/s³)", "tracking_rms": "tracking RMS (rad)"}
 # Which way is better: lower, higher, or nearer the ground truth's value.
-DIRECTION = {"bas": "higher", "div_k": "truth"}
+DIRECTION = {"bas_music": "higher", "bas_motion": "higher", "beat_lock": "higher", "div_k": "truth", "range": "truth"}
+HEADLINE = ("aje", "fid_k", "bas_music", "beat_lock")  # headline.json: these of the two models, in both layers
 # The paper's published numbers (mean, std): Table 1 (AIST++; FID as published, in %) and Table 2
 # (PhantomDance). Shown only when the data set is the paper's.
 PAPER = {
@@ -55,6 +58,8 @@ class ReportConfig:
     """Report settings; defaults match params.yaml `report:`."""
 
     aje_bar: float = 0.20              # AJE a variant must beat the mean-pose baseline by (relative)
+    bootstrap: int = 1000              # resamples of the pieces behind each 95 % interval
+    bootstrap_seed: int = 0            # seeds them: the same results, the same intervals
     video_variant: str = "transformer"  # whose generated dance the video shows (first fold, first track)
     video_seconds: float = 10.0        # video length from the track's start (the whole track if shorter)
     video_fps: int = 30                # video frame rate (the dance is subsampled to it)
@@ -62,8 +67,9 @@ class ReportConfig:
     def __post_init__(self) -> None:
         if self.video_variant not in VARIANTS:
             raise ValueError(f"report.video_variant must be one of {', '.join(VARIANTS)}, got {self.video_variant!r}")
-        if self.video_seconds <= 0 or self.video_fps <= 0 or not 0 <= self.aje_bar < 1:
-            raise ValueError(f"report: need video_seconds > 0, video_fps > 0, 0 <= aje_bar < 1; got {self}")
+        if self.video_seconds <= 0 or self.video_fps <= 0 or not 0 <= self.aje_bar < 1 or self.bootstrap < 100:
+            raise ValueError("report: need video_seconds > 0, video_fps > 0, 0 <= aje_bar < 1 and bootstrap >= 100; "
+                             f"got {self}")
 
 
 def load_evaluations(evals_dir: str | Path, folds: list[int], variants: tuple[str, ...] = VARIANTS) -> dict[str, list[dict]]:
@@ -79,9 +85,12 @@ def load_evaluations(evals_dir: str | Path, folds: list[int], variants: tuple[st
                 raise FileNotFoundError(f"{path}: no evaluation of {variant} fold {fold} (run its evaluate stage)")
             try:
                 result = json.loads(path.read_text())
-                result["methods"]["model"]["all"]
+                rows = result["rows"]
             except (json.JSONDecodeError, KeyError, TypeError) as err:
                 raise ValueError(f"{path}: not an evaluate result ({err})") from err
+            if result.get("version") != RESULT_VERSION or not rows:
+                raise ValueError(f"{path}: an evaluate result of version {result.get('version')} with {len(rows)} "
+                                 f"rows, expected version {RESULT_VERSION} (re-run its evaluate stage)")
             if result.get("variant") != variant:
                 raise ValueError(f"{path}: holds a {result.get('variant')} evaluation, expected {variant}")
             results[variant].append(result)
@@ -135,16 +144,6 @@ def aggregate_dance_ranges(results: dict[str, list[dict]]) -> dict[str, list[dic
     return out
 
 
-def _mean_std(values: list[float | None]) -> dict[str, float | None]:
-    """Mean and sample std (ddof 1) across folds of the defined values; std None for one fold (no
-    spread can be measured), both None where no value is."""
-    finite = [v for v in values if v is not None and math.isfinite(v)]
-    if not finite:
-        return {"mean": None, "std": None, "folds": 0}
-    std = float(np.std(finite, ddof=1)) if len(finite) > 1 else None
-    return {"mean": float(np.mean(finite)), "std": std, "folds": len(finite)}
-
-
 def load_paper_selection(models_dir: str | Path, folds: list[int], variants: tuple[str, ...] = VARIANTS) -> dict[str, list]:
     """Per variant, the paper's selection figure of each fold (`<variant>-<fold>/summary.json`:
     the lowest test AJE over training); None for a run without one."""
@@ -160,93 +159,129 @@ def load_paper_selection(models_dir: str | Path, folds: list[int], variants: tup
     return figures
 
 
-def _aggregate_method(results: list[dict], method: str) -> dict[str, Any]:
-    genres = sorted({g for r in results for g in r["methods"][method]["genres"]})
-    return {
-        "all": {m: _mean_std([r["methods"][method]["all"].get(m) for r in results]) for m in SUMMARY_METRICS},
-        "genres": {g: {m: _mean_std([r["methods"][method]["genres"].get(g, {}).get(m) for r in results])
-                       for m in SUMMARY_METRICS} for g in genres},
-    }
+def pieces_table(results: dict[str, list[dict]]) -> pd.DataFrame:
+    """A row per (fold, seed, track, method, layer) with every metric: the models under their variant's
+    name (MDLT-T's other modes as `transformer_<mode>`), the baselines once per fold (each variant's
+    evaluation scores the same baselines on the same pieces: the first is kept)."""
+    frames, seen = [], set()
+    for variant, variant_results in results.items():
+        for r in variant_results:
+            frame = pd.DataFrame(r["rows"])
+            model = frame["method"].str.startswith("model")
+            frame.loc[model, "method"] = frame.loc[model, "method"].str.replace("model", variant, n=1)
+            fold = r.get("fold_index", r.get("fold"))
+            baseline = ~model & frame["method"].map(lambda m: (fold, m) in seen)
+            seen |= {(fold, m) for m in frame.loc[~model, "method"]}
+            frame = frame[~baseline].copy()
+            frame.insert(0, "seed", int(r.get("seed") or 0))
+            frame.insert(0, "fold", fold)
+            frames.append(frame)
+    table = pd.concat(frames, ignore_index=True)
+    for metric in TRACK_METRICS:
+        table[metric] = table[metric].astype(np.float64)  # JSON nulls (undefined) as NaN
+    return table
 
 
-def _better(metric: str, value: float, other: float, truth: float | None) -> bool:
-    """Whether `value` is better than `other` on `metric`."""
-    direction = DIRECTION.get(metric, "lower")
-    if direction == "higher":
-        return value > other
-    if direction == "truth":
-        return abs(value - truth) < abs(other - truth)
-    return value < other
+def _per_piece(frame: pd.DataFrame, metric: str) -> pd.Series:
+    """The metric per piece (fold, track), averaged over seeds; undefined pieces left out."""
+    return frame.groupby(["fold", "track"])[metric].mean().dropna()
 
 
-def _relative(metric: str, value: float, reference: float, truth: float | None) -> float | None:
-    """How much better `value` is than `reference`, as a fraction of it (positive: better); None if
-    the reference is 0 (no scale)."""
-    direction = DIRECTION.get(metric, "lower")
-    if direction == "truth":
-        value, reference = abs(value - truth), abs(reference - truth)
-    if reference == 0:
+def _bootstrap(values: np.ndarray, config: ReportConfig) -> list[float] | None:
+    """The 95 % percentile interval of the mean of `values` over `config.bootstrap` resamples (seeded)."""
+    if len(values) < 2:
         return None
-    gain = (value - reference) / abs(reference)
-    return gain if direction == "higher" else -gain
+    rng = np.random.default_rng(config.bootstrap_seed)
+    means = values[rng.integers(0, len(values), (config.bootstrap, len(values)))].mean(axis=1)
+    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
 
 
-def _per_variant(setting: Any, variant: str) -> Any:
-    """A result's setting for its variant: one value, or a mapping by variant (`smoothing_s`)."""
-    return setting[variant] if isinstance(setting, dict) else setting
+def method_stats(frame: pd.DataFrame, metric: str, config: ReportConfig) -> dict[str, Any]:
+    """{mean, std, ci95, n} of one method's metric in one layer: the mean over pieces, the sample std of
+    the per-(fold, seed) means (None for one), the bootstrap interval over pieces, the number of pieces."""
+    pieces = _per_piece(frame, metric).to_numpy()
+    if not len(pieces):
+        return {"mean": None, "std": None, "ci95": None, "n": 0}
+    runs = frame.groupby(["fold", "seed"])[metric].mean().dropna()
+    return {"mean": float(pieces.mean()), "std": float(runs.std(ddof=1)) if len(runs) > 1 else None,
+            "ci95": _bootstrap(pieces, config), "n": int(len(pieces))}
+
+
+def difference_stats(frame: pd.DataFrame, other: pd.DataFrame, metric: str, config: ReportConfig) -> dict[str, Any]:
+    """The mean over pieces of (method − other) on `metric`, paired by piece, with its bootstrap interval
+    and whether the interval excludes 0."""
+    both = pd.concat([_per_piece(frame, metric), _per_piece(other, metric)], axis=1, join="inner").dropna()
+    gaps = (both.iloc[:, 0] - both.iloc[:, 1]).to_numpy()
+    if not len(gaps):
+        return {"mean": None, "ci95": None, "n": 0, "significant": False}
+    ci = _bootstrap(gaps, config)
+    return {"mean": float(gaps.mean()), "ci95": ci, "n": int(len(gaps)),
+            "significant": bool(ci is not None and (ci[0] > 0 or ci[1] < 0))}
 
 
 def aggregate(results: dict[str, list[dict]], config: ReportConfig = ReportConfig(),
-              paper_selection: dict[str, list] | None = None) -> dict[str, Any]:
-    """The metrics file: per variant, baseline and ground truth mean ± std across folds (all tracks and
-    per genre), MDLT-T's other generation modes (`<variant>_<mode>`), the paper's selection figure,
-    each variant against the best baseline per metric, and the AJE bar."""
-    by_fold: dict[str, dict] = {}  # baselines are the same for both variants: score each fold once
-    for variant_results in results.values():
+              paper_selection: dict[str, list] | None = None) -> tuple[dict[str, Any], pd.DataFrame]:
+    """metrics.json's contents and the pieces table (module docstring): `own` and `deployed`, each
+    method's metrics; `differences` of each model to each baseline per layer; `genres` (own layer, the
+    paper's table); each deployment step's share of changed frames per method; `floor_aje` (the second
+    dancer's AJE / √2); the paper's selection figure; the AJE bar (own layer)."""
+    table = pieces_table(results)
+    methods = list(dict.fromkeys(table["method"]))
+    out: dict[str, Any] = {}
+    for layer in LAYERS:
+        rows = table[table["layer"] == layer]
+        by_method = {m: rows[rows["method"] == m] for m in methods}
+        out[layer] = {m: {k: method_stats(f, k, config) for k in TRACK_METRICS} for m, f in by_method.items()}
+        out.setdefault("differences", {})[layer] = {
+            v: {b: {k: difference_stats(by_method[v], by_method[b], k, config) for k in TRACK_METRICS}
+                for b in BASELINES if b in by_method}
+            for v in results if v in by_method}
+    own = table[table["layer"] == "own"]
+    out["genres"] = {v: {g: {k: method_stats(f, k, config) for k in ("aje", "fid")}
+                         for g, f in own[own["method"] == v].groupby("genre")} for v in results}
+    out["changed"] = {}
+    for variant, variant_results in results.items():
         for r in variant_results:
-            by_fold.setdefault(str(r.get("fold")), r)
-    folds = list(by_fold.values())
-    out: dict[str, Any] = {v: _aggregate_method(rs, "model") for v, rs in results.items()}
+            for method, shares in r.get("changed", {}).items():
+                name = method.replace("model", variant, 1) if method.startswith("model") else method
+                out["changed"].setdefault(name, []).append(shares)
+    out["changed"] = {m: {step: float(np.mean([s[step] for s in shares])) for step in shares[0]}
+                      for m, shares in out["changed"].items()}
+    second = out["own"].get("second_dancer", {}).get("aje", {}).get("mean")
+    out["floor_aje"] = None if second is None else second / math.sqrt(2)
     out["generation"] = {v: rs[0].get("generation") for v, rs in results.items()}
-    out["smoothing_s"] = {v: _per_variant(rs[0].get("config", {}).get("smoothing_s", 0.0), v)
-                          for v, rs in results.items()}
-    out["dynamics_fraction"] = {v: rs[0].get("config", {}).get("dynamics_fraction", 0.0) for v, rs in results.items()}
-    out["beat_easing"] = {v: rs[0].get("config", {}).get("beat_easing", 0.0) for v, rs in results.items()}
-    out["widening_floor"] = {v: (rs[0].get("config", {}).get("widening") or {}).get("floor", 0.0) for v, rs in results.items()}
-    for v, rs in results.items():  # the same checkpoints generated another way (an inference setting)
-        for method in sorted(m for m in rs[0]["methods"] if m.startswith("model_")):
-            if all(method in r["methods"] for r in rs):
-                out[f"{v}_{method.removeprefix('model_')}"] = _aggregate_method(rs, method)
+    out["deploy"] = next(iter(results.values()))[0].get("deploy", {})
     out["paper_selection"] = {v: _mean_std(f) for v, f in (paper_selection or {}).items()}
-    out["baselines"] = {b: _aggregate_method(folds, b) for b in STANDING_BASELINES
-                        if all(b in r["methods"] for r in folds)}
-    out["ground_truth"] = _aggregate_method(folds, "ground_truth")
-    truth = {m: out["ground_truth"]["all"][m]["mean"] for m in SUMMARY_METRICS}
-    out["vs_best_baseline"], out["aje_bar"] = {}, {}
+    out["seeds"] = sorted({int(s) for s in table["seed"]})
+    out["aje_bar"] = {}
     for variant in results:
-        stand = {}
-        for metric in SUMMARY_METRICS:
-            value = out[variant]["all"][metric]["mean"]
-            scored = {b: m["all"][metric]["mean"] for b, m in out["baselines"].items()}
-            scored = {b: v for b, v in scored.items() if v is not None}
-            if value is None or not scored or (DIRECTION.get(metric) == "truth" and truth[metric] is None):
-                continue
-            best = next(iter(scored))
-            for b in scored:
-                if _better(metric, scored[b], scored[best], truth[metric]):
-                    best = b
-            stand[metric] = {"baseline": best, "baseline_value": scored[best], "value": value,
-                             "better": _better(metric, value, scored[best], truth[metric]),
-                             "relative": _relative(metric, value, scored[best], truth[metric]),
-                             "beats": [b for b in scored if _better(metric, value, scored[b], truth[metric])]}
-        out["vs_best_baseline"][variant] = stand
-        aje = out[variant]["all"]["aje"]["mean"]
-        mean_pose = out["baselines"]["mean_pose"]["all"]["aje"]["mean"]
-        random = out["baselines"]["random_dance"]["all"]["aje"]["mean"]
+        aje = out["own"][variant]["aje"]["mean"]
+        mean_pose, random = (out["own"][b]["aje"]["mean"] for b in ("mean_pose", "random_dance"))
         vs_mean = None if aje is None or not mean_pose else aje / mean_pose - 1
         vs_random = None if aje is None or not random else aje / random - 1
         out["aje_bar"][variant] = {
             "vs_mean_pose": vs_mean, "vs_random_dance": vs_random, "bar": -config.aje_bar,
             "met": bool(vs_mean is not None and vs_random is not None and vs_mean <= -config.aje_bar and vs_random < 0),
         }
+    return out, table
+
+
+def headline(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The few numbers `dvc exp show` shows (headline.json): HEADLINE of the two models in both layers,
+    the AJE of the mean pose, the random dance and the second dancer (own layer), and floor_aje."""
+    out: dict[str, Any] = {}
+    for layer in LAYERS:
+        out[layer] = {v: {k: metrics[layer][v][k]["mean"] for k in HEADLINE} for v in VARIANTS if v in metrics[layer]}
+    out["own"].update({b: {"aje": metrics["own"][b]["aje"]["mean"]}
+                       for b in ("mean_pose", "random_dance", "second_dancer") if b in metrics["own"]})
+    out["floor_aje"] = metrics.get("floor_aje")
     return out
+
+
+def _mean_std(values: list[float | None]) -> dict[str, float | None]:
+    """Mean and sample std (ddof 1) across folds of the defined values; std None for one fold."""
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    if not finite:
+        return {"mean": None, "std": None, "n": 0}
+    std = float(np.std(finite, ddof=1)) if len(finite) > 1 else None
+    return {"mean": float(np.mean(finite)), "std": std, "n": len(finite)}

@@ -8,8 +8,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from mdlt.evaluate import SUMMARY_METRICS
-from mdlt.report.aggregate import DIRECTION, METHOD_NAMES, METRIC_NAMES, PAPER, VARIANT_NAMES
+from mdlt.report.aggregate import METHOD_NAMES, METRIC_NAMES, PAPER, VARIANT_NAMES
+
+SHOWN = ("aje", "fid_k", "div_k", "bas_music", "bas_motion", "beat_lock", "range", "jerk", "over_acceleration")
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -24,6 +25,14 @@ def _pm(stats: dict[str, Any] | None) -> str:
     if not stats or stats.get("mean") is None:
         return "n/a"
     return f"{_fmt(stats['mean'])} ± {_fmt(stats['std'])}"  # std n/a for a single fold
+
+
+def _ci(stats: dict[str, Any] | None) -> str:
+    """A mean with its 95 % interval: `0.21 [0.19, 0.23]`."""
+    if not stats or stats.get("mean") is None:
+        return "n/a"
+    ci = stats.get("ci95")
+    return _fmt(stats["mean"]) + (f" [{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "")
 
 
 def _percent(fraction: float | None) -> str:
@@ -94,35 +103,35 @@ def summary_text(metrics: dict[str, Any], out_dir: str | Path) -> str:
 
 
 def bar_lines(metrics: dict[str, Any]) -> list[str]:
-    """One line per variant: its AJE against the mean-pose and random-dance baselines, and the bar."""
+    """One line per variant: its own AJE against the mean-pose and random-dance baselines, and the bar."""
     lines = []
     for v, bar in metrics["aje_bar"].items():
-        lines.append(f"**{VARIANT_NAMES[v]}**: AJE vs mean pose: {_percent(bar['vs_mean_pose'])} "
+        lines.append(f"**{VARIANT_NAMES[v]}** (own output): AJE vs mean pose: {_percent(bar['vs_mean_pose'])} "
                      f"(bar: {_percent(bar['bar'])}); AJE vs random dance: {_percent(bar['vs_random_dance'])} "
                      f"(bar: below 0 %) — {'**met**' if bar['met'] else '**NOT met**'}")
     return lines
 
 
 def _main_table(metrics: dict[str, Any], variants: list[str], dataset: str) -> tuple[list[str], list[list[str]]]:
-    """The paper's table layout: rows "All genres" and each genre (PhantomDance: one row), AJE and FID
-    per variant, and the paper's numbers beside ours where the data set is the paper's."""
+    """The paper's table layout (own layer): rows "All genres" and each genre (PhantomDance: one row), AJE
+    and FID per variant, and the paper's numbers beside ours where the data set is the paper's."""
     paper = PAPER.get(dataset)
     header = ["genre"]
     for v in variants:
         header += [f"{VARIANT_NAMES[v]} AJE (rad)", f"{VARIANT_NAMES[v]} FID (rad²)"]
-        if metrics.get("paper_selection", {}).get(v):
+        if metrics.get("paper_selection", {}).get(v, {}).get("mean") is not None:
             header.append(f"{VARIANT_NAMES[v]} AJE, paper's selection (optimistic)")
         if paper:
             header += [f"{VARIANT_NAMES[v]} paper AJE", f"{VARIANT_NAMES[v]} paper FID (%)"]
-    genres = [] if dataset == "phantomdance" else sorted({g for v in variants for g in metrics[v]["genres"]})
+    genres = [] if dataset == "phantomdance" else sorted({g for v in variants for g in metrics["genres"][v]})
     rows = []
     for row in ["All genres", *genres]:
         label = "PhantomDance" if dataset == "phantomdance" else (row if row == "All genres" else f"m{row}")
         cells = [label]
         for v in variants:
-            scores = metrics[v]["all"] if row == "All genres" else metrics[v]["genres"][row]
+            scores = metrics["own"][v] if row == "All genres" else metrics["genres"][v][row]
             cells += [_pm(scores["aje"]), _pm(scores["fid"])]
-            if metrics.get("paper_selection", {}).get(v):
+            if metrics.get("paper_selection", {}).get(v, {}).get("mean") is not None:
                 cells.append(_pm(metrics["paper_selection"][v]) if row == "All genres" else "—")
             if paper:
                 published = paper[v].get(row)
@@ -131,66 +140,35 @@ def _main_table(metrics: dict[str, Any], variants: list[str], dataset: str) -> t
     return header, rows
 
 
-def _methods_table(metrics: dict[str, Any], variants: list[str]) -> tuple[list[str], list[list[str]]]:
-    header = ["method", *(METRIC_NAMES[m] for m in SUMMARY_METRICS)]
-    sources = []
-    for v in variants:
-        of = {name: (metrics.get(name) or {}).get(v)
-              for name in ("dynamics_fraction", "smoothing_s", "widening_floor", "beat_easing")}
-        kept = [f"within {100 * of['dynamics_fraction']:g} % of the arm's limits"] if of["dynamics_fraction"] else []
-        # What each inference setting adds after generation, in order; a row "not X" lacks one, "unsmoothed" all.
-        after = {"smoothed": f"smoothed σ {of['smoothing_s']:g} s" if of["smoothing_s"] else "",
-                 "widened": f"widened to {of['widening_floor']:g} of the training dances' spread" if of["widening_floor"] else "",
-                 "eased": f"eased into the beats ({of['beat_easing']:g})" if of["beat_easing"] else ""}
-        setting = [*([metrics["generation"][v]] if v == "transformer" else []), *kept, *filter(None, after.values())]
-        sources.append((VARIANT_NAMES[v] + (f" ({', '.join(setting)})" if setting else ""), metrics[v]))
-        for key in (k for k in metrics if k.startswith(v + "_")):
-            other = key.removeprefix(v + "_")
-            lacks = {"unsmoothed": set(after), "not_widened": {"widened"}, "not_eased": {"eased"}}.get(other, set())
-            named = other.replace("_", " ")
-            if other == "unsmoothed":  # "unsmoothed, not widened and not eased"
-                parts = ["unsmoothed", *(f"not {name}" for name in ("widened", "eased") if after[name])]
-                named = " and ".join([", ".join(parts[:-1]), parts[-1]]) if len(parts) > 1 else parts[0]
-            setting = [named, *kept, *(label for name, label in after.items() if label and name not in lacks)]
-            sources.append((f"{VARIANT_NAMES[v]} ({', '.join(setting)}, same checkpoints)", metrics[key]))
-    sources += [(METHOD_NAMES[b], m) for b, m in metrics["baselines"].items()]
-    sources.append((METHOD_NAMES["ground_truth"] + " (reference)", metrics["ground_truth"]))
-    return header, [[name, *(_pm(m["all"][k]) for k in SUMMARY_METRICS)] for name, m in sources]
+def _methods_table(metrics: dict[str, Any], layer: str) -> tuple[list[str], list[list[str]]]:
+    """Every method's SHOWN metrics in `layer`: mean over pieces [95 % interval]."""
+    header = ["method", *(METRIC_NAMES[m] for m in SHOWN)]
+    rows = [[METHOD_NAMES.get(m, m), *(_ci(scores[k]) for k in SHOWN)] for m, scores in metrics[layer].items()]
+    return header, rows
 
 
-def _standing(metrics: dict[str, Any], variants: list[str]) -> tuple[tuple, list[str]]:
-    """The table of each variant against the best baseline per metric, and the plain sentences."""
-    header = ["metric", "better is"]
+def _differences(metrics: dict[str, Any], variants: list[str], layer: str) -> tuple[list[str], list[list[str]]]:
+    """Each model minus each baseline in `layer`, per metric: the mean difference [95 % interval], "n.s."
+    where the interval holds 0."""
+    header = ["model − baseline", *(METRIC_NAMES[m] for m in SHOWN)]
+    rows = []
     for v in variants:
-        header += [VARIANT_NAMES[v], "best baseline", f"{VARIANT_NAMES[v]} vs it"]
-    rows, sentences = [], []
-    baselines = list(metrics["baselines"])
-    for metric in SUMMARY_METRICS:
-        direction = {"lower": "lower", "higher": "higher", "truth": "nearer ground truth"}[DIRECTION.get(metric, "lower")]
-        row = [METRIC_NAMES[metric], direction]
-        for v in variants:
-            stand = metrics["vs_best_baseline"][v].get(metric)
-            if stand is None:
-                row += ["n/a"] * 3
-                continue
-            verdict = "better" if stand["better"] else "**worse**"
-            if stand["relative"] is None:
-                verdict += " (the baseline is 0)"
-            elif abs(stand["relative"]) >= 1:  # a factor reads better than thousands of per cent
-                factor = 1 + stand["relative"] if DIRECTION.get(metric) == "higher" else 1 - stand["relative"]
-                verdict += f": {_fmt(factor)}× the baseline" + (" (gap to ground truth)" if DIRECTION.get(metric) == "truth" else "")
-            elif stand["value"] != stand["baseline_value"]:
-                verdict += f" by {100 * abs(stand['relative']):.0f} %"
-            row += [_fmt(stand["value"]), f"{METHOD_NAMES[stand['baseline']]}: {_fmt(stand['baseline_value'])}", verdict]
-        rows.append(row)
-    for v in variants:
-        standings = metrics["vs_best_baseline"][v]
-        wins = [METRIC_NAMES[m] for m, s in standings.items() if len(s["beats"]) == len(baselines)]
-        losses = [f"{METRIC_NAMES[m]} to {', '.join(METHOD_NAMES[b] for b in baselines if b not in s['beats'])}"
-                  for m, s in standings.items() if len(s["beats"]) < len(baselines)]
-        sentences.append(f"**{VARIANT_NAMES[v]}** beats all {len(baselines)} baselines on: {', '.join(wins) or 'no metric'}.")
-        sentences.append(f"**{VARIANT_NAMES[v]}** does not beat every baseline on: {'; '.join(losses) or 'none'}.")
-    return (header, rows), sentences
+        for b, gaps in metrics["differences"][layer].get(v, {}).items():
+            cells = []
+            for k in SHOWN:
+                gap = gaps[k]
+                text = _ci(gap)
+                cells.append(text if gap.get("significant") or gap.get("mean") is None else f"{text} n.s.")
+            rows.append([f"{VARIANT_NAMES[v]} − {METHOD_NAMES[b]}", *cells])
+    return header, rows
+
+
+def _changed_table(metrics: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Each deployment step's share of changed frames, per method."""
+    steps = list(next(iter(metrics["changed"].values()), {}))
+    header = ["method", *(f"{step} (frames changed)" for step in steps)]
+    return header, [[METHOD_NAMES.get(m, m), *(f"{100 * shares[s]:.1f} %" for s in steps)]
+                    for m, shares in metrics["changed"].items()]
 
 
 def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
@@ -203,13 +181,12 @@ def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
     n_tracks = len(first["tracks"])
     settings = first.get("config", {})
     blocks.append(("p", f"Data set `{dataset}`, protocol `{protocol}`, {len(folds)} fold(s) (indices "
-                        f"{', '.join(map(str, folds))}), {n_tracks} test track(s) in the first. Every figure is "
-                        "the mean ± sample std across folds of the per-fold value (std n/a for one fold); a fold's "
-                        "value is the mean over its test tracks (FID_k, Div_k: over their "
-                        f"{_fmt(settings.get('clip_seconds'), 2)}-s clips). Each fold's best.pt was chosen on its "
-                        "selection pieces, taken from the training side; the test pieces chose nothing and were "
-                        "scored once. The column \"paper's selection\" is the paper's own rule, the lowest test "
-                        "AJE over training: optimistic by construction, never the headline."))
+                        f"{', '.join(map(str, folds))}), {n_tracks} test track(s) in the first. A metric is computed "
+                        f"per test piece (FID_k, Div_k over its {_fmt(settings.get('clip_seconds'), 2)}-s clips), "
+                        "then averaged over pieces, with a bootstrap 95 % interval over pieces; the paper's layout "
+                        "shows the mean ± sample std across folds. Each fold's best.pt was chosen on the selection "
+                        "pieces, held aside from every fold's tests; the test pieces chose nothing and were scored "
+                        "once. Every table: reports/pieces.parquet, a row per fold, seed, piece, method and layer."))
     blocks.append(("ul", [f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
                           f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
                           for r in fold_results]))
@@ -217,36 +194,42 @@ def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
 
 
 def _results(metrics, variants, dataset) -> list[tuple]:
-    """The AJE bar, the paper's table, every metric and method, the standing against the baselines."""
-    blocks: list[tuple] = []
-    blocks.append(("h", 2, "The AJE bar"))
+    """The headline (own layer), the differences, the paper's table, then the deployed layer."""
+    floor = metrics.get("floor_aje")
+    blocks: list[tuple] = [("h", 2, "The models' own dance (headline)")]
+    blocks.append(("p", "Each method's trajectory as it is: for the models, the free-running output of "
+                        "`mdlt.generate.generate`, nothing after it. Mean over the test pieces of all folds [bootstrap "
+                        "95 % interval over pieces]. FID_k and Div_k compare each piece's clips with the clips of the "
+                        "fold's training dances; range is the output's spread over the true dance's (1 = as wide); "
+                        "beat lock is BAS less its mean with the music's beats shifted by ¼, ½ and ¾ of a beat (0: "
+                        "no lock to where this music's beats are). The second dancer is another dancer's dance of "
+                        "the same music, a human reference"
+                        + (f"; `floor_aje` = its AJE / √2 = {_fmt(floor)} rad, the AJE of the best possible "
+                           "predictor when the dancers' personal parts are independent." if floor is not None else ".")))
+    blocks.append(("table", *_methods_table(metrics, "own")))
     blocks.append(("ul", bar_lines(metrics)))
-    blocks.append(("h", 2, "Results in the paper's layout"))
+    blocks.append(("h", 3, "The models against the baselines (own layer)"))
+    blocks.append(("table", *_differences(metrics, variants, "own")))
+    blocks.append(("h", 2, "Results in the paper's layout (own layer)"))
     blocks.append(("table", *_main_table(metrics, variants, dataset)))
     if dataset in PAPER:
         blocks.append(("p", "The paper's columns are its published Table "
                             f"{'1' if dataset == 'aistpp' else '2'}; it reports FID in %, we report FID in rad² "
-                            "(SPEC §6), so only the AJE columns compare directly. Its genre rows come from the "
-                            "per-genre protocol, its All-genres row from the all-genres one."))
+                            "(SPEC §6), so only the AJE columns compare directly."))
     else:
         blocks.append(("p", "The paper's published numbers are not shown: they are for AIST++ and PhantomDance, "
-                            f"not for `{dataset}`."))
-    blocks.append(("h", 2, "All metrics, models and baselines (all genres)"))
-    blocks.append(("table", *_methods_table(metrics, variants)))
-    floor = max((metrics.get("widening_floor") or {}).values(), default=0.0)
-    if floor:
-        blocks.append(("p", f"The generated dances' slow moves, the arm's centre from section to section, are widened "
-                            f"after generation until the arm spreads over {floor:g} of the training dances' range "
-                            "(`evaluate.widening`): a model trained to the mean of the dances the music allows moves "
-                            "less than any of them. It scales the models' own moves, not their timing or direction; "
-                            "their own amplitude is the \"not widened\" row."))
-    blocks.append(("h", 2, "Where the models stand against the baselines"))
-    table, sentences = _standing(metrics, variants)
-    blocks.append(("table", *table))
-    blocks.append(("ul", sentences))
-    blocks.append(("p", "The still mean pose scores 0 on the feasibility metrics (it never moves), so it is the "
-                        "best baseline there by construction; compare those with the ground truth's row, the "
-                        "dance the robot is meant to perform."))
+                            f"not for `{dataset}`. The paper's selection (lowest test AJE over training, on the "
+                            "model's own output like the headline) is optimistic by construction."))
+    chain = metrics.get("deploy", {})
+    blocks.append(("h", 2, "Deployed: what the deployment chain adds"))
+    blocks.append(("p", "The same trajectories, every method's alike, through the one deployment chain `mdlt dance` "
+                        "runs (`deploy:`: projection into " f"{_fmt(chain.get('dynamics_fraction'), 2)} of the UR3's "
+                        f"velocity and acceleration limits, smoothing σ {_fmt(chain.get('smoothing_s'), 2)} s, widening "
+                        "of slow moves, easing into the beats, the safety filter). What improves here for every "
+                        "method is the chain's, not a model's."))
+    blocks.append(("table", *_methods_table(metrics, "deployed")))
+    blocks.append(("table", *_differences(metrics, variants, "deployed")))
+    blocks.append(("table", *_changed_table(metrics)))
     return blocks
 
 
@@ -268,7 +251,7 @@ def _dance_range(ranges: dict[str, list[dict[str, Any]]], variants: list[str], i
                         "wrist) as a share of the training dances'; beat-scale swing: the same after a centred "
                         "moving mean is taken off (the motion on the scale of beats). Mean over folds; the first "
                         "rows, for comparison, are the test pieces' true dances and the model's test pieces (the "
-                        "headline generations above, before the filter)."))
+                        "deployed layer above)."))
     header = ["variant", "music", "range (q1 · q2 · q3 · q4)", "beat-scale swing", "frames the filter changed",
               "largest change"]
     rows = []
@@ -297,8 +280,7 @@ def _dance_range(ranges: dict[str, list[dict[str, Any]]], variants: list[str], i
     return blocks
 
 
-def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
-           easing: float) -> list[tuple]:
+def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir) -> list[tuple]:
     """The learning curves, the angle and beat plots, the UR3 video."""
     def rel(path: Path) -> str:  # media links relative to the page, so the folder moves as a whole
         return Path(path).relative_to(out_dir).as_posix()
@@ -315,15 +297,12 @@ def _media(track, config, folds, out_dir, angles_png, beats_png, curves_png, vid
     blocks.append(("img", rel(angles_png), f"predicted vs true joint angles of {track}"))
     blocks.append(("h", 2, f"On the beat? {track}"))
     blocks.append(("p", "The arm's mean joint speed, smoothed as the beat alignment score smooths it: a dance on "
-                        "the beat slows to a turn (a dot, a motion beat) at each grey line (a music beat)." +
-                        (f" The generated dances are eased into the music's beats (strength {easing:g}, "
-                         "`evaluate.beat_easing`): their slow points on the beats are put there after generation, "
-                         "from the beats the features hold; the models' own timing is the \"not eased\" row of "
-                         "the table above." if easing else "")))
+                        "the beat slows to a turn (a dot, a motion beat) at each grey line (a music beat). The "
+                        "models' own output (the headline layer)."))
     blocks.append(("img", rel(beats_png), f"arm speed against the music's beats, {track}"))
     blocks.append(("h", 2, "The UR3 dancing"))
     blocks.append(("p", f"Left: {VARIANT_NAMES[config.video_variant]}'s generated dance on {track} (fold {folds[0]}, "
-                        f"held out, before the safety filter); right: the true dance. The first "
+                        f"held out, deployed: through the deployment chain, as the robot would dance it); right: the true dance. The first "
                         f"{config.video_seconds:g} s, rendered headless in MuJoCo with the music."))
     blocks.append(("video", rel(video), f"UR3 video ({rel(video)})"))
     return blocks
@@ -337,17 +316,22 @@ def _glossary(settings) -> list[tuple]:
         "AJE: RMS over frames and joints of the wrapped angle difference, radians (the paper's).",
         "FID: Fréchet distance of Gaussians fitted to a piece's generated and true 4-d pose frames, rad², "
         "averaged over pieces (the paper's).",
-        "FID_k, Div_k: Fréchet distance and mean pairwise distance of clip-level kinetic features (per joint "
-        "mean squared angular velocity and acceleration, mean end-effector speed from UR3 kinematics), "
-        "z-scored by the true clips.",
-        "BAS: for each music beat, exp(−d²/18) with d the frames to the nearest motion beat (minimum of the "
-        "smoothed angular speed), averaged.",
+        "FID_k, Div_k: Fréchet distance and mean pairwise distance of a piece's clip-level kinetic features "
+        "(per joint mean squared angular velocity and acceleration, mean end-effector speed from UR3 "
+        "kinematics), z-scored by, and compared with, the clips of the fold's training dances (Bailando, FACT).",
+        "BAS (music): for each music beat, exp(−d²/18) with d the frames to the nearest motion beat (minimum of "
+        "the Gaussian-smoothed angular speed, σ 5), averaged over music beats (Bailando's code). BAS (motion): "
+        "for each motion beat (minimum of the velocity envelope over ±10 frames, argrelextrema), the same to the "
+        "nearest music beat, averaged over motion beats (the AIST++/FACT code).",
+        "Beat lock: BAS (music) less its mean with the music beats shifted by ¼, ½ and ¾ of the median beat "
+        "interval: about 0 for motion that ignores where this music's beats are. Range: per joint, the "
+        "output's spread over the true dance's, averaged.",
         "Feasibility: share of frames over the UR3 velocity and acceleration limits, mean absolute jerk, and "
         "the RMS tracking error of the simulated UR3's position actuators playing the trajectory.",
         "Baselines: the training mean pose (circular mean per joint); a random training dance (seeded); "
         f"nearest-neighbour retrieval of training poses by the audio of each window of "
-        f"{settings.get('nn_window', 'n/a')} frames (same normaliser); where the models are eased into the beats, "
-        "the same random dance eased the same way (what the easing brings without a model).",
+        f"{settings.get('nn_window', 'n/a')} frames (same normaliser); the second dancer (another dancer's dance "
+        "of the same music, where the data set has one).",
     ]))
     return blocks
 
@@ -359,6 +343,5 @@ def report_blocks(metrics, variants, dataset, protocol, folds, first, track, con
             *_results(metrics, variants, dataset),
             *_dance_range(metrics.get("dance_range") or {}, variants,
                           Path(range_png).relative_to(out_dir).as_posix() if range_png else None),
-            *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir,
-                    max((metrics.get("beat_easing") or {}).values(), default=0.0)),
+            *_media(track, config, folds, out_dir, angles_png, beats_png, curves_png, video, models_dir),
             *_glossary(first.get("config", {}))]

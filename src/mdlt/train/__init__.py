@@ -53,7 +53,7 @@
 * The feature normaliser is fitted on the fold's training tracks only and saved in every checkpoint.
 * Validation every `eval_every` steps (and at the end): batched autoregressive generation (MDLT-T with
   `val_generation`) of the fold's `select` tracks, mean AJE and paper FID over them; `best.pt` keeps
-  the best select AJE. Without a selection set (folds.select_per_genre: 0), best.pt is the latest
+  the best select AJE. Without a selection set (folds.select_pieces: []), best.pt is the latest
   checkpoint. The fold's `test` tracks are generated too, for one figure only: the paper's selection
   rule, the lowest test AJE over training (`paper_aje`, optimistic by construction, reported as such);
   they choose nothing.

@@ -20,7 +20,8 @@ from tqdm import tqdm
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from mdlt.fileio import atomic_path
-from mdlt.generate import dance_spread, generate, torch_threads
+from mdlt.deploy import dance_spread
+from mdlt.generate import generate, torch_threads
 from mdlt.baselines import mean_pose
 from mdlt.metrics import aje, fid_paper
 from mdlt.models import build_model, resolve_device
