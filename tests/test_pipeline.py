@@ -136,7 +136,7 @@ def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistp
     folds = json.loads((project / "data" / "folds" / "aistpp-all.json").read_text())["folds"]
     assert [f["test"] for f in folds] == [["mBR2", "mJS2"], ["mJS4"]]
     metrics = json.loads((project / "reports" / "metrics.json").read_text())
-    assert set(metrics) >= {"transformer", "mamba"}
+    assert set(metrics["own"]) >= {"transformer", "mamba"}
     index = (project / "reports" / "index.md").read_text()
     assert "fold all-4: selection none (best.pt: last); test mJS4" in index, index[:2500]
     # Each run danced to the five other clips; the report shows them beside the test pieces.
