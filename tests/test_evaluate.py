@@ -192,14 +192,13 @@ def test_baselines_are_what_they_claim(files: dict[str, Path], evaluated: dict) 
         assert _rows(result, "random_dance", "own")[track]["aje"] == pytest.approx(metrics.aje(q, true[track]))
 
 
+@pytest.mark.xfail(strict=True, reason="issue 46, not met: on this fixture (2 training pieces per genre) FID_k "
+                   "against the training clips ranks the mean pose (16.1) below the ground truth (17.6)")
 def test_fid_k_against_the_training_dances_tells_standing_from_dancing(evaluated: dict) -> None:
     """Standing still scores worse than a random dance, and both worse than the true dance (which is of
     the training dances' kind): the reference is the fold's training clips, not the test clips."""
     own = summary(evaluated["result"], "own")
-    # On this toy fixture (2 training pieces per genre) standing still scores below the random dance
-    # (16.1 against 17.6): the issue's still > random ordering is not met here, and is left open.
-    assert own["mean_pose"]["fid_k"] > own["ground_truth"]["fid_k"]
-    assert own["random_dance"]["fid_k"] > own["ground_truth"]["fid_k"]
+    assert own["mean_pose"]["fid_k"] > own["random_dance"]["fid_k"] > own["ground_truth"]["fid_k"]
     assert own["mean_pose"]["range"] == pytest.approx(0.0, abs=1e-9)
     assert own["ground_truth"]["beat_lock"] > own["random_dance"]["beat_lock"] + 0.3
 

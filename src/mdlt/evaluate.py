@@ -81,6 +81,10 @@ class EvalConfig:
             raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
                              f"beat_order >= 1 and threads >= 0; got {self}")
 
+    def clip_frames(self, fps: float) -> int:
+        """Frames per kinetic-feature clip at `fps` (at least 3: an acceleration needs them)."""
+        return max(3, int(round(self.clip_seconds * fps)))
+
 
 # --- Scoring -------------------------------------------------------------------------------------
 
@@ -90,8 +94,7 @@ def score_track(q: np.ndarray, true: np.ndarray, music_beats: np.ndarray, refere
     """Every metric of generated angles `q` (T, 4) against the true ones; `reference` holds the kinetic
     clip features of the fold's training dances (FID_k, Div_k)."""
     limits = robot.config
-    clip = max(3, int(round(config.clip_seconds * fps)))
-    clips = metrics.clip_features([q], fps, clip, (limits.wrist_2, limits.wrist_3))
+    clips = metrics.clip_features([q], fps, config.clip_frames(fps), (limits.wrist_2, limits.wrist_3))
     enough = len(clips) >= 2
     bailando_beats = metrics.motion_beats(q, config.beat_smoothing)
     return {
@@ -190,8 +193,7 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
         deployed[method] = [d.poses for d in done]
         changed[method] = {step: float(np.mean([d.changed[step] for d in done])) for step in done[0].changed}
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
-    clip = max(3, int(round(config.clip_seconds * fps)))
-    reference = metrics.clip_features(train_angles, fps, clip, wrists)
+    reference = metrics.clip_features(train_angles, fps, config.clip_frames(fps), wrists)
     result: dict[str, Any] = {
         "version": RESULT_VERSION, "variant": checkpoint.variant, "step": checkpoint.step, "fps": fps,
         "config": dataclasses.asdict(config), "deploy": dataclasses.asdict(chain), "generation": modes[0],

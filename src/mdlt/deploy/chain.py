@@ -24,6 +24,7 @@ import numpy as np
 
 from mdlt.audio.recipe import FeatureConfig
 from mdlt.data.schema import beat_frames
+from mdlt.metrics import wrap_angle
 from mdlt.deploy.steps import (StreamingSmoother, WideningConfig, arm_dynamics, beats_to_ease, ease_into_beats,
                                project_dynamics, project_step, smooth, widen_slow_moves)
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
@@ -72,7 +73,7 @@ def _share(before: np.ndarray, after: np.ndarray) -> float:
     """Share of frames where some joint differs by more than CHANGED_RAD (on the circle)."""
     if not len(before):
         return 0.0
-    moved = np.abs(np.angle(np.exp(1j * (np.asarray(after, np.float64) - before))))
+    moved = np.abs(wrap_angle(np.asarray(after, np.float64) - before))
     return float(np.mean(moved.max(axis=1) > CHANGED_RAD))
 
 
