@@ -1,6 +1,7 @@
 """Training steps of MDLT-T and MDLT-M against what a user would otherwise run, sides interleaved.
 
-A step is what `mdlt.train` does: sample 16 windows of K frames, forward, loss, backward, Adam.
+A step is `mdlt.train`'s own `train_step` for every side (sample 16 windows of K frames, forward, loss,
+backward, Adam), with the baselines' models in place of mdlt's.
 * MDLT-T at the paper configuration (bidirectional encoder, full cross-attention, K 20) against the
   published architecture typed with torch's layers: the same embeddings around nn.TransformerEncoder /
   nn.TransformerDecoder (pre-norm, nn.Dropout), plain Adam.
@@ -37,16 +38,19 @@ import sys
 import time
 from unittest import mock
 
-import mdlt  # noqa: F401  (before torch: its OpenMP settings)
-import numpy as np
-import torch
-from torch import nn
+from mdlt.workers import configure_process
 
-import mdlt.models.scan as scan
-from mdlt.models import MambaConfig, TransformerConfig, build_model
-from mdlt.project import ProjectConfig
-from mdlt.train import (TrackSet, TrainConfig, keep_freed_memory, precision, rollout_inputs, sample_windows,
-                        window_loss)
+configure_process()  # as the `mdlt` command does, before torch loads: OpenMP reads its wait policy then
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch import nn  # noqa: E402
+
+import mdlt.models.scan as scan  # noqa: E402
+from mdlt.models import MambaConfig, TransformerConfig, build_model  # noqa: E402
+from mdlt.project import ProjectConfig  # noqa: E402
+from mdlt.train import TrackSet, TrainConfig, VariantWeights, keep_freed_memory  # noqa: E402
+from mdlt.train.loop import FoldData, train_step  # noqa: E402
 
 BATCH = 16
 PAPER_T = TransformerConfig(max_positions=1800, causal_encoder=False, causal_cross_attention=False,
@@ -54,7 +58,8 @@ PAPER_T = TransformerConfig(max_positions=1800, causal_encoder=False, causal_cro
 PAPER_M = MambaConfig()
 
 
-def synthetic_tracks(pieces: int = 15, frames: int = 1500, seed: int = 0) -> TrackSet:
+def synthetic_tracks(pieces: int = 15, frames: int = 1500, seed: int = 0) -> FoldData:
+    """Random pieces as a fold's training set, which `train_step` samples its windows from."""
     rng = np.random.default_rng(seed)
     lengths = torch.full((pieces,), frames)
     poses = torch.from_numpy(rng.uniform(-1, 1, (pieces * frames, 4)).astype(np.float32))
@@ -62,7 +67,9 @@ def synthetic_tracks(pieces: int = 15, frames: int = 1500, seed: int = 0) -> Tra
     offsets = torch.arange(pieces) * frames
     prev[offsets] = 0
     audio = torch.from_numpy(rng.uniform(0.1, 0.9, (pieces * frames, 438)).astype(np.float32))
-    return TrackSet([f"p{i}" for i in range(pieces)], audio, poses, prev, offsets, lengths)
+    tracks = TrackSet([f"p{i}" for i in range(pieces)], audio, poses, prev, offsets, lengths)
+    tempogram = torch.arange(438) >= 438 - TransformerConfig().tempogram_dim
+    return FoldData({}, None, tracks, tracks, tempogram)
 
 
 class TorchLayersTransformer(nn.Module):
@@ -70,6 +77,7 @@ class TorchLayersTransformer(nn.Module):
 
     def __init__(self, c: TransformerConfig) -> None:
         super().__init__()
+        self.context = c.context
         self.audio, self.pose = nn.Linear(c.audio_dim, c.d_model), nn.Linear(c.pose_dim, c.d_model)
         self.positions = nn.Embedding(c.max_positions, c.d_model)
         self.dropout = nn.Dropout(c.dropout)
@@ -96,6 +104,7 @@ class MambapyModel(nn.Module):
 
     def __init__(self, c: MambaConfig) -> None:
         super().__init__()
+        self.context = c.context
         from mambapy.mamba import Mamba, MambaConfig as MambapyConfig
 
         shell = build_model("mamba", c)
@@ -119,58 +128,48 @@ def set_allocator(glibc_defaults: bool) -> None:
     ctypes.CDLL("libc.so.6").malloc_trim(0)                  # and what the heap kept, handed back now
 
 
+# The paper's step: no rollout passes, pose offset, velocity, swing or tempogram-dropout terms.
+PAPER_STEP = TrainConfig(batch_size=BATCH, rollout_passes=1, pose_offset=0.0, velocity_weight=0.0, tempogram_dropout=0.0,
+                         swing_weight=VariantWeights(transformer=0.0, mamba=0.0))
+
+
 @dataclasses.dataclass
 class Side:
-    """One side of a comparison: a model, its optimiser and the training options its step uses."""
+    """One side of a comparison: a model, its optimiser and the training options of its step, which is
+    `mdlt.train`'s own `train_step` for every side (the baselines' models in place of mdlt's)."""
 
     label: str
-    model: nn.Module
+    model: nn.Module              # has `context`, the window length K, as mdlt's models do
     optimiser: torch.optim.Optimizer
-    context: int
-    train: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(
-        rollout_passes=1, pose_offset=0.0, velocity_weight=0.0))  # the paper's step
-    swing_weight: float = 0.0     # train.swing_weight of the side's variant (the paper's step: 0)
+    variant: str                  # whose train.swing_weight the step uses
+    train: TrainConfig = PAPER_STEP
     glibc_defaults: bool = False  # step under glibc's initial allocator settings, not mdlt.train's
-    precision: str = "float32"    # train.precision: bfloat16 runs the forward passes under autocast
 
-    def step(self, tracks: TrackSet, generator: torch.Generator, device: torch.device) -> None:
+    def step(self, tracks: FoldData, generator: torch.Generator, device: torch.device) -> None:
         set_allocator(self.glibc_defaults)
-        batch = sample_windows(tracks, BATCH, self.context, generator).to(device)
-        if self.train.pose_offset:
-            offset = self.train.pose_offset * torch.randn(BATCH, 1, 4, device=device)
-            batch.prev = batch.prev + offset * batch.valid[..., None]
-        with precision(device, self.precision):  # as mdlt.train's step
-            prev = rollout_inputs(self.model, batch, self.train.rollout_passes, self.train.rollout_dropout)
-            predicted = self.model(batch.audio, prev, batch.valid, batch.start)
-        loss = window_loss(predicted.float(), batch.target, batch.valid, self.train.velocity_weight,
-                           self.swing_weight)
-        self.optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimiser.step()
+        train_step(self.model, self.variant, self.optimiser, tracks, self.train, generator, device)
 
 
-def project_side(label: str, variant: str, config, device: torch.device, train: TrainConfig | None = None,
+def project_side(label: str, variant: str, config, device: torch.device, train: TrainConfig = PAPER_STEP,
                  precision: str = "float32") -> Side:
     torch.manual_seed(0)
     model = build_model(variant, config).to(device).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-4, fused=True)   # as mdlt.train
-    side = Side(label, model, optimiser, config.context, precision=precision)
-    if train is not None:
-        side.train, side.swing_weight = train, train.swing_weight.of(variant)
-    return side
+    return Side(label, model, optimiser, variant, dataclasses.replace(train, precision=precision))
 
 
-def baseline_side(label: str, model: nn.Module, context: int, device: torch.device,
+def baseline_side(label: str, model: nn.Module, variant: str, device: torch.device,
                   precision: str = "float32") -> Side:
     model = model.to(device).train()
-    return Side(label, model, torch.optim.Adam(model.parameters(), lr=1e-4), context, precision=precision)
+    return Side(label, model, torch.optim.Adam(model.parameters(), lr=1e-4), variant,
+                dataclasses.replace(PAPER_STEP, precision=precision))
 
 
-def baseline_sides(label: str, make_model, context: int, device: torch.device) -> list[Side]:
+def baseline_sides(label: str, make_model, variant: str, device: torch.device) -> list[Side]:
     """The baseline as a user runs it (glibc's allocator settings; on a Linux CPU) and with mdlt.train's."""
-    sides = [baseline_side(f"{label} (mdlt's allocator)", make_model(), context, device)]
+    sides = [baseline_side(f"{label} (mdlt's allocator)", make_model(), variant, device)]
     if device.type == "cpu" and sys.platform.startswith("linux"):
-        as_run = baseline_side(f"{label} (as run: glibc's allocator)", make_model(), context, device)
+        as_run = baseline_side(f"{label} (as run: glibc's allocator)", make_model(), variant, device)
         as_run.glibc_defaults = True
         sides.insert(0, as_run)
     return sides
@@ -185,7 +184,7 @@ def timed_steps(step, seconds: float) -> float:
     return (time.perf_counter() - began) / n
 
 
-def seconds_per_step(sides: list[Side], tracks: TrackSet, device: torch.device, seconds: float,
+def seconds_per_step(sides: list[Side], tracks: FoldData, device: torch.device, seconds: float,
                      rounds: int = 5) -> list[float]:
     """Median seconds per step of each side over `rounds` interleaved rounds (after one warm-up step)."""
     generator = torch.Generator().manual_seed(0)
@@ -202,7 +201,7 @@ def seconds_per_step(sides: list[Side], tracks: TrackSet, device: torch.device, 
     return [statistics.median(record) for record in times]
 
 
-def compare(title: str, sides: list[Side], tracks: TrackSet, device: torch.device, seconds: float) -> None:
+def compare(title: str, sides: list[Side], tracks: FoldData, device: torch.device, seconds: float) -> None:
     """Print each side's step time and the first side's speed-up over each other side."""
     times = seconds_per_step(sides, tracks, device, seconds)
     cells = "  vs  ".join(f"{side.label} {t * 1000:.0f} ms" for side, t in zip(sides, times))
@@ -218,7 +217,7 @@ def busy(stop) -> None:
             x += 1
 
 
-def under_load(side: Side, tracks: TrackSet, device: torch.device, seconds: float, rounds: int = 4) -> None:
+def under_load(side: Side, tracks: FoldData, device: torch.device, seconds: float, rounds: int = 4) -> None:
     generator = torch.Generator().manual_seed(0)
     side.step(tracks, generator, device)
     times: dict[str, list[float]] = {"alone": [], "loaded": []}
@@ -252,7 +251,7 @@ def _one_thread_runner(variant: str, conn) -> None:
         conn.send(timed_steps(lambda: side.step(tracks, generator, device), seconds))
 
 
-def runs_at_once(project: ProjectConfig, tracks: TrackSet, seconds: float, rounds: int = 4) -> None:
+def runs_at_once(project: ProjectConfig, tracks: FoldData, seconds: float, rounds: int = 4) -> None:
     """The default's MDLT-T and MDLT-M steps one after the other on all threads (`train.threads: 0`),
     against both at once in two processes on one thread each (`make repro`), rounds interleaved."""
     device, variants = torch.device("cpu"), ("transformer", "mamba")
@@ -310,10 +309,10 @@ def main() -> None:
     for device in devices:
         compare(f"MDLT-T paper step (K {PAPER_T.context})",
                 [project_side("mdlt", "transformer", PAPER_T, device)]
-                + baseline_sides("torch layers", lambda: TorchLayersTransformer(PAPER_T), PAPER_T.context, device),
+                + baseline_sides("torch layers", lambda: TorchLayersTransformer(PAPER_T), "transformer", device),
                 tracks, device, args.seconds)
         try:
-            mambapy_sides = baseline_sides("mambapy", lambda: MambapyModel(PAPER_M), PAPER_M.context, device)
+            mambapy_sides = baseline_sides("mambapy", lambda: MambapyModel(PAPER_M), "mamba", device)
         except ImportError:
             mambapy_sides = []
             print("mambapy is not installed (pip install -e '.[bench]'): MDLT-M is timed alone")
@@ -322,15 +321,15 @@ def main() -> None:
         # train.precision bfloat16: against the baselines as they are run (float32), and under autocast too.
         compare(f"MDLT-T paper step (K {PAPER_T.context}), train.precision bfloat16",
                 [project_side("mdlt bfloat16", "transformer", PAPER_T, device, precision="bfloat16")]
-                + baseline_sides("torch layers float32", lambda: TorchLayersTransformer(PAPER_T), PAPER_T.context,
+                + baseline_sides("torch layers float32", lambda: TorchLayersTransformer(PAPER_T), "transformer",
                                  device)
                 + [baseline_side("torch layers bfloat16 (mdlt's allocator)", TorchLayersTransformer(PAPER_T),
-                                 PAPER_T.context, device, precision="bfloat16")],
+                                 "transformer", device, precision="bfloat16")],
                 tracks, device, args.seconds)
         compare(f"MDLT-M paper step (K {PAPER_M.context}), train.precision bfloat16",
                 [project_side("mdlt bfloat16", "mamba", PAPER_M, device, precision="bfloat16")]
-                + (baseline_sides("mambapy float32", lambda: MambapyModel(PAPER_M), PAPER_M.context, device)
-                   + [baseline_side("mambapy bfloat16 (mdlt's allocator)", MambapyModel(PAPER_M), PAPER_M.context,
+                + (baseline_sides("mambapy float32", lambda: MambapyModel(PAPER_M), "mamba", device)
+                   + [baseline_side("mambapy bfloat16 (mdlt's allocator)", MambapyModel(PAPER_M), "mamba",
                                     device, precision="bfloat16")] if mambapy_sides else []),
                 tracks, device, args.seconds)
         if device.type == "cuda" and scan.selective_scan_fn is not None:

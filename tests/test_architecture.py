@@ -101,3 +101,37 @@ def test_params_yaml_is_read_in_one_module() -> None:
     # The typed reader: params.yaml's sections (project) and a checkpoint's stored model config (models).
     section_readers = {module_name(p) for p in MODULES if "read_section(" in p.read_text()}
     assert section_readers == {"mdlt.config", "mdlt.project", "mdlt.models"}
+
+
+def test_importing_mdlt_changes_nothing_in_the_process() -> None:
+    """Every module imported in a fresh interpreter leaves os.environ as it was: the run's settings are
+    applied by the command (`configure_process`), not by an import."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from mdlt.workers import PROCESS_ENVIRONMENT
+
+    names = [module_name(path) for path in MODULES if path.name != "__main__.py"]
+    script = ("import importlib, json, os, sys\nbefore = dict(os.environ)\n"
+              f"for name in {names!r}:\n    importlib.import_module(name)\n"
+              "print(json.dumps([k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k)]))")
+    env = {k: v for k, v in os.environ.items() if k not in PROCESS_ENVIRONMENT}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
+def test_the_command_applies_the_process_settings() -> None:
+    """`mdlt` (here `mdlt --version`) sets PROCESS_ENVIRONMENT before it parses its arguments."""
+    import os
+    import subprocess
+    import sys
+
+    from mdlt.workers import PROCESS_ENVIRONMENT
+
+    env = {k: v for k, v in os.environ.items() if k not in PROCESS_ENVIRONMENT}
+    script = ("import os\nfrom mdlt.cli import main\ntry:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+              f"print(all(os.environ[k] == v for k, v in {dict(PROCESS_ENVIRONMENT)!r}.items()))")
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-1] == "True"

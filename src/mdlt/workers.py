@@ -23,6 +23,26 @@ from typing import Any, TypeVar
 T = TypeVar("T")
 _PR_SET_PDEATHSIG = 1
 
+# What a run of mdlt wants of its process, each unless the user set it: applied by `configure_process`,
+# which the `mdlt` command and the stages call before anything loads torch, numba or MuJoCo (each reads
+# its variable when it loads), never by importing a module.
+PROCESS_ENVIRONMENT = {
+    # OpenMP threads (torch's) that wait at a barrier sleep instead of spinning: with spinning, one process
+    # on another core made a 2-thread training step 3x slower, with sleeping 1.9x (bench/train.py --load).
+    "OMP_WAIT_POLICY": "PASSIVE",
+    # numba's workqueue threads sleep between calls; OpenMP's spin and fight torch's under load.
+    "NUMBA_THREADING_LAYER": "workqueue",
+    # Rendering is headless: MuJoCo through EGL (`osmesa` is the other headless choice).
+    "MUJOCO_GL": "egl",
+}
+
+
+def configure_process() -> None:
+    """Set PROCESS_ENVIRONMENT's variables that the environment does not already set. Call it first
+    thing, before torch, numba or MuJoCo load: the command-line entries do."""
+    for name, value in PROCESS_ENVIRONMENT.items():
+        os.environ.setdefault(name, value)
+
 
 def resolve_jobs(jobs: Any, key: str = "jobs") -> int:
     """Worker processes for `jobs` (0 or None: all cores available to this process); `key` names the

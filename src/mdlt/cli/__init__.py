@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 from mdlt import __version__
 from mdlt.cli import data, models
-from mdlt.workers import terminate_cleanly
+from mdlt.workers import configure_process, terminate_cleanly
 
 # The errors a user's input can cause: reported in one line (a traceback only with MDLT_DEBUG=1).
 USER_ERRORS = (ValueError, FileNotFoundError, NotImplementedError, IsADirectoryError, NotADirectoryError,
@@ -58,6 +58,7 @@ def report_errors(where: str, run: Callable[[], object]) -> int:
 def stage(name: str, argv: list[str] | None = None) -> None:
     """Entry point of the `stages/<name>.py` shim: its subcommand on the script's arguments, with
     one-line errors naming the stage; exits non-zero on an error."""
+    configure_process()
     args = build_parser().parse_args([STAGE_COMMANDS[name], *(sys.argv[1:] if argv is None else argv)])
     code = report_errors(f"stage {name}", lambda: args.func(args))
     if code:
@@ -65,5 +66,7 @@ def stage(name: str, argv: list[str] | None = None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The `mdlt` command on `argv` (default: the command line); its exit status."""
+    configure_process()
     args = build_parser().parse_args(argv)
     return report_errors(f"mdlt {args.command}", lambda: args.func(args))

@@ -19,15 +19,10 @@ dozen passes over (B, T, d_inner) tensors, happens inside two kernels, in the sa
 from __future__ import annotations
 
 import math
-import os
 
 import numba
 import numpy as np
 import torch
-
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    # Workqueue threads sleep between calls; OpenMP's spin and fight torch's under load (docs/pipeline.md).
-    numba.config.THREADING_LAYER = "workqueue"
 
 try:  # the CUDA kernels; optional
     from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
