@@ -1,4 +1,4 @@
-# The two commands of the README. Both set up .venv first; a second set-up is a no-op
+# The commands of the README. Each sets up .venv first; a second set-up is a no-op
 # (the stamp file is newer than pyproject.toml, constraints.txt and this Makefile).
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -12,7 +12,7 @@ export MUJOCO_GL ?= egl
 # MuJoCo's headless rendering (MUJOCO_GL=egl) needs EGL, OpenGL and Mesa's software renderer.
 EGL_PACKAGES := libegl1 libopengl0 libegl-mesa0 libgl1-mesa-dri
 
-.PHONY: setup system-deps test repro clean-venv
+.PHONY: setup system-deps test test-all lint repro clean-venv
 
 setup: system-deps $(STAMP)
 
@@ -31,8 +31,16 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev]"
 	touch $@
 
+# `make test`: the tests but the ones marked slow (a few minutes); `make test-all`: every test, as CI runs.
 test: setup
+	$(PY) -m pytest -m "not slow"
+
+test-all: setup
 	$(PY) -m pytest
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 # The runs' training and evaluation stages are independent of each other. `repro` reproduces the
 # stages before them, then JOBS `dvc repro -s train@<run> evaluate@<run>` at a time (DVC's parallel

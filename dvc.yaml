@@ -99,15 +99,17 @@ stages:
     outs:
       - data/folds/${protocol}.json
   train:
-    # One run per variant and fold. The model folder persists (DVC does not delete it before a re-run),
+    # One run per variant, fold and seed. The model folder persists (DVC does not delete it before a re-run),
     # so a killed or extended run continues from its last.pt when run.json matches (src/mdlt/train.py);
     # any other change starts that run afresh.
     matrix:
       variant: [transformer, mamba]
       fold: ${train.folds}
+      seed: ${train.seeds}
     cmd: >-
       python stages/train.py --pairs data/pairs/${dataset}.parquet --folds data/folds/${protocol}.json
-      --fold ${item.fold} --variant ${item.variant} --out data/models/${item.variant}-${item.fold}
+      --fold ${item.fold} --variant ${item.variant} --seed ${item.seed}
+      --out data/models/${item.variant}-${item.fold}-s${item.seed}
     deps:
       - stages/train.py
       - src/mdlt
@@ -134,7 +136,6 @@ stages:
       - train.eval_every
       - train.batch_size
       - train.lr
-      - train.seed
       - train.device
       - train.val_generation
       - train.start_at_pose
@@ -146,22 +147,24 @@ stages:
       - train.velocity_weight
       - train.swing_weight.${item.variant}
     outs:
-      - data/models/${item.variant}-${item.fold}:
+      - data/models/${item.variant}-${item.fold}-s${item.seed}:
           persist: true
   evaluate:
     matrix:
       variant: [transformer, mamba]
       fold: ${train.folds}
+      seed: ${train.seeds}
     cmd: >-
-      python stages/evaluate.py --model data/models/${item.variant}-${item.fold}/best.pt
+      python stages/evaluate.py --model data/models/${item.variant}-${item.fold}-s${item.seed}/best.pt
       --pairs data/pairs/${dataset}.parquet --dancers data/pairs/${dataset}.dancers.parquet
       --folds data/folds/${protocol}.json --fold ${item.fold}
-      --out data/eval/${item.variant}-${item.fold}.json --angles data/eval/${item.variant}-${item.fold}.parquet
-      --deployed data/eval/${item.variant}-${item.fold}.deployed.parquet
+      --out data/eval/${item.variant}-${item.fold}-s${item.seed}.json
+      --angles data/eval/${item.variant}-${item.fold}-s${item.seed}.parquet
+      --deployed data/eval/${item.variant}-${item.fold}-s${item.seed}.deployed.parquet
     deps:
       - stages/evaluate.py
       - src/mdlt
-      - data/models/${item.variant}-${item.fold}/best.pt
+      - data/models/${item.variant}-${item.fold}-s${item.seed}/best.pt
       - data/pairs/${dataset}.parquet
       - data/pairs/${dataset}.dancers.parquet
       - data/folds/${protocol}.json
@@ -172,9 +175,9 @@ stages:
       - deploy
       - robot
     outs:
-      - data/eval/${item.variant}-${item.fold}.json
-      - data/eval/${item.variant}-${item.fold}.parquet
-      - data/eval/${item.variant}-${item.fold}.deployed.parquet
+      - data/eval/${item.variant}-${item.fold}-s${item.seed}.json
+      - data/eval/${item.variant}-${item.fold}-s${item.seed}.parquet
+      - data/eval/${item.variant}-${item.fold}-s${item.seed}.deployed.parquet
   other_music:
     # Music the embedded generator did not make, for dance_range below.
     cmd: python stages/other_music.py --out data/raw/other_music
@@ -193,18 +196,19 @@ stages:
     matrix:
       variant: [transformer, mamba]
       fold: ${train.folds}
+      seed: ${train.seeds}
     cmd: >-
-      python stages/dance_range.py --model data/models/${item.variant}-${item.fold}/best.pt
+      python stages/dance_range.py --model data/models/${item.variant}-${item.fold}-s${item.seed}/best.pt
       --clips data/raw/other_music --pairs data/pairs/${dataset}.parquet
-      --generated data/eval/${item.variant}-${item.fold}.deployed.parquet
-      --out data/dance_range/${item.variant}-${item.fold}.json
+      --generated data/eval/${item.variant}-${item.fold}-s${item.seed}.deployed.parquet
+      --out data/dance_range/${item.variant}-${item.fold}-s${item.seed}.json
     deps:
       - stages/dance_range.py
       - src/mdlt
-      - data/models/${item.variant}-${item.fold}/best.pt
+      - data/models/${item.variant}-${item.fold}-s${item.seed}/best.pt
       - data/raw/other_music
       - data/pairs/${dataset}.parquet
-      - data/eval/${item.variant}-${item.fold}.deployed.parquet
+      - data/eval/${item.variant}-${item.fold}-s${item.seed}.deployed.parquet
     params:
       - dance
       - deploy
@@ -212,7 +216,7 @@ stages:
       - other_music.swing_seconds
       - other_music.jobs
     outs:
-      - data/dance_range/${item.variant}-${item.fold}.json
+      - data/dance_range/${item.variant}-${item.fold}-s${item.seed}.json
   report:
     cmd: >-
       python stages/report.py --evals data/eval --models data/models --pairs data/pairs/${dataset}.parquet
@@ -229,6 +233,7 @@ stages:
       - dataset
       - protocol
       - train.folds
+      - train.seeds
       - report
       - robot
     outs:
@@ -249,30 +254,55 @@ stages:
 metrics:
   - reports/headline.json
 
-# Training curves (dvclive, one folder per run): `dvc plots show`, `dvc plots diff`. Every fold is
-# listed; the folds a run did not train (train.folds) are reported missing and skipped.
+# Training curves (dvclive, one folder per run): `dvc plots show`, `dvc plots diff`. Every fold and the
+# seeds 0 and 1 are listed; the runs the pipeline did not train (train.folds, train.seeds) are reported
+# missing and skipped.
 plots:
-  - data/models/transformer-0/live/plots/metrics:
+  - data/models/transformer-0-s0/live/plots/metrics:
       x: step
-  - data/models/transformer-1/live/plots/metrics:
+  - data/models/transformer-0-s1/live/plots/metrics:
       x: step
-  - data/models/transformer-2/live/plots/metrics:
+  - data/models/transformer-1-s0/live/plots/metrics:
       x: step
-  - data/models/transformer-3/live/plots/metrics:
+  - data/models/transformer-1-s1/live/plots/metrics:
       x: step
-  - data/models/transformer-4/live/plots/metrics:
+  - data/models/transformer-2-s0/live/plots/metrics:
       x: step
-  - data/models/transformer-5/live/plots/metrics:
+  - data/models/transformer-2-s1/live/plots/metrics:
       x: step
-  - data/models/mamba-0/live/plots/metrics:
+  - data/models/transformer-3-s0/live/plots/metrics:
       x: step
-  - data/models/mamba-1/live/plots/metrics:
+  - data/models/transformer-3-s1/live/plots/metrics:
       x: step
-  - data/models/mamba-2/live/plots/metrics:
+  - data/models/transformer-4-s0/live/plots/metrics:
       x: step
-  - data/models/mamba-3/live/plots/metrics:
+  - data/models/transformer-4-s1/live/plots/metrics:
       x: step
-  - data/models/mamba-4/live/plots/metrics:
+  - data/models/transformer-5-s0/live/plots/metrics:
       x: step
-  - data/models/mamba-5/live/plots/metrics:
+  - data/models/transformer-5-s1/live/plots/metrics:
+      x: step
+  - data/models/mamba-0-s0/live/plots/metrics:
+      x: step
+  - data/models/mamba-0-s1/live/plots/metrics:
+      x: step
+  - data/models/mamba-1-s0/live/plots/metrics:
+      x: step
+  - data/models/mamba-1-s1/live/plots/metrics:
+      x: step
+  - data/models/mamba-2-s0/live/plots/metrics:
+      x: step
+  - data/models/mamba-2-s1/live/plots/metrics:
+      x: step
+  - data/models/mamba-3-s0/live/plots/metrics:
+      x: step
+  - data/models/mamba-3-s1/live/plots/metrics:
+      x: step
+  - data/models/mamba-4-s0/live/plots/metrics:
+      x: step
+  - data/models/mamba-4-s1/live/plots/metrics:
+      x: step
+  - data/models/mamba-5-s0/live/plots/metrics:
+      x: step
+  - data/models/mamba-5-s1/live/plots/metrics:
       x: step

@@ -194,16 +194,17 @@ report:
   video_seconds: 10.0       # length of the video (from the track's start); the whole track if shorter
   video_fps: 30             # frames per second of the video (the dance is subsampled to it)
 
-# Training (SPEC §5, src/mdlt/train.py): one run per variant and fold, into data/models/<variant>-<fold>/.
+# Training (SPEC §5, src/mdlt/train/): one run per variant, fold and seed, into data/models/<variant>-<fold>-s<seed>/.
 # The defaults are for the embedded synthetic set on a 2-core CPU, chosen on selection pieces
 # (docs/pipeline.md); the paper's method is one command: README "The paper's configuration".
 train:
   folds: [0, 1, 2]          # indices into the folds file (the paper: all, [0, 1, 2, 3, 4, 5])
+  seeds: [0, 1]             # a run per seed (model initialisation, window draws, dropout): the report's std and
+                            # intervals include what the seed changes; same seed, same run
   steps: 250                # optimisation steps per run (the paper: 250 000)
   eval_every: 125           # validate by generating the select (and test) tracks (the paper: every 1 000 steps)
   batch_size: 16            # windows per step (the paper: 16)
   lr: 1.0e-4                # Adam learning rate (the paper: 1e-4)
-  seed: 0                   # model initialisation, window draws and dropout: same seed, same run
   device: auto              # auto (cuda if available), cpu, cuda, cuda:N
   threads: 1                # torch CPU threads per training run; 1: `make repro` trains one run per core at once,
                             # more steps per second in all than one run on every core (docs/pipeline.md); 0 = all cores

@@ -90,13 +90,17 @@ def main() -> None:
     diff = max(float(np.abs(a - b).max()) for a, b in zip(reference, ours))
     shapes_equal = all(a.shape == b.shape for a, b in zip(reference, ours))
     print(f"audio: {len(paths)} pieces, {minutes:.2f} min at {FILE_RATE} Hz -> {config.sample_rate} Hz, one core")
-    print(f"straightforward recipe : {t_plain / minutes:6.2f} s per minute of audio "
-          f"({100 * timings['hpss'] / t_plain:.0f} % in librosa.effects.hpss)")
+    print(
+        f"straightforward recipe : {t_plain / minutes:6.2f} s per minute of audio "
+        f"({100 * timings['hpss'] / t_plain:.0f} % in librosa.effects.hpss)"
+    )
     print(f"mdlt.audio             : {t_ours / minutes:6.2f} s per minute of audio")
     print(f"speed ratio            : {t_plain / t_ours:6.2f} x")
     print(f"max abs difference     : {diff:.3g} (same shapes: {shapes_equal}; tolerance 1e-4)")
-    print(f"features_table, {jobs} processes: {t_table / minutes:6.2f} s per minute of audio "
-          f"(wall, including process start-up; {os.cpu_count()} cores)")
+    print(
+        f"features_table, {jobs} processes: {t_table / minutes:6.2f} s per minute of audio "
+        f"(wall, including process start-up; {os.cpu_count()} cores)"
+    )
 
 
 if __name__ == "__main__":

@@ -43,24 +43,45 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         song = make_song(Path(tmp) / "song.wav", args.minutes)
         start = time.perf_counter()
-        child = subprocess.run([sys.executable, "-c", MEASURED, str(song), "--out", f"{tmp}/f.parquet", "--jobs", "1",
-                                "--params", f"{tmp}/none.yaml"], check=True, stderr=subprocess.DEVNULL,
-                               stdout=subprocess.PIPE, text=True)
+        child = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                MEASURED,
+                str(song),
+                "--out",
+                f"{tmp}/f.parquet",
+                "--jobs",
+                "1",
+                "--params",
+                f"{tmp}/none.yaml",
+            ],
+            check=True,
+            stderr=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         wall = time.perf_counter() - start
         peak_gb = int(child.stdout.split()[-1]) * 1024 / 1e9
-        print(f"mdlt features, {args.minutes:g} min of 44.1 kHz stereo, one process: {wall:.0f} s, "
-              f"peak resident {peak_gb:.2f} GB")
+        print(
+            f"mdlt features, {args.minutes:g} min of 44.1 kHz stereo, one process: {wall:.0f} s, "
+            f"peak resident {peak_gb:.2f} GB"
+        )
 
         config = FeatureConfig()
         y = load_audio(song, config)[: int(args.compare_minutes * 60 * config.sample_rate)]
     chunked = features_from_signal(y, config, CHUNK_SECONDS)
     whole = features_from_signal(y, config, chunk_seconds=len(y) / config.sample_rate)
-    print(f"first {args.compare_minutes:g} min in chunks of {CHUNK_SECONDS:g} s against the whole piece at once "
-          f"(largest difference / the block's range):")
+    print(
+        f"first {args.compare_minutes:g} min in chunks of {CHUNK_SECONDS:g} s against the whole piece at once "
+        f"(largest difference / the block's range):"
+    )
     for name, (a, b) in FEATURE_GROUPS.items():
         if name == "beat":
-            print(f"  beat      : same frames: {np.array_equal(chunked[:, a], whole[:, a])} "
-                  f"({int(whole[:, a].sum())} beats)")
+            print(
+                f"  beat      : same frames: {np.array_equal(chunked[:, a], whole[:, a])} "
+                f"({int(whole[:, a].sum())} beats)"
+            )
             continue
         error = np.abs(chunked[:, a:b] - whole[:, a:b]).max() / np.ptp(whole[:, a:b])
         print(f"  {name:10s}: {error:.1e}")

@@ -52,8 +52,13 @@ def transformer_window_rerun_fps(model: torch.nn.Module, audio: np.ndarray) -> f
         pose = 0
         for lo, weight in model.generation_windows(t):
             n = t - lo + 1
-            pose = pose + weight * model(x[:, lo:t + 1], prev[:, lo:t + 1], torch.ones(1, n, dtype=torch.bool),
-                                         torch.tensor([lo]))[:, -1]
+            pose = (
+                pose
+                + weight
+                * model(x[:, lo : t + 1], prev[:, lo : t + 1], torch.ones(1, n, dtype=torch.bool), torch.tensor([lo]))[
+                    :, -1
+                ]
+            )
         if t + 1 < len(audio):
             prev[:, t + 1] = pose
     return len(audio) / (time.perf_counter() - began)
@@ -68,7 +73,7 @@ def streamed_fps(model: torch.nn.Module, features: list[np.ndarray], chunk: int 
     began = time.perf_counter()
     for t in range(audio.shape[1]):
         if chunk and t % chunk == 0:
-            state = model.hear(state, audio[:, t:t + chunk])
+            state = model.hear(state, audio[:, t : t + chunk])
         pose, state = model.step(audio[:, t], pose, state)
     return audio.numel() / audio.shape[-1] / (time.perf_counter() - began)
 
@@ -76,18 +81,28 @@ def streamed_fps(model: torch.nn.Module, features: list[np.ndarray], chunk: int 
 @torch.no_grad()
 def mambapy_step_fps(config: MambaConfig, audio: np.ndarray) -> float:
     """Frame-by-frame generation through mambapy's recurrent `step`, MDLT-M's embedding and head around it."""
-    from mambapy.mamba import Mamba, MambaConfig as MambapyConfig
+    from mambapy.mamba import Mamba
+    from mambapy.mamba import MambaConfig as MambapyConfig
 
     shell = build_model("mamba", config).eval()
-    core = Mamba(MambapyConfig(d_model=config.d_model, n_layers=config.layers, d_state=config.d_state,
-                               expand_factor=config.expand, d_conv=config.d_conv)).eval()
-    caches = [(torch.zeros(1, config.d_inner, config.d_state), torch.zeros(1, config.d_inner, config.d_conv - 1))
-              for _ in range(config.layers)]
+    core = Mamba(
+        MambapyConfig(
+            d_model=config.d_model,
+            n_layers=config.layers,
+            d_state=config.d_state,
+            expand_factor=config.expand,
+            d_conv=config.d_conv,
+        )
+    ).eval()
+    caches = [
+        (torch.zeros(1, config.d_inner, config.d_state), torch.zeros(1, config.d_inner, config.d_conv - 1))
+        for _ in range(config.layers)
+    ]
     x = torch.from_numpy(audio)
     pose = torch.zeros(1, config.pose_dim)
     began = time.perf_counter()
     for t in range(len(audio)):
-        h, caches = core.step(shell.audio_embed(x[t:t + 1]) + shell.pose_embed(pose), caches)
+        h, caches = core.step(shell.audio_embed(x[t : t + 1]) + shell.pose_embed(pose), caches)
         pose = shell._out(h)
     return len(audio) / (time.perf_counter() - began)
 
@@ -132,40 +147,54 @@ def main() -> None:
     frames = int(args.seconds * FPS)
     ten = pieces(10, frames)
     print(f"torch {torch.__version__}, {args.threads} CPU thread(s), paper configurations, {frames}-frame pieces")
-    runs = (("transformer", "sliding", TransformerConfig(max_positions=1800)),
-            ("transformer", "crossfade", TransformerConfig(max_positions=1800)),
-            ("mamba", "", MambaConfig()))
+    runs = (
+        ("transformer", "sliding", TransformerConfig(max_positions=1800)),
+        ("transformer", "crossfade", TransformerConfig(max_positions=1800)),
+        ("mamba", "", MambaConfig()),
+    )
     for variant, generation, config in runs:
         torch.manual_seed(0)
         model = build_model(variant, config).eval()
         set_generation(model, generation or None)
         single = frames_per_second(model, ten[:1])
         batched = frames_per_second(model, ten)
-        print(f"{variant:11s} {generation:9s}: batch 1 {single:8.0f} frames/s ({single / FPS:5.1f}x real time); "
-              f"batch 10 {batched:8.0f} frames/s -> {batched / single:.1f}x the 10 pieces one at a time")
+        print(
+            f"{variant:11s} {generation:9s}: batch 1 {single:8.0f} frames/s ({single / FPS:5.1f}x real time); "
+            f"batch 10 {batched:8.0f} frames/s -> {batched / single:.1f}x the 10 pieces one at a time"
+        )
         if generation == "crossfade":
             naive = transformer_window_rerun_fps(model, ten[0])
-            print(f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
-                  f"{single / naive:.1f}x faster")
+            print(
+                f"{'':21s}  re-running both windows per frame: {naive:8.0f} frames/s -> cached windows "
+                f"{single / naive:.1f}x faster"
+            )
             streamed = streamed_fps(model, ten[:1]), streamed_fps(model, ten)
-            print(f"{'':21s}  stepping the encoder too: batch 1 {streamed[0]:8.0f}, batch 10 "
-                  f"{streamed[1]:8.0f} frames/s -> offline {single / streamed[0]:.2f}x, {batched / streamed[1]:.2f}x faster")
+            print(
+                f"{'':21s}  stepping the encoder too: batch 1 {streamed[0]:8.0f}, batch 10 "
+                f"{streamed[1]:8.0f} frames/s -> offline {single / streamed[0]:.2f}x, "
+                f"{batched / streamed[1]:.2f}x faster"
+            )
             heard = streamed_fps(model, ten[:1], chunk=FPS)
-            print(f"{'':21s}  heard in 1-s chunks (as --stream): batch 1 {heard:8.0f} frames/s -> "
-                  f"{heard / streamed[0]:.2f}x stepping the encoder too")
+            print(
+                f"{'':21s}  heard in 1-s chunks (as --stream): batch 1 {heard:8.0f} frames/s -> "
+                f"{heard / streamed[0]:.2f}x stepping the encoder too"
+            )
         if variant == "mamba":
             try:
                 peer = mambapy_step_fps(config, ten[0])
-                print(f"{'':21s}  mambapy's recurrent step: {peer:8.0f} frames/s -> MDLT-M's step "
-                      f"{single / peer:.2f}x")
+                print(f"{'':21s}  mambapy's recurrent step: {peer:8.0f} frames/s -> MDLT-M's step {single / peer:.2f}x")
             except ImportError:
                 print(f"{'':21s}  mambapy is not installed (pip install -e '.[bench]'): no peer for the step")
             naive = mamba_prefix_rerun_fps(model, ten[0][: min(frames, 300)])
-            print(f"{'':21s}  re-running the whole prefix per frame (first {min(frames, 300)} frames): "
-                  f"{naive:8.0f} frames/s -> recurrent step {single / naive:.1f}x faster (and it grows with t)")
+            print(
+                f"{'':21s}  re-running the whole prefix per frame (first {min(frames, 300)} frames): "
+                f"{naive:8.0f} frames/s -> recurrent step {single / naive:.1f}x faster (and it grows with t)"
+            )
             cost = mamba_cost_per_frame(model, args.minutes)
-            print(f"{'':21s}  recurrent step at minute 1: {cost[1]:.3f} ms/frame; at minute {args.minutes}: "
-                  f"{cost[args.minutes]:.3f} ms/frame (ratio {cost[args.minutes] / cost[1]:.2f})")
+            print(
+                f"{'':21s}  recurrent step at minute 1: {cost[1]:.3f} ms/frame; at minute {args.minutes}: "
+                f"{cost[args.minutes]:.3f} ms/frame (ratio {cost[args.minutes] / cost[1]:.2f})"
+            )
 
 
 if __name__ == "__main__":

@@ -19,7 +19,12 @@ import numpy as np
 from mdlt.data import safe_pickle
 from mdlt.retarget import arm_agreement
 from mdlt.skeleton import (
-    CALIBRATED_SKELETON, SMPL_JOINT_NAMES, anthropometric_rest_joints, fit_rest_joints, forward_kinematics, rest_joints_from_offsets,
+    CALIBRATED_SKELETON,
+    SMPL_JOINT_NAMES,
+    anthropometric_rest_joints,
+    fit_rest_joints,
+    forward_kinematics,
+    rest_joints_from_offsets,
 )
 
 FIT = ("gBR_sBM_cAll_d04_mBR2_ch08", "gBR_sBM_cAll_d06_mBR2_ch06", "gJS_sBM_cAll_d03_mJS2_ch07")
@@ -59,20 +64,30 @@ def calibrate(sample: Path) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sample", type=Path, default=Path("../shared/data/aistpp-sample"))
-    parser.add_argument("--smpl-reference", type=Path, default=Path("../shared/data/smpl-skeleton/skel_smpl_neutral.npz"),
-                        help="SMPL's neutral rest skeleton, compared against only (never bundled)")
+    parser.add_argument(
+        "--smpl-reference",
+        type=Path,
+        default=Path("../shared/data/smpl-skeleton/skel_smpl_neutral.npz"),
+        help="SMPL's neutral rest skeleton, compared against only (never bundled)",
+    )
     parser.add_argument("--write", action="store_true", help=f"write the fit to {CALIBRATED_SKELETON}")
     args = parser.parse_args()
     rest = calibrate(args.sample)
     if args.write:
-        head = json.dumps({
-            "about": "mdlt's rest skeleton calibrated on AIST++ keypoints3d_optim (experiments/calibrate_skeleton.py); "
-                     "AIST++ annotations CC BY 4.0, Li et al., AI Choreographer, ICCV 2021",
-            "fitted_on": list(FIT), "ridge": RIDGE, "units": "SMPL model units (metres of the fitted body)",
-            "joints": list(SMPL_JOINT_NAMES),
-        }, indent=1)
+        head = json.dumps(
+            {
+                "about": "mdlt's rest skeleton calibrated on AIST++ keypoints3d_optim "
+                "(experiments/calibrate_skeleton.py); "
+                "AIST++ annotations CC BY 4.0, Li et al., AI Choreographer, ICCV 2021",
+                "fitted_on": list(FIT),
+                "ridge": RIDGE,
+                "units": "SMPL model units (metres of the fitted body)",
+                "joints": list(SMPL_JOINT_NAMES),
+            },
+            indent=1,
+        )
         rows = ",\n".join(f"  {json.dumps(np.round(joint, 6).tolist())}" for joint in rest)  # a joint per line
-        CALIBRATED_SKELETON.write_text(f"{head[:-2]},\n \"rest_joints\": [\n{rows}\n ]\n}}\n")
+        CALIBRATED_SKELETON.write_text(f'{head[:-2]},\n "rest_joints": [\n{rows}\n ]\n}}\n')
     skeletons = {"anthropometric": anthropometric_rest_joints(), "calibrated": rest}
     if args.smpl_reference.is_file():
         skeletons["SMPL reference"] = rest_joints_from_offsets(np.load(args.smpl_reference)["offsets"])
@@ -81,8 +96,11 @@ def main() -> None:
     print(f"| skeleton | sequence | role | {' | '.join(columns)} |")
     print("|---|---|---|" + "---|" * len(columns))
     for row in rows:
-        print(f"| {row['skeleton']} | {row['sequence']} | {row['role']} | "
-              + " | ".join(f"{row[c]:.1f}°" for c in columns) + " |")
+        print(
+            f"| {row['skeleton']} | {row['sequence']} | {row['role']} | "
+            + " | ".join(f"{row[c]:.1f}°" for c in columns)
+            + " |"
+        )
 
 
 if __name__ == "__main__":

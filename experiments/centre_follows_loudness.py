@@ -58,8 +58,11 @@ def main() -> None:
     # write_other_music rewrites --out whole: it must not hold an input
     check_output_folder(args.out, "--out", {"--models": args.models, "--pairs": args.pairs, "--raw": args.raw})
     project = ProjectConfig.load()
-    songs = {name: path for name, path in write_other_music(args.out, project.other_music, selection=True).items()
-             if name.startswith(KINDS)}
+    songs = {
+        name: path
+        for name, path in write_other_music(args.out, project.other_music, selection=True).items()
+        if name.startswith(KINDS)
+    }
     pairs = read_table(args.pairs, "pairs")
     music = {t.track: t.audio_path for t in list_tracks("synthetic", args.raw)}
     for run in sorted(p for p in args.models.iterdir() if (p / "best.pt").is_file()):
@@ -73,7 +76,8 @@ def main() -> None:
         cells = [f"training dances {' '.join(f'{c:+.2f}' for c in np.mean(training, axis=0))}"]
         for name, path in songs.items():
             angles = dance(path, run / "best.pt", project.dance, project.robot, progress=False).joints[:, :4]
-            cells.append(f"{name} {' '.join(f'{c:+.2f}' for c in centre_correlations(angles, loudness(path, len(angles), fps, sigma), sigma))}")
+            correlations = centre_correlations(angles, loudness(path, len(angles), fps, sigma), sigma)
+            cells.append(f"{name} {' '.join(f'{c:+.2f}' for c in correlations)}")
         print(f"{run.name} (q1..q4): " + " | ".join(cells), flush=True)
 
 

@@ -56,7 +56,9 @@ def main() -> None:
     args = parser.parse_args()
     project = ProjectConfig.load()
     config = project.dance
-    widening = {k: v for k, v in (("floor", args.widening_floor), ("max_gain", args.widening_max_gain)) if v is not None}
+    widening = {
+        k: v for k, v in (("floor", args.widening_floor), ("max_gain", args.widening_max_gain)) if v is not None
+    }
     config = dataclasses.replace(config, widening=dataclasses.replace(config.widening, **widening))
     inputs = {"--models": args.models, "--evals": args.evals, "--pairs": args.pairs, "--raw": args.raw}
     songs_dir = args.out / ("selection" if args.selection else "clips")
@@ -73,7 +75,8 @@ def main() -> None:
             generated = generated.iloc[:0]  # no test piece
         songs = {**{t: music[t] for t in sorted(set(generated["track"]))}, **clips}
         results.setdefault(variant, []).append(
-            dance_range(run / "best.pt", songs, pairs, generated, config, project.robot, project.other_music))
+            dance_range(run / "best.pt", songs, pairs, generated, config, project.robot, project.other_music)
+        )
     (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")  # per fold, for a closer look
     print(to_markdown(_dance_range(aggregate_dance_ranges(results), list(results), None)))
 

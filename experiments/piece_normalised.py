@@ -43,7 +43,7 @@ def main() -> None:
             parser.error(f"--out {args.out} is the input table: write the scaled copy elsewhere")
         table = read_table(args.pairs, "pairs")
         columns = list(FEATURE_COLUMNS)
-        for track, rows in table.groupby("track").groups.items():
+        for _, rows in table.groupby("track").groups.items():
             table.loc[rows, columns] = per_song(table.loc[rows, columns].to_numpy(np.float64))
         args.out.parent.mkdir(parents=True, exist_ok=True)
         write_table(table, args.out, "pairs")
@@ -57,8 +57,15 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).parent))
     import other_music
 
-    sys.argv = ["other_music.py", "--models", str(args.models), "--pairs", str(args.pairs),
-                "--out", str(args.out or Path("data/experiments/piecenorm/music"))]
+    sys.argv = [
+        "other_music.py",
+        "--models",
+        str(args.models),
+        "--pairs",
+        str(args.pairs),
+        "--out",
+        str(args.out or Path("data/experiments/piecenorm/music")),
+    ]
     other_music.main()
 
 

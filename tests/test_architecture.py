@@ -17,18 +17,34 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 
 # Lower layers first: each is what the later ones build on, in the order the pipeline runs.
 LAYERS = [
-    ["mdlt", "mdlt.config", "mdlt.fileio", "mdlt.workers", "mdlt.data", "mdlt.data.schema", "mdlt.data.safe_pickle",
-     "mdlt.data.motion", "mdlt.robot.safety"],                                            # foundations
+    [
+        "mdlt",
+        "mdlt.config",
+        "mdlt.fileio",
+        "mdlt.workers",
+        "mdlt.data",
+        "mdlt.data.schema",
+        "mdlt.data.safe_pickle",
+        "mdlt.data.motion",
+        "mdlt.robot.safety",
+    ],  # foundations
     ["mdlt.data.*", "mdlt.skeleton", "mdlt.audio", "mdlt.audio.*", "mdlt.robot", "mdlt.robot.*"],  # data, robot
-    ["mdlt.retarget", "mdlt.pose_figure", "mdlt.sync", "mdlt.folds", "mdlt.inspection", "mdlt.metrics",
-     "mdlt.baselines"],                                                                     # tables, scores
-    ["mdlt.deploy", "mdlt.deploy.*"],                                                      # the robot's side
-    ["mdlt.models", "mdlt.models.*"],                                                      # the two variants
-    ["mdlt.checkpoint", "mdlt.generate"],                                                  # saved and run models
+    [
+        "mdlt.retarget",
+        "mdlt.pose_figure",
+        "mdlt.sync",
+        "mdlt.folds",
+        "mdlt.inspection",
+        "mdlt.metrics",
+        "mdlt.baselines",
+    ],  # tables, scores
+    ["mdlt.deploy", "mdlt.deploy.*"],  # the robot's side
+    ["mdlt.models", "mdlt.models.*"],  # the two variants
+    ["mdlt.checkpoint", "mdlt.generate"],  # saved and run models
     ["mdlt.train", "mdlt.train.*"],
     ["mdlt.evaluate"],
-    ["mdlt.report", "mdlt.report.*", "mdlt.stream", "mdlt.dance", "mdlt.dance_range"],                     # what users see
-    ["mdlt.project", "mdlt.cli", "mdlt.cli.*"],                                                          # the whole tree, the command
+    ["mdlt.report", "mdlt.report.*", "mdlt.stream", "mdlt.dance", "mdlt.dance_range"],  # what users see
+    ["mdlt.project", "mdlt.cli", "mdlt.cli.*"],  # the whole tree, the command
 ]
 # (module, imported module) pairs allowed inside functions, with the reason.
 LAZY = {
@@ -114,9 +130,11 @@ def test_importing_mdlt_changes_nothing_in_the_process() -> None:
     from mdlt.workers import PROCESS_ENVIRONMENT
 
     names = [module_name(path) for path in MODULES if path.name != "__main__.py"]
-    script = ("import importlib, json, os, sys\nbefore = dict(os.environ)\n"
-              f"for name in {names!r}:\n    importlib.import_module(name)\n"
-              "print(json.dumps([k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k)]))")
+    script = (
+        "import importlib, json, os, sys\nbefore = dict(os.environ)\n"
+        f"for name in {names!r}:\n    importlib.import_module(name)\n"
+        "print(json.dumps([k for k in set(before) | set(os.environ) if before.get(k) != os.environ.get(k)]))"
+    )
     env = {k: v for k, v in os.environ.items() if k not in PROCESS_ENVIRONMENT}
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
@@ -131,7 +149,9 @@ def test_the_command_applies_the_process_settings() -> None:
     from mdlt.workers import PROCESS_ENVIRONMENT
 
     env = {k: v for k, v in os.environ.items() if k not in PROCESS_ENVIRONMENT}
-    script = ("import os\nfrom mdlt.cli import main\ntry:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
-              f"print(all(os.environ[k] == v for k, v in {dict(PROCESS_ENVIRONMENT)!r}.items()))")
+    script = (
+        "import os\nfrom mdlt.cli import main\ntry:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+        f"print(all(os.environ[k] == v for k, v in {dict(PROCESS_ENVIRONMENT)!r}.items()))"
+    )
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split()[-1] == "True"

@@ -18,19 +18,30 @@ import soxr
 import yaml
 from scipy.signal import butter, sosfiltfilt
 
-from mdlt.audio import (FEATURE_COLUMNS, FeatureConfig, extract_features, features_from_signal, load_audio,
-                        with_weak_edge_beats)
-from mdlt.project import ProjectConfig, load_params
+from mdlt.audio import (
+    FEATURE_COLUMNS,
+    FeatureConfig,
+    extract_features,
+    features_from_signal,
+    load_audio,
+    with_weak_edge_beats,
+)
 from mdlt.data.aistpp import music_tempo
 from mdlt.data.schema import read_table
+from mdlt.project import ProjectConfig, load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 BEAT = FEATURE_COLUMNS.index("beat")
 TEMPO0 = FEATURE_COLUMNS.index("tempo_000")
 # librosa marks what it will remove in 1.0 with FutureWarning: the recipe must not use any of it.
 pytestmark = pytest.mark.filterwarnings("error::FutureWarning")
-BLOCKS = {"mfcc": slice(0, 20), "dmfcc": slice(20, 40), "chroma": slice(40, 52), "onset": slice(52, 53),
-          "tempogram": slice(54, 438)}
+BLOCKS = {
+    "mfcc": slice(0, 20),
+    "dmfcc": slice(20, 40),
+    "chroma": slice(40, 52),
+    "onset": slice(52, 53),
+    "tempogram": slice(54, 438),
+}
 
 
 def tones_and_hits(rate: int, seconds: float = 4.0) -> np.ndarray:
@@ -152,8 +163,11 @@ def test_the_easing_finds_the_weak_beats_of_a_quiet_intro_that_the_beat_column_d
     bpm, fps = 100.0, config.fps
     clicks_s = np.arange(0.5, 15.5, 60.0 / bpm)
     loud_from = 7.0  # the intro's clicks 30 dB down: librosa's trim drops their beats from `beat`
-    y = sum(librosa.clicks(times=[c], sr=config.sample_rate, length=16 * config.sample_rate)
-            * (1.0 if c >= loud_from else 0.03) for c in clicks_s).astype(np.float32)
+    y = sum(
+        librosa.clicks(times=[c], sr=config.sample_rate, length=16 * config.sample_rate)
+        * (1.0 if c >= loud_from else 0.03)
+        for c in clicks_s
+    ).astype(np.float32)
     features = features_from_signal(y, config)
     column = np.flatnonzero(features[:, BEAT])
     clicks = np.round(clicks_s * fps).astype(int)
@@ -212,8 +226,17 @@ def stage_run(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) ->
     params["features"]["jobs"] = 2
     (folder / "params.yaml").write_text(yaml.safe_dump(params))
     out, report = folder / "synthetic.parquet", folder / "synthetic.report.json"
-    argv = ["stages/features.py", "--params", str(folder / "params.yaml"), "--raw", str(synthetic_root),
-            "--out", str(out), "--report", str(report)]
+    argv = [
+        "stages/features.py",
+        "--params",
+        str(folder / "params.yaml"),
+        "--raw",
+        str(synthetic_root),
+        "--out",
+        str(out),
+        "--report",
+        str(report),
+    ]
     saved, sys.argv = sys.argv, argv
     try:
         runpy.run_path(str(ROOT / "stages" / "features.py"), run_name="__main__")
@@ -222,8 +245,9 @@ def stage_run(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) ->
     return read_table(out, "features"), json.loads(report.read_text()), out  # as the sync stage reads it
 
 
-def test_stage_writes_the_table_schema_and_report(stage_run: tuple[pd.DataFrame, dict, Path],
-                                                  synthetic_root: Path) -> None:
+def test_stage_writes_the_table_schema_and_report(
+    stage_run: tuple[pd.DataFrame, dict, Path], synthetic_root: Path
+) -> None:
     table, report, out = stage_run
     assert list(table.columns) == ["track", "frame", "t", *FEATURE_COLUMNS]
     assert all(table[c].dtype == np.float32 for c in FEATURE_COLUMNS)
@@ -258,8 +282,23 @@ def test_cli_reads_wav_flac_ogg_and_mp3(tmp_path: Path, capsys: pytest.CaptureFi
         sf.write(tmp_path / f"song_{suffix}.{suffix}", audio, 44100)
     out = tmp_path / "songs.parquet"
     paths = sorted(str(p) for p in tmp_path.glob("song_*"))
-    assert main(["features", *paths, "--out", str(out), "--fps", "30", "--jobs", "1",
-                 "--params", str(tmp_path / "none.yaml")]) == 0
+    assert (
+        main(
+            [
+                "features",
+                *paths,
+                "--out",
+                str(out),
+                "--fps",
+                "30",
+                "--jobs",
+                "1",
+                "--params",
+                str(tmp_path / "none.yaml"),
+            ]
+        )
+        == 0
+    )
     assert "at 30 fps" in capsys.readouterr().out
     table = pd.read_parquet(out)
     frames = table.groupby("track").size()

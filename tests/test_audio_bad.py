@@ -41,16 +41,31 @@ BAD_CASES = {
     "missing": (lambda path: None, FileNotFoundError, "no such audio file"),
     "zero_bytes": (lambda path: path.write_bytes(b""), BadAudioError, "empty file (0 bytes)"),
     "header_only": (_header_only, BadAudioError, "contains no audio samples"),
-    "truncated": (_truncated, BadAudioError,
-                  "truncated WAV: the header declares 132300 bytes of audio, the file holds 66128"),
-    "not_audio": (lambda path: path.write_text("track,bpm\nmBR0,80\n" * 50), BadAudioError,
-                  "not a readable audio file (Format not recognised"),
-    "silent": (lambda path: sf.write(path, np.zeros(3 * RATE, np.float32), RATE), BadAudioError,
-               "silent: its peak is -inf dBFS, below features.silence_dbfs = -60.0 dBFS"),
-    "near_silent": (lambda path: sf.write(path, 10 ** (-70 / 20) * music() / np.abs(music()).max(), RATE,
-                                          subtype="FLOAT"), BadAudioError, "silent: its peak is -70.0 dBFS"),
-    "too_short": (lambda path: sf.write(path, music(0.5), RATE), BadAudioError,
-                  "0.500 s long, shorter than features.min_seconds = 1.0 s"),
+    "truncated": (
+        _truncated,
+        BadAudioError,
+        "truncated WAV: the header declares 132300 bytes of audio, the file holds 66128",
+    ),
+    "not_audio": (
+        lambda path: path.write_text("track,bpm\nmBR0,80\n" * 50),
+        BadAudioError,
+        "not a readable audio file (Format not recognised",
+    ),
+    "silent": (
+        lambda path: sf.write(path, np.zeros(3 * RATE, np.float32), RATE),
+        BadAudioError,
+        "silent: its peak is -inf dBFS, below features.silence_dbfs = -60.0 dBFS",
+    ),
+    "near_silent": (
+        lambda path: sf.write(path, 10 ** (-70 / 20) * music() / np.abs(music()).max(), RATE, subtype="FLOAT"),
+        BadAudioError,
+        "silent: its peak is -70.0 dBFS",
+    ),
+    "too_short": (
+        lambda path: sf.write(path, music(0.5), RATE),
+        BadAudioError,
+        "0.500 s long, shorter than features.min_seconds = 1.0 s",
+    ),
     "nan_samples": (_with_nan, BadAudioError, "NaN or infinite samples (the first at 0.500 s)"),
 }
 
@@ -69,7 +84,10 @@ def test_inf_samples_are_rejected_too(tmp_path: Path) -> None:
     audio[-1] = np.inf
     path = tmp_path / "inf.wav"
     sf.write(path, audio, RATE, subtype="FLOAT")
-    with pytest.raises(BadAudioError, match=re.escape(f"{path}: NaN or infinite samples (the first at {(len(audio) - 1) / RATE:.3f} s)")):
+    with pytest.raises(
+        BadAudioError,
+        match=re.escape(f"{path}: NaN or infinite samples (the first at {(len(audio) - 1) / RATE:.3f} s)"),
+    ):
         extract_features(path)
 
 
@@ -90,8 +108,9 @@ def test_without_skip_bad_one_bad_piece_stops_the_table_and_nothing_is_written(t
     bad.write_bytes(b"")
     out = tmp_path / "out.parquet"
     with pytest.raises(BadAudioError, match=re.escape(f"{bad}: empty file")):
-        write_features([("good", good), ("bad", bad)], FeatureConfig(), out, tmp_path / "r.json",
-                       jobs=1, progress=False)
+        write_features(
+            [("good", good), ("bad", bad)], FeatureConfig(), out, tmp_path / "r.json", jobs=1, progress=False
+        )
     assert sorted(tmp_path.iterdir()) == sorted([good, bad])
 
 
@@ -102,8 +121,9 @@ def test_skip_bad_warns_leaves_the_pieces_out_and_reports_them(tmp_path: Path) -
     out, report = tmp_path / "out.parquet", tmp_path / "out.report.json"
     config = FeatureConfig(skip_bad=True)
     with pytest.warns(SkippedAudioWarning, match="features: skipped piece") as caught:
-        table = write_features([("good", good), ("bad", bad), ("missing", missing)], config, out, report,
-                               jobs=2, progress=False)
+        table = write_features(
+            [("good", good), ("bad", bad), ("missing", missing)], config, out, report, jobs=2, progress=False
+        )
     assert sorted(str(w.message).split(":")[1] for w in caught) == [" skipped piece bad", " skipped piece missing"]
     assert table["track"].unique().tolist() == ["good"]
     content = json.loads(report.read_text())

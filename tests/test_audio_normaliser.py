@@ -81,8 +81,9 @@ def test_save_and_load_reproduce_the_transform_bit_for_bit(table: pd.DataFrame, 
 
 def test_constant_columns_map_to_the_middle_without_dividing_by_zero() -> None:
     # varying; constant; zero; rounding noise around 0 (like tempo_383); small but real variation
-    frames = np.array([[1.0, 5.0, 0.0, 2e-16, 0.0], [3.0, 5.0, 0.0, -1e-16, 1e-3], [2.0, 5.0, 0.0, 0.0, 5e-4]],
-                      np.float32)
+    frames = np.array(
+        [[1.0, 5.0, 0.0, 2e-16, 0.0], [3.0, 5.0, 0.0, -1e-16, 1e-3], [2.0, 5.0, 0.0, 0.0, 5e-4]], np.float32
+    )
     normaliser = Normaliser.fit(frames)
     assert normaliser.constant.tolist() == [False, True, True, True, False]
     with warnings.catch_warnings():

@@ -63,13 +63,23 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     recipe = FeatureConfig()
     config = read_model_config("mamba", {"d_model": 16, "layers": 1})
     normaliser = Normaliser(np.zeros(438), np.ones(438))
-    files["model"] = save_checkpoint(Checkpoint("mamba", dataclasses.asdict(config), build_model("mamba", config).state_dict(),
-                                                normaliser.to_dict(), dataclasses.asdict(recipe)), root / "best.pt")
+    files["model"] = save_checkpoint(
+        Checkpoint(
+            "mamba",
+            dataclasses.asdict(config),
+            build_model("mamba", config).state_dict(),
+            normaliser.to_dict(),
+            dataclasses.asdict(recipe),
+        ),
+        root / "best.pt",
+    )
     good = torch.load(files["model"], weights_only=True)
-    for name, change in (("mismatched", lambda c: c["model_config"].update(d_model=32)),
-                         ("nan-weights", lambda c: next(iter(c["state_dict"].values())).fill_(float("nan"))),
-                         ("string-config", lambda c: c.update(model_config="d_model: 16")),
-                         ("nan-spread", lambda c: c.update(dance_spread=[0.4, float("nan"), 0.1, 0.2]))):
+    for name, change in (
+        ("mismatched", lambda c: c["model_config"].update(d_model=32)),
+        ("nan-weights", lambda c: next(iter(c["state_dict"].values())).fill_(float("nan"))),
+        ("string-config", lambda c: c.update(model_config="d_model: 16")),
+        ("nan-spread", lambda c: c.update(dance_spread=[0.4, float("nan"), 0.1, 0.2])),
+    ):
         tampered = copy.deepcopy(good)
         change(tampered)
         torch.save(tampered, root / f"{name}.pt")
@@ -82,19 +92,32 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     (root / "text.pt").write_text("not a checkpoint\n")
     (root / "text.parquet").write_text("not a table\n")
     (root / "payload.pkl").write_bytes(pickle.dumps({"smpl_poses": Payload(root / "payload-ran")}))
-    for name, poses in (("strings", np.full((10, 72), "a")), ("complex", np.zeros((10, 72), np.complex64)),
-                        ("bools", np.zeros((10, 72), bool)), ("huge", np.full((10, 72), 1e30, np.float32))):
-        motion_data = {"smpl_poses": poses, "smpl_trans": np.zeros((10, 3), np.float32),
-                       "smpl_scaling": np.array([93.0], np.float32), "smpl_loss": 1.0}
+    for name, poses in (
+        ("strings", np.full((10, 72), "a")),
+        ("complex", np.zeros((10, 72), np.complex64)),
+        ("bools", np.zeros((10, 72), bool)),
+        ("huge", np.full((10, 72), 1e30, np.float32)),
+    ):
+        motion_data = {
+            "smpl_poses": poses,
+            "smpl_trans": np.zeros((10, 3), np.float32),
+            "smpl_scaling": np.array([93.0], np.float32),
+            "smpl_loss": 1.0,
+        }
         (root / f"{name}-poses.pkl").write_bytes(pickle.dumps(motion_data, protocol=4))
     func, args, (version, _, dtype, fortran, raw) = np.zeros((10, 72), np.float32).__reduce__()
-    (root / "claims-huge.pkl").write_bytes(pickle.dumps(  # an array header claiming 10^12 frames
-        {"smpl_poses": Reduced((func, args, (version, (10**12, 72), dtype, fortran, raw)))}, protocol=4))
+    (root / "claims-huge.pkl").write_bytes(
+        pickle.dumps(  # an array header claiming 10^12 frames
+            {"smpl_poses": Reduced((func, args, (version, (10**12, 72), dtype, fortran, raw)))}, protocol=4
+        )
+    )
     (root / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
     (root / "motion.txt").write_text("a motion?\n")
     (root / "notazip.zip").write_text("PK? no\n")
     (root / "unknown-key.yaml").write_text((ROOT / "params.yaml").read_text().replace("  hop:", "  hopp:", 1))
-    (root / "unknown-model-key.yaml").write_text((ROOT / "params.yaml").read_text().replace("    layers: 6", "    n_layers: 6", 1))
+    (root / "unknown-model-key.yaml").write_text(
+        (ROOT / "params.yaml").read_text().replace("    layers: 6", "    n_layers: 6", 1)
+    )
     (root / "negative.yaml").write_text((ROOT / "params.yaml").read_text().replace("d_model: 128", "d_model: -4", 1))
     (root / "users-folder").mkdir()
     (root / "users-folder" / "thesis.tex").write_text("precious\n")
@@ -102,7 +125,9 @@ def world(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> dic
     (root / "empty-evals").mkdir()
     (root / "clips").mkdir()
     shutil.copy(song, root / "clips" / "song.wav")
-    (root / "one-second-clips.yaml").write_text((ROOT / "params.yaml").read_text().replace("seconds: 22.0", "seconds: 1.0", 1))
+    (root / "one-second-clips.yaml").write_text(
+        (ROOT / "params.yaml").read_text().replace("seconds: 22.0", "seconds: 1.0", 1)
+    )
     return files
 
 
@@ -153,10 +178,16 @@ ROWS = [
     (["show-pose", "{motion}", "--out", "{out}/pose.jpg"], "pose.jpg"),
     (["show-pose", "{root}/deep.json", "--out", "{out}/pose.png"], "deep.json"),
     # sync, folds, inspect
-    (["sync", "--features", "{root}/missing.parquet", "--angles", "{angles}", "--out", "{out}/p.parquet"], "missing.parquet"),
+    (
+        ["sync", "--features", "{root}/missing.parquet", "--angles", "{angles}", "--out", "{out}/p.parquet"],
+        "missing.parquet",
+    ),
     (["sync", "--features", "{angles}", "--angles", "{angles}", "--out", "{out}/p.parquet"], "angles.parquet"),
     (["sync", "--features", "{features}", "--angles", "{angles}", "--out", "{features}"], "refusing to overwrite"),
-    (["folds", "--protocol", "aistpp-all", "--pairs", "{features}", "--out", "{out}/f.json"], "not a valid pairs table"),
+    (
+        ["folds", "--protocol", "aistpp-all", "--pairs", "{features}", "--out", "{out}/f.json"],
+        "not a valid pairs table",
+    ),
     (["folds", "--protocol", "aistpp-all", "--pairs", "{text_parquet}", "--out", "{out}/f.json"], "text.parquet"),
     (["folds", "--pairs-info", "{root}/missing.json", "--out", "{out}/f.json"], "missing.json: no such file"),
     (["folds", "--pairs-info", "{root}/deep.json", "--out", "{out}/f.json"], "deep.json: not a pairs sidecar"),
@@ -165,36 +196,125 @@ ROWS = [
     # model-info, train, evaluate, report
     (["model-info", "--params", "{root}/negative.yaml"], "d_model"),
     (["model-info", "--params", "{root}/unknown-model-key.yaml"], "n_layers"),
-    (["train", "--pairs", "{root}/missing.parquet", "--folds", "{root}/f.json", "--fold", "0", "--variant", "mamba",
-      "--out", "{out}/run"], "no such folds file"),
+    (
+        [
+            "train",
+            "--pairs",
+            "{root}/missing.parquet",
+            "--folds",
+            "{root}/f.json",
+            "--fold",
+            "0",
+            "--variant",
+            "mamba",
+            "--out",
+            "{out}/run",
+        ],
+        "no such folds file",
+    ),
     (["evaluate", "--model", "{root}/text.pt", "--pairs", "{features}"], "text.pt"),
     (["evaluate", "--model", "{model}", "--pairs", "{features}", "--out", "{model}"], "refusing to overwrite"),
-    (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
-      "--audio", "{root}", "--out", "{out}/reports"], "transformer-0.json"),
-    (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
-      "--audio", "{root}", "--out", "{root}/empty-evals"], "refusing to write over an input"),
-    (["report", "--evals", "{root}/empty-evals", "--models", "{root}/empty-evals", "--pairs", "{features}",
-      "--audio", "{root}/users-folder", "--out", "{root}"], "refusing to write over an input"),
+    (
+        [
+            "report",
+            "--evals",
+            "{root}/empty-evals",
+            "--models",
+            "{root}/empty-evals",
+            "--pairs",
+            "{features}",
+            "--audio",
+            "{root}",
+            "--out",
+            "{out}/reports",
+        ],
+        "transformer-0-s0.json",
+    ),
+    (
+        [
+            "report",
+            "--evals",
+            "{root}/empty-evals",
+            "--models",
+            "{root}/empty-evals",
+            "--pairs",
+            "{features}",
+            "--audio",
+            "{root}",
+            "--out",
+            "{root}/empty-evals",
+        ],
+        "refusing to write over an input",
+    ),
+    (
+        [
+            "report",
+            "--evals",
+            "{root}/empty-evals",
+            "--models",
+            "{root}/empty-evals",
+            "--pairs",
+            "{features}",
+            "--audio",
+            "{root}/users-folder",
+            "--out",
+            "{root}",
+        ],
+        "refusing to write over an input",
+    ),
     # synth-other, dance-range
     (["synth-other", "--out", "{root}/users-folder"], "users-folder: exists and was not written by mdlt"),
-    (["synth-other", "--out", "{out}/clips", "--params", "{root}/one-second-clips.yaml"],
-     "other_music: seconds must be 4 to 600"),
-    *[(["dance-range", "--model", model, "--clips", clips, "--pairs", pairs, "--generated", generated, "--out", out],
-       named) for model, clips, pairs, generated, out, named in (
-        ("{root}/text.pt", "{root}/clips", "{features}", "{angles}", "{out}/r.json", "text.pt"),
-        ("{model}", "{root}/missing-clips", "{features}", "{angles}", "{out}/r.json", "no such folder of clips"),
-        ("{model}", "{root}/empty-evals", "{features}", "{angles}", "{out}/r.json", "empty-evals: no .wav clips"),
-        ("{model}", "{root}/clips", "{features}", "{angles}", "{out}/r.json", "features.parquet: not a valid pairs table"),
-        ("{model}", "{root}/clips", "{features}", "{angles}", "{model}", "refusing to overwrite an input"))],
+    (
+        ["synth-other", "--out", "{out}/clips", "--params", "{root}/one-second-clips.yaml"],
+        "other_music: seconds must be 4 to 600",
+    ),
+    *[
+        (
+            [
+                "dance-range",
+                "--model",
+                model,
+                "--clips",
+                clips,
+                "--pairs",
+                pairs,
+                "--generated",
+                generated,
+                "--out",
+                out,
+            ],
+            named,
+        )
+        for model, clips, pairs, generated, out, named in (
+            ("{root}/text.pt", "{root}/clips", "{features}", "{angles}", "{out}/r.json", "text.pt"),
+            ("{model}", "{root}/missing-clips", "{features}", "{angles}", "{out}/r.json", "no such folder of clips"),
+            ("{model}", "{root}/empty-evals", "{features}", "{angles}", "{out}/r.json", "empty-evals: no .wav clips"),
+            (
+                "{model}",
+                "{root}/clips",
+                "{features}",
+                "{angles}",
+                "{out}/r.json",
+                "features.parquet: not a valid pairs table",
+            ),
+            ("{model}", "{root}/clips", "{features}", "{angles}", "{model}", "refusing to overwrite an input"),
+        )
+    ],
     # dance
     (["dance", "{root}/missing.wav", "--model", "{model}", "--out", "{out}/d.csv"], "missing.wav"),
     (["dance", "{song}", "--model", "{root}/text.pt", "--out", "{out}/d.csv"], "text.pt"),
-    (["dance", "{song}", "--model", "{root}/mismatched.pt", "--out", "{out}/d.csv"], "weights do not fit its model config"),
+    (
+        ["dance", "{song}", "--model", "{root}/mismatched.pt", "--out", "{out}/d.csv"],
+        "weights do not fit its model config",
+    ),
     (["dance", "{song}", "--model", "{root}/nan-weights.pt", "--out", "{out}/d.csv"], "weights hold NaN"),
     (["dance", "{song}", "--model", "{root}/nan-spread.pt", "--out", "{out}/d.csv"], "dance_spread must be 4 finite"),
     (["evaluate", "--model", "{root}/string-config.pt", "--pairs", "{features}"], "model_config must be a mapping"),
     (["dance", "{song}", "--model", "{model}", "--out", "{out}/d.txt"], "d.txt"),
-    (["dance", "{song}", "--model", "{model}", "--out", "{out}/d.csv", "--urscript", "{song}"], "refusing to overwrite"),
+    (
+        ["dance", "{song}", "--model", "{model}", "--out", "{out}/d.csv", "--urscript", "{song}"],
+        "refusing to overwrite",
+    ),
     (["dance", "{root}/silent.wav", "--model", "{model}", "--out", "{out}/d.csv", "--stream"], "silent.wav"),
     (["dance", "{root}/text.wav", "--model", "{model}", "--out", "{out}/d.csv"], "text.wav"),
 ]
@@ -208,8 +328,11 @@ def _screen(err: str) -> list[str]:
 
 
 def _digests(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_the_table_covers_every_command() -> None:
@@ -221,13 +344,21 @@ def test_the_table_covers_every_command() -> None:
 
 
 @pytest.mark.parametrize(("args", "named"), ROWS, ids=[f"{r[0][0]}-{i}" for i, r in enumerate(ROWS)])
-def test_bad_input_is_one_line_naming_it_and_costs_nothing(world: dict, tmp_path: Path, args: list[str], named: str,
-                                                           capsys: pytest.CaptureFixture) -> None:
+def test_bad_input_is_one_line_naming_it_and_costs_nothing(
+    world: dict, tmp_path: Path, args: list[str], named: str, capsys: pytest.CaptureFixture
+) -> None:
     out = tmp_path / "out"
     out.mkdir()
-    names = {"root": world["root"], "out": out, "song": world["song"], "motion": world["motion"],
-             "features": world["features"], "angles": world["angles"], "model": world["model"],
-             "text_parquet": world["root"] / "text.parquet"}
+    names = {
+        "root": world["root"],
+        "out": out,
+        "song": world["song"],
+        "motion": world["motion"],
+        "features": world["features"],
+        "angles": world["angles"],
+        "model": world["model"],
+        "text_parquet": world["root"] / "text.parquet",
+    }
     before = _digests(world["root"])
     code = main([a.format(**names) for a in args])
     err = capsys.readouterr().err

@@ -12,22 +12,34 @@ import pandas as pd
 import pytest
 import soundfile as sf
 import torch
+from test_urscript import parse_program
 
 from mdlt.audio import FeatureConfig, Normaliser, features_from_signal, load_audio, with_weak_edge_beats
 from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from mdlt.deploy import DeployConfig, WideningConfig, deploy_piece
 from mdlt.cli import main
 from mdlt.data.synthetic_music import MusicPlan, genre_style, render_music
+from mdlt.deploy import DeployConfig, WideningConfig, deploy_piece
 from mdlt.models import MambaConfig, TransformerConfig, build_model
 from mdlt.robot import JOINT_NAMES, RobotConfig
 from mdlt.robot.safety import Limits, limit_excess
-from test_urscript import parse_program
 
-CHAIN_OFF = DeployConfig(dynamics_fraction=0.0, smoothing_s=0.0, widening=WideningConfig(0.0), beat_easing=0.0)  # nothing after the model but the filter
+CHAIN_OFF = DeployConfig(
+    dynamics_fraction=0.0, smoothing_s=0.0, widening=WideningConfig(0.0), beat_easing=0.0
+)  # nothing after the model but the filter
 SONG_SECONDS = 7.0
-SMALL = {"transformer": TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
-                                          dropout=0.0, context=8, max_positions=512),
-         "mamba": MambaConfig(d_model=16, layers=1, dropout=0.0)}
+SMALL = {
+    "transformer": TransformerConfig(
+        d_model=16,
+        encoder_layers=1,
+        decoder_layers=1,
+        heads=2,
+        feedforward=32,
+        dropout=0.0,
+        context=8,
+        max_positions=512,
+    ),
+    "mamba": MambaConfig(d_model=16, layers=1, dropout=0.0),
+}
 
 
 def make_song(path: Path, seconds: float, rate: int = 44100, channels: int = 2, seed: int = 0) -> Path:
@@ -44,9 +56,17 @@ def make_checkpoint(path: Path, variant: str, song: Path) -> Path:
     config = SMALL[variant]
     recipe = FeatureConfig()
     normaliser = Normaliser.fit(features_from_signal(load_audio(song, recipe), recipe))
-    save_checkpoint(Checkpoint(variant, dataclasses.asdict(config), build_model(variant, config).state_dict(),
-                               normaliser.to_dict(), dataclasses.asdict(recipe),
-                               dance_spread=[0.4, 0.5, 0.1, 0.2]), path)  # as training writes its dances' spread
+    save_checkpoint(
+        Checkpoint(
+            variant,
+            dataclasses.asdict(config),
+            build_model(variant, config).state_dict(),
+            normaliser.to_dict(),
+            dataclasses.asdict(recipe),
+            dance_spread=[0.4, 0.5, 0.1, 0.2],
+        ),
+        path,
+    )  # as training writes its dances' spread
     return path
 
 
@@ -66,8 +86,10 @@ def _check_trajectory(table: pd.DataFrame, fps: float = 60.0) -> None:
     assert abs(len(table) - SONG_SECONDS * fps) <= 1
     np.testing.assert_allclose(np.diff(table["t"]), 1 / fps, rtol=1e-9)
     assert table["t"].iloc[0] == 0.0 and np.isfinite(table.to_numpy()).all()
-    np.testing.assert_array_equal(table[["shoulder_pan", "shoulder_lift", "elbow", "wrist_1"]].to_numpy(),
-                                  table[["q1", "q2", "q3", "q4"]].to_numpy())
+    np.testing.assert_array_equal(
+        table[["shoulder_pan", "shoulder_lift", "elbow", "wrist_1"]].to_numpy(),
+        table[["q1", "q2", "q3", "q4"]].to_numpy(),
+    )
     assert (table["wrist_2"] == 0.0).all() and (table["wrist_3"] == 0.0).all()  # params.yaml robot.wrist_2/3
     q = table[list(JOINT_NAMES)].to_numpy()
     assert max(limit_excess(q, 1 / fps, Limits.from_robot(RobotConfig())).values()) <= 1.0
@@ -75,15 +97,33 @@ def _check_trajectory(table: pd.DataFrame, fps: float = 60.0) -> None:
 
 def test_song_to_csv_and_urscript(song, checkpoints, tmp_path, capsys) -> None:
     out, script = tmp_path / "dance.csv", tmp_path / "dance.script"
-    assert main(["dance", str(song), "--model", str(checkpoints["transformer"]), "--out", str(out),
-                 "--urscript", str(script), "--variant", "transformer"]) == 0
+    assert (
+        main(
+            [
+                "dance",
+                str(song),
+                "--model",
+                str(checkpoints["transformer"]),
+                "--out",
+                str(out),
+                "--urscript",
+                str(script),
+                "--variant",
+                "transformer",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "7.0 s of music -> 421 frames at 60 fps" in printed and "safety filter" in printed
     assert "real time" in printed
     table = pd.read_csv(out)
     _check_trajectory(table)
     share = table[["q1", "q2", "q3", "q4"]].to_numpy().std(axis=0) / [0.4, 0.5, 0.1, 0.2]  # the checkpoint's spread
-    assert "the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in share) + " of the training dances' range" in printed
+    assert (
+        "the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in share) + " of the training dances' range"
+        in printed
+    )
     assert re.search(r"eased into the music's \d+ beats from \d+\.\d s to \d+\.\d s", printed)
     program = parse_program(script.read_text())
     np.testing.assert_array_equal(program["servoj"], table[list(JOINT_NAMES)].to_numpy())
@@ -137,8 +177,16 @@ def test_inconsistent_checkpoint_or_wrists_are_refused(song, tmp_path) -> None:
 
     config = SMALL["mamba"]
     narrow = Normaliser.fit(np.random.default_rng(0).uniform(size=(10, 100)))
-    bad = save_checkpoint(Checkpoint("mamba", dataclasses.asdict(config), build_model("mamba", config).state_dict(),
-                                     narrow.to_dict(), dataclasses.asdict(FeatureConfig())), tmp_path / "bad.pt")
+    bad = save_checkpoint(
+        Checkpoint(
+            "mamba",
+            dataclasses.asdict(config),
+            build_model("mamba", config).state_dict(),
+            narrow.to_dict(),
+            dataclasses.asdict(FeatureConfig()),
+        ),
+        tmp_path / "bad.pt",
+    )
     with pytest.raises(ValueError, match="recipe gives 438 features, its normaliser has 100"):
         dance(song, bad, progress=False)
     with pytest.raises(ValueError, match="wrist_2/wrist_3"):
@@ -157,16 +205,16 @@ def test_generate_poses_offline_and_live_are_what_dance_filters(song, checkpoint
     model, normaliser = checkpoint.build_model(), checkpoint.build_normaliser()
     config = DanceConfig(device="cpu")
     offline = generate_poses(song, model, normaliser, recipe, config, progress=False)  # the model's own output
-    live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False,
-                          chain=CHAIN_OFF)
+    live = generate_poses(song, model, normaliser, recipe, config, stream=True, progress=False, chain=CHAIN_OFF)
     assert offline.poses.shape == live.poses.shape == (421, 4)  # 1 + 7 s · 30 720 Hz // 512
     assert offline.features.shape == live.features.shape == (421, 438)
     assert offline.latency_s is None and live.latency_s.shape == (421,) and live.generation_s == 0.0
     assert offline.duration_s == pytest.approx(SONG_SECONDS, abs=1e-3) == live.duration_s
     np.testing.assert_array_equal(offline.features, features_from_signal(load_audio(song, recipe), recipe))
     with torch_threads(config.threads):  # as generate_poses runs: another thread count rounds otherwise
-        expected = generate(model, [normaliser.transform(offline.features)], device="cpu", progress=False,
-                            generation=config.generation)[0]
+        expected = generate(
+            model, [normaliser.transform(offline.features)], device="cpu", progress=False, generation=config.generation
+        )[0]
     np.testing.assert_allclose(offline.poses, expected, atol=1e-6)
     # Live features differ from offline ones near the live edge (docs/robot.md), and so do the poses
     # (0.11 rad with this untrained model), but they follow the same music.
@@ -197,9 +245,16 @@ def test_mdlt_t_generates_as_dance_generation_says_whatever_mode_it_was_built_in
     for built, asked in [("sliding", "crossfade"), ("crossfade", "crossfade"), ("crossfade", "sliding")]:
         model = checkpoint.build_model()
         model.generation = built
-        made[built, asked] = generate_poses(song, model, normaliser, recipe,
-                                            dataclasses.replace(config, generation=asked), stream, False,
-                                            chain=CHAIN_OFF).poses
+        made[built, asked] = generate_poses(
+            song,
+            model,
+            normaliser,
+            recipe,
+            dataclasses.replace(config, generation=asked),
+            stream,
+            False,
+            chain=CHAIN_OFF,
+        ).poses
         assert model.generation == built
     np.testing.assert_allclose(made["sliding", "crossfade"], made["crossfade", "crossfade"], atol=1e-6)
     assert aje(made["crossfade", "sliding"], made["crossfade", "crossfade"]) > 1e-3  # the modes differ
@@ -222,9 +277,11 @@ def test_offline_dance_is_eased_into_the_songs_beats(song, checkpoints) -> None:
     np.testing.assert_array_equal(danced.eased_beats, beats)  # `mdlt dance` says which beats it eased into
     assert danced.changed["ease"] > 0.5 and "ease" not in plain.changed  # (each beat keeping its pose: test_deploy)
     between = np.setdiff1d(np.arange(beats[0], beats[-1]), beats)
-    assert np.abs(eased_q[between] - plain_q[between]).max() > 1e-4       # the timing between them moved
-    assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s to {beats[-1] / 60:.1f} s" \
+    assert np.abs(eased_q[between] - plain_q[between]).max() > 1e-4  # the timing between them moved
+    assert (
+        f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s to {beats[-1] / 60:.1f} s"
         in danced.summary()
+    )
     assert plain.eased_beats is None and "eased into" not in plain.summary()
 
 
@@ -252,8 +309,9 @@ def test_a_quiet_intro_is_eased_into_the_weak_beats_the_beat_column_drops(song, 
     assert f"eased into the music's {len(beats)} beats from {beats[0] / 60:.1f} s" in eased.summary()
     # With deploy.ease_weak_beats false, the column's beats only: the intro is not eased.
     column_only = dataclasses.replace(easing, ease_weak_beats=False)
-    np.testing.assert_array_equal(dance(quiet_start, checkpoints["mamba"], config, progress=False,
-                                        chain=column_only).eased_beats, column)
+    np.testing.assert_array_equal(
+        dance(quiet_start, checkpoints["mamba"], config, progress=False, chain=column_only).eased_beats, column
+    )
 
 
 def test_offline_dance_is_widened_to_the_checkpoints_spread(song, checkpoints, tmp_path) -> None:

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import soundfile as sf
+from test_dance import make_checkpoint, make_song
 
 from mdlt.checkpoint import load_checkpoint, save_checkpoint
 from mdlt.cli import main
@@ -20,7 +21,6 @@ from mdlt.dance_range import dance_range, motion_figures, swing, training_spread
 from mdlt.data.other_music import CLIPS, OtherMusicConfig, selection_variation, write_other_music
 from mdlt.data.schema import ANGLE_COLUMNS
 from mdlt.deploy import DeployConfig, WideningConfig
-from test_dance import make_checkpoint, make_song
 
 FPS = 60.0
 
@@ -50,15 +50,17 @@ def test_the_clips_are_what_they_say(clips, tmp_path) -> None:
     assert _tempo(audio["waltz-swelling"], sr) == pytest.approx(84, rel=0.03)
 
     def rms(y: np.ndarray, start: float, end: float) -> float:
-        return float(np.sqrt(np.mean(y[int(start * sr):int(end * sr)] ** 2)))
+        return float(np.sqrt(np.mean(y[int(start * sr) : int(end * sr)] ** 2)))
 
     assert rms(audio["waltz-swelling"], 18, 22) > 2.5 * rms(audio["waltz-swelling"], 0, 4)  # it swells
     chorus = audio["verse-and-chorus"]
     assert rms(chorus, 8, 14.5) > 2 * max(rms(chorus, 0, 7), rms(chorus, 15.5, 22))  # a loud chorus between verses
     assert np.mean(np.abs(audio["noisy-phone-mix"]) > 0.899) > 0.01  # clipped
     # The same settings give the same audio; another seed other audio.
-    short = [write_other_music(tmp_path / f"short{k}", OtherMusicConfig(seconds=5.0, seed=seed))
-             for k, seed in enumerate((100, 100, 7))]
+    short = [
+        write_other_music(tmp_path / f"short{k}", OtherMusicConfig(seconds=5.0, seed=seed))
+        for k, seed in enumerate((100, 100, 7))
+    ]
     assert sf.info(short[0]["pop-vocal"]).frames == 5 * 44100
     for name in CLIPS:
         first, again, other = (sf.read(s[name])[0] for s in short)
@@ -95,9 +97,13 @@ def test_the_selection_songs_are_other_songs_of_the_same_kinds(clips, tmp_path) 
 
 
 def test_bad_settings_are_refused() -> None:
-    for bad, key in ((dict(seconds=2.0), "seconds"), (dict(sample_rate=1000), "sample_rate"),
-                     (dict(swing_seconds=0.0), "swing_seconds"), (dict(selection_songs=0), "selection_songs"),
-                     (dict(jobs=-1), "jobs")):
+    for bad, key in (
+        (dict(seconds=2.0), "seconds"),
+        (dict(sample_rate=1000), "sample_rate"),
+        (dict(swing_seconds=0.0), "swing_seconds"),
+        (dict(selection_songs=0), "selection_songs"),
+        (dict(jobs=-1), "jobs"),
+    ):
         with pytest.raises(ValueError, match=f"^{key} must be"):
             OtherMusicConfig(**bad)
 
@@ -116,8 +122,9 @@ def test_swing_keeps_the_beats_and_drops_the_slow_moves() -> None:
 def test_a_training_dance_spans_the_training_range() -> None:
     rng = np.random.default_rng(0)
     arms = {f"m{k}": rng.normal(0.5 * k, 0.2 + 0.1 * k, (600, 4)) for k in range(3)}
-    pairs = pd.concat([pd.DataFrame({"track": k, "frame": np.arange(600), **dict(zip(ANGLE_COLUMNS, a.T))})
-                       for k, a in arms.items()])
+    pairs = pd.concat(
+        [pd.DataFrame({"track": k, "frame": np.arange(600), **dict(zip(ANGLE_COLUMNS, a.T))}) for k, a in arms.items()]
+    )
     spreads = training_spreads(pairs, list(arms), FPS, 2.0)
     whole = motion_figures(np.concatenate(list(arms.values())), FPS, spreads, 2.0)
     np.testing.assert_allclose(whole["range"], 1.0, atol=1e-3)  # the training dances against themselves
@@ -133,14 +140,17 @@ def test_a_training_dance_spans_the_training_range() -> None:
 
 def _pairs_and_generated(tracks: list[str], test: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
     rng = np.random.default_rng(1)
-    frames = [pd.DataFrame({"track": t, "frame": np.arange(400), **dict(zip(ANGLE_COLUMNS, rng.normal(0, 0.3, (4, 400))))})
-              for t in tracks + test]
+    frames = [
+        pd.DataFrame({"track": t, "frame": np.arange(400), **dict(zip(ANGLE_COLUMNS, rng.normal(0, 0.3, (4, 400))))})
+        for t in tracks + test
+    ]
     pairs = pd.concat(frames, ignore_index=True)
     generated = pairs[pairs["track"].isin(test)].copy()
     generated[list(ANGLE_COLUMNS)] *= 0.5  # the model's test pieces: half the true motion
     return pairs, generated
 
 
+@pytest.mark.slow
 def test_dance_range_measures_what_mdlt_dance_does(tmp_path) -> None:
     song = make_song(tmp_path / "song.wav", 6.0)
     checkpoint = load_checkpoint(make_checkpoint(tmp_path / "m.pt", "mamba", song))
@@ -148,18 +158,22 @@ def test_dance_range_measures_what_mdlt_dance_does(tmp_path) -> None:
     pairs, generated = _pairs_and_generated(["mA", "mB"], ["mT"])
     clips = {"song": song, "other": make_song(tmp_path / "other.wav", 5.0, seed=3)}
     config, chain = DanceConfig(device="cpu"), DeployConfig(widening=WideningConfig(0.0))
-    result = dance_range(path, clips, pairs, generated, config, other=OtherMusicConfig(jobs=2), progress=False,
-                         chain=chain)
+    result = dance_range(
+        path, clips, pairs, generated, config, other=OtherMusicConfig(jobs=2), progress=False, chain=chain
+    )
     assert result["variant"] == "mamba"
     rows = {(r["kind"], r["music"]): r for r in result["rows"]}
     assert set(rows) == {("other music", "song"), ("other music", "other"), ("test piece", "mT"), ("true dance", "mT")}
     made = dance(song, path, config, progress=False, chain=chain)  # what `mdlt dance` prints
-    np.testing.assert_allclose(rows["other music", "song"]["range"], made.range_share
-                               * np.asarray(checkpoint.dance_spread) / training_spreads(pairs, ["mA", "mB"], FPS, 2.0)[0],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        rows["other music", "song"]["range"],
+        made.range_share * np.asarray(checkpoint.dance_spread) / training_spreads(pairs, ["mA", "mB"], FPS, 2.0)[0],
+        rtol=1e-6,
+    )
     assert rows["other music", "song"]["filter_share"] == made.safety.frames_changed / made.safety.frames
-    np.testing.assert_allclose(rows["test piece", "mT"]["range"], 0.5 * np.array(rows["true dance", "mT"]["range"]),
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        rows["test piece", "mT"]["range"], 0.5 * np.array(rows["true dance", "mT"]["range"]), rtol=1e-5
+    )
     # A test piece the checkpoint trained on is no held-out comparison.
     seen = pd.concat([generated, pairs[pairs["track"] == "mA"]])
     with pytest.raises(ValueError, match=r"trained\.pt: .* trained or selected on \(mA\)"):
@@ -174,23 +188,43 @@ def test_the_command_writes_the_figures_and_refuses_bad_input(tmp_path, capsys) 
 
     pairs, generated = _pairs_and_generated(["mA"], ["mT"])
     index = pairs[["track"]].assign(genre="BR", frame=pairs["frame"], t=pairs["frame"] / FPS)
-    features = pd.DataFrame(np.zeros((len(pairs), len(FEATURE_COLUMNS)), np.float32), columns=FEATURE_COLUMNS,
-                            index=pairs.index)
+    features = pd.DataFrame(
+        np.zeros((len(pairs), len(FEATURE_COLUMNS)), np.float32), columns=FEATURE_COLUMNS, index=pairs.index
+    )
     angles = pairs[list(ANGLE_COLUMNS)].astype(np.float32)
     write_table(pd.concat([index, features, angles], axis=1), tmp_path / "pairs.parquet", "pairs")
-    write_table(pd.concat([index.loc[generated.index, ["track", "frame", "t"]],
-                           generated[list(ANGLE_COLUMNS)].astype(np.float32)], axis=1),
-                tmp_path / "generated.parquet", "angles")
+    write_table(
+        pd.concat(
+            [index.loc[generated.index, ["track", "frame", "t"]], generated[list(ANGLE_COLUMNS)].astype(np.float32)],
+            axis=1,
+        ),
+        tmp_path / "generated.parquet",
+        "angles",
+    )
     (tmp_path / "clips").mkdir()
     sf.write(tmp_path / "clips" / "short.wav", sf.read(song)[0][: 4 * 44100], 44100)
     params = tmp_path / "params.yaml"
     params.write_text("dataset: synthetic\ndance:\n  device: cpu\nother_music:\n  jobs: 1\n")
-    args = ["dance-range", "--model", str(path), "--clips", str(tmp_path / "clips"), "--pairs", str(tmp_path / "pairs.parquet"),
-            "--generated", str(tmp_path / "generated.parquet"), "--params", str(params)]
+    args = [
+        "dance-range",
+        "--model",
+        str(path),
+        "--clips",
+        str(tmp_path / "clips"),
+        "--pairs",
+        str(tmp_path / "pairs.parquet"),
+        "--generated",
+        str(tmp_path / "generated.parquet"),
+        "--params",
+        str(params),
+    ]
     assert main([*args, "--out", str(tmp_path / "out.json")]) == 0
     written = json.loads((tmp_path / "out.json").read_text())
-    assert [(r["kind"], r["music"]) for r in written["rows"]] == [("other music", "short"), ("test piece", "mT"),
-                                                                 ("true dance", "mT")]
+    assert [(r["kind"], r["music"]) for r in written["rows"]] == [
+        ("other music", "short"),
+        ("test piece", "mT"),
+        ("true dance", "mT"),
+    ]
     assert "short" in capsys.readouterr().out
     empty = tmp_path / "empty"
     empty.mkdir()

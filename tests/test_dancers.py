@@ -11,17 +11,25 @@ import numpy as np
 import pandas as pd
 import pytest
 import soundfile as sf
+from test_phantomdance import known_poses, write_phantomdance
 
 from mdlt.cli import main
 from mdlt.data.aistpp import AistppLayout, select_others, select_pairs
 from mdlt.data.dataset import OtherDance, list_tracks, load_other_motion
-from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, detect_kind, empty_dancers, read_table, validate, write_table
+from mdlt.data.schema import (
+    ANGLE_COLUMNS,
+    FEATURE_COLUMNS,
+    detect_kind,
+    empty_dancers,
+    read_table,
+    validate,
+    write_table,
+)
 from mdlt.inspection import summarise
 from mdlt.metrics import aje
 from mdlt.retarget import RetargetConfig, retarget_dataset, retarget_motion, retarget_with_dancers
-from mdlt.sync import second_dancer, sync_dancers, sync_tables, write_dancer_pairs
 from mdlt.skeleton import bundled_rest_joints, forward_kinematics
-from test_phantomdance import known_poses, write_phantomdance
+from mdlt.sync import second_dancer, sync_dancers, sync_tables, write_dancer_pairs
 
 DANCERS_COLUMNS = ["track", "dancer", "frame", "t", *ANGLE_COLUMNS]
 FPS = 60.0
@@ -75,12 +83,24 @@ def test_the_other_dances_are_listed(synthetic_root: Path) -> None:
 
 
 def test_select_others_is_the_pair_rule_s_remainder() -> None:
-    names = ["gBR_sBM_cAll_d04_mBR0_ch01", "gBR_sFM_cAll_d05_mBR0_ch09", "gBR_sBM_cAll_d06_mBR0_ch03",
-             "gHO_sBM_cAll_d20_mHO1_ch02", "gHO_sBM_cAll_d21_mHO1_ch04", "gJS_sBM_cAll_d01_mJS2_ch01"]
+    names = [
+        "gBR_sBM_cAll_d04_mBR0_ch01",
+        "gBR_sFM_cAll_d05_mBR0_ch09",
+        "gBR_sBM_cAll_d06_mBR0_ch03",
+        "gHO_sBM_cAll_d20_mHO1_ch02",
+        "gHO_sBM_cAll_d21_mHO1_ch04",
+        "gJS_sBM_cAll_d01_mJS2_ch01",
+    ]
     ignore = ["gBR_sBM_cAll_d04_mBR0_ch01"]
-    assert select_pairs(names, ignore) == {"mBR0": "gBR_sBM_cAll_d06_mBR0_ch03", "mHO1": "gHO_sBM_cAll_d20_mHO1_ch02",
-                                           "mJS2": "gJS_sBM_cAll_d01_mJS2_ch01"}
-    assert select_others(names, ignore) == {"mBR0": ["gBR_sFM_cAll_d05_mBR0_ch09"], "mHO1": ["gHO_sBM_cAll_d21_mHO1_ch04"]}
+    assert select_pairs(names, ignore) == {
+        "mBR0": "gBR_sBM_cAll_d06_mBR0_ch03",
+        "mHO1": "gHO_sBM_cAll_d20_mHO1_ch02",
+        "mJS2": "gJS_sBM_cAll_d01_mJS2_ch01",
+    }
+    assert select_others(names, ignore) == {
+        "mBR0": ["gBR_sFM_cAll_d05_mBR0_ch09"],
+        "mHO1": ["gHO_sBM_cAll_d21_mHO1_ch04"],
+    }
 
 
 def test_a_missing_other_motion_names_the_file(synthetic_root: Path, tmp_path: Path) -> None:
@@ -108,9 +128,13 @@ def test_phantomdance_has_no_other_dances(tmp_path: Path) -> None:
     assert dancers.empty and list(dancers.columns) == DANCERS_COLUMNS
     out = write_table(dancers, tmp_path / "d.parquet", "dancers")
     assert read_table(out).empty and "no other dances" in summarise(out)
-    features = pd.concat([pd.DataFrame({"track": "001", "frame": np.arange(3, dtype=np.int64), "t": np.arange(3) / 30.0}),
-                          pd.DataFrame(np.zeros((3, len(FEATURE_COLUMNS)), np.float32), columns=list(FEATURE_COLUMNS))],
-                         axis=1)
+    features = pd.concat(
+        [
+            pd.DataFrame({"track": "001", "frame": np.arange(3, dtype=np.int64), "t": np.arange(3) / 30.0}),
+            pd.DataFrame(np.zeros((3, len(FEATURE_COLUMNS)), np.float32), columns=list(FEATURE_COLUMNS)),
+        ],
+        axis=1,
+    )
     assert sync_dancers(features, dancers).empty
     assert second_dancer(empty_dancers(), "001", 10) is None
 
@@ -186,8 +210,9 @@ def test_second_dancer_is_another_dance_of_the_same_music(paired) -> None:
 
 def test_second_dancer_holds_its_last_pose_and_picks_the_first_dancer() -> None:
     def dance(track: str, dancer: str, n: int, value: float) -> pd.DataFrame:
-        table = pd.DataFrame({"track": track, "dancer": dancer, "frame": np.arange(n, dtype=np.int64),
-                              "t": np.arange(n) / FPS})
+        table = pd.DataFrame(
+            {"track": track, "dancer": dancer, "frame": np.arange(n, dtype=np.int64), "t": np.arange(n) / FPS}
+        )
         for k, column in enumerate(ANGLE_COLUMNS):
             table[column] = (value + np.arange(n) + k / 10).astype(np.float32)
         return table
@@ -215,6 +240,7 @@ def test_schema_refuses_a_repeated_dancer_frame(retargeted) -> None:
 # --- The stages --------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_writes_both_tables_and_keeps_the_main_ones(synthetic_root: Path, tmp_path: Path, capsys) -> None:
     params = tmp_path / "params.yaml"
     params.write_text("dataset: synthetic\nretarget:\n  jobs: 2\n")
@@ -223,15 +249,36 @@ def test_cli_writes_both_tables_and_keeps_the_main_ones(synthetic_root: Path, tm
     def digest(path: Path) -> str:
         return hashlib.sha256(path.read_bytes()).hexdigest()
 
-    plain, angles, dancers = tmp_path / "plain.parquet", tmp_path / "angles.parquet", tmp_path / "angles.dancers.parquet"
+    plain, angles, dancers = (
+        tmp_path / "plain.parquet",
+        tmp_path / "angles.parquet",
+        tmp_path / "angles.dancers.parquet",
+    )
     assert main(["retarget", "--raw", str(synthetic_root), "--out", str(plain), "--params", str(params)]) == 0
-    assert main(["retarget", "--raw", str(synthetic_root), "--out", str(angles), "--dancers-out", str(dancers),
-                 "--params", str(params)]) == 0
+    assert (
+        main(
+            [
+                "retarget",
+                "--raw",
+                str(synthetic_root),
+                "--out",
+                str(angles),
+                "--dancers-out",
+                str(dancers),
+                "--params",
+                str(params),
+            ]
+        )
+        == 0
+    )
     assert digest(plain) == digest(angles) and read_table(dancers).groupby(["track", "dancer"]).ngroups == 3
     sync = ["sync", "--features", str(features), "--angles", str(angles), "--dataset", "synthetic", "--fps", "60"]
     assert main([*sync, "--out", str(tmp_path / "plain_pairs.parquet")]) == 0
     out = tmp_path / "pairs.dancers.parquet"
-    assert main([*sync, "--out", str(tmp_path / "pairs.parquet"), "--dancers", str(dancers), "--dancers-out", str(out)]) == 0
+    assert (
+        main([*sync, "--out", str(tmp_path / "pairs.parquet"), "--dancers", str(dancers), "--dancers-out", str(out)])
+        == 0
+    )
     for suffix in (".parquet", ".json"):
         assert digest(tmp_path / f"plain_pairs{suffix}") == digest(tmp_path / f"pairs{suffix}")
     assert read_table(out, "dancers").equals(write_dancer_pairs(features, dancers, tmp_path / "again.parquet"))

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from mdlt.deploy import DeployConfig, LiveChain, WideningConfig, dance_spread, deploy
-from mdlt.deploy.steps import (ease_into_beats, frames_beyond, project_dynamics, smooth,
-                               widen_slow_moves)
+from mdlt.deploy.steps import ease_into_beats, frames_beyond, project_dynamics, smooth, widen_slow_moves
 from mdlt.robot import RobotConfig
 from mdlt.robot.safety import Limits, limit_excess
 
@@ -17,7 +16,7 @@ def test_smoothing_is_zero_phase_and_keeps_angles_on_the_circle() -> None:
     bump = np.exp(-0.5 * ((t - 300) / 20.0) ** 2)
     noisy = np.stack([bump, bump, bump, bump], axis=1) + np.random.default_rng(0).normal(0, 0.05, (600, 4))
     out = smooth(noisy, 5.0)
-    assert abs(int(np.argmax(out[:, 0])) - 300) <= 3                     # no delay
+    assert abs(int(np.argmax(out[:, 0])) - 300) <= 3  # no delay
     assert np.abs(np.diff(out, 3, axis=0)).mean() < 0.05 * np.abs(np.diff(noisy, 3, axis=0)).mean()
     # A joint turning through ±π stays near ±π rather than being averaged towards 0.
     through_pi = np.angle(np.exp(1j * np.linspace(3.0, 3.3, 100)))[:, None].repeat(4, axis=1)
@@ -29,6 +28,7 @@ def test_smoothing_is_zero_phase_and_keeps_angles_on_the_circle() -> None:
 
 def test_beat_easing_slows_the_arm_into_every_beat_and_keeps_the_beats_poses() -> None:
     from mdlt import metrics
+
     t = np.arange(600.0)
     # A steady sweep (no speed minima of its own) and a slow swing; beats every 36 frames (100 bpm).
     sweep = np.angle(np.exp(1j * (0.01 * t + 0.5)))  # through +π at frame 264, on the circle
@@ -37,19 +37,19 @@ def test_beat_easing_slows_the_arm_into_every_beat_and_keeps_the_beats_poses() -
     assert metrics.beat_alignment(beats, metrics.motion_beats(poses, 5.0), 3.0) < 0.1  # one minimum on a beat by chance
     for strength in (0.5, 1.0):
         eased = ease_into_beats(poses, beats, strength)
-        np.testing.assert_allclose(eased[beats], poses[beats], atol=1e-9)          # the same pose on every beat
-        np.testing.assert_allclose(eased[:beats[0] + 1], poses[:beats[0] + 1])     # before the first beat: as made
+        np.testing.assert_allclose(eased[beats], poses[beats], atol=1e-9)  # the same pose on every beat
+        np.testing.assert_allclose(eased[: beats[0] + 1], poses[: beats[0] + 1])  # before the first beat: as made
         speed = np.abs(np.diff(np.unwrap(eased[:, 0])))
-        on_beat = speed[beats[1:-1]]                                               # the step after each beat
-        assert on_beat.max() < (1 - strength) * 0.01 + 0.0006                        # (1 - α) of the sweep's 0.01
+        on_beat = speed[beats[1:-1]]  # the step after each beat
+        assert on_beat.max() < (1 - strength) * 0.01 + 0.0006  # (1 - α) of the sweep's 0.01
         assert speed.max() < (1 + strength) * 0.01 + 1e-4
         assert metrics.beat_alignment(beats, metrics.motion_beats(eased, 5.0), 3.0) > 0.85
     # The sweep crosses ±π: easing keeps it on the circle, with no step back through 0.
     assert np.abs(np.diff(np.unwrap(ease_into_beats(poses, beats, 1.0)[:, 0]))).max() < 0.021
     # Within limits: the strength is halved until the easing adds no frame beyond them.
-    step = np.abs(np.diff(np.unwrap(poses, axis=0), axis=0)).max(axis=0)            # the sweep's own largest step
-    for room, alpha in ((1.05, 0.0), (1.3, 0.25), (1.6, 0.5)):                     # peak speed (1 + α)·0.01
-        capped = ease_into_beats(poses, beats, 1.0, (room * step, np.ones(4)))    # (no bound on the change)
+    step = np.abs(np.diff(np.unwrap(poses, axis=0), axis=0)).max(axis=0)  # the sweep's own largest step
+    for room, alpha in ((1.05, 0.0), (1.3, 0.25), (1.6, 0.5)):  # peak speed (1 + α)·0.01
+        capped = ease_into_beats(poses, beats, 1.0, (room * step, np.ones(4)))  # (no bound on the change)
         expected = poses if alpha == 0 else ease_into_beats(poses, beats, alpha)
         np.testing.assert_allclose(capped, expected)
     assert ease_into_beats(poses, beats, 0.0) is poses and ease_into_beats(poses, beats[:1], 1.0) is poses
@@ -70,8 +70,8 @@ def test_beat_easing_eases_less_only_around_a_fast_passage() -> None:
     np.testing.assert_allclose(eased[beats], poses[beats], atol=1e-9)  # every beat keeps its pose
     speed = np.abs(np.diff(eased[:, 0]))
     far, near = beats[(beats < 300) | (beats > 600)][1:-1], beats[(beats > 420) & (beats < 480)]
-    assert speed[far].max() < 0.1 * 0.01 + 3e-4     # far from the passage the arm all but stops on the beat
-    assert speed[near].min() > 0.5 * 0.015          # in it, the easing is halved (to 0.225 here)
+    assert speed[far].max() < 0.1 * 0.01 + 3e-4  # far from the passage the arm all but stops on the beat
+    assert speed[near].min() > 0.5 * 0.015  # in it, the easing is halved (to 0.225 here)
     # As one strength for the whole piece would have had to be: 0.225 everywhere.
     whole = np.unwrap(ease_into_beats(poses, beats, 0.225, limits), axis=0)
     assert np.abs(np.diff(whole[:, 0]))[far].min() > 0.7 * 0.01
@@ -80,7 +80,9 @@ def test_beat_easing_eases_less_only_around_a_fast_passage() -> None:
 def test_projection_keeps_every_frame_reachable_and_leaves_a_feasible_trajectory_alone() -> None:
     # One step: inside the limits a pose is kept as it is; beyond them it is the nearest reachable one.
     dynamics = (np.array([0.05, 0.05]), np.array([0.002, 0.002]))
-    np.testing.assert_allclose(project_dynamics(np.array([[0.0, 0.0], [1.0, -1.0]]), dynamics), [[0, 0], [0.002, -0.002]])
+    np.testing.assert_allclose(
+        project_dynamics(np.array([[0.0, 0.0], [1.0, -1.0]]), dynamics), [[0, 0], [0.002, -0.002]]
+    )
     fps = 60.0
     limits = Limits.from_robot(RobotConfig(), joints=4, fraction=0.8)
     rough = np.cumsum(np.random.default_rng(0).normal(0, 0.05, (300, 4)), axis=0)
@@ -116,6 +118,7 @@ def test_widening_scales_the_slow_moves_to_the_floor_and_keeps_the_beats() -> No
     # What is added is the slow move, in the joints' proportions; the swing on the beats is as it was.
     for j in range(4):
         assert np.corrcoef(added[:, j], slow[:, j])[0, 1] > 0.99  # (the Gaussian's edges: not quite 1)
+
     def at_two_hertz(q: np.ndarray) -> np.ndarray:  # each joint's amplitude on the beats' frequency
         return np.abs(np.fft.rfft(np.hanning(len(q))[:, None] * (q - q.mean(axis=0)), axis=0))[40]  # 40 / 20 s
 
@@ -131,7 +134,11 @@ def test_widening_scales_the_slow_moves_to_the_floor_and_keeps_the_beats() -> No
     np.testing.assert_allclose(widened[[0, -1]], poses[[0, -1]], atol=1e-12)
     np.testing.assert_allclose(np.diff(widened[:3], axis=0), np.diff(poses[:3], axis=0), atol=1e-4)
     # A motion wide enough, floor 0, or a piece of one frame: unchanged.
-    for config, angles in ((WideningConfig(0.8), 10 * poses), (WideningConfig(0.0), poses), (WideningConfig(0.8), poses[:1])):
+    for config, angles in (
+        (WideningConfig(0.8), 10 * poses),
+        (WideningConfig(0.0), poses),
+        (WideningConfig(0.8), poses[:1]),
+    ):
         assert widen_slow_moves(angles, spread, config, 60.0) is angles
     with pytest.raises(ValueError, match="widening"):
         WideningConfig(floor=-0.1)
@@ -168,8 +175,7 @@ def _dance(seconds: float = 12.0, fps: float = 60.0) -> np.ndarray:
     """A rough dance: a swing on 120-bpm beats with noise, some frames too fast for the arm."""
     t = np.arange(int(seconds * fps)) / fps
     rng = np.random.default_rng(1)
-    return (0.6 * np.sin(2 * np.pi * 2 * t)[:, None] * np.array([1.0, 0.8, 0.5, 0.3])
-            + rng.normal(0, 0.08, (len(t), 4)))
+    return 0.6 * np.sin(2 * np.pi * 2 * t)[:, None] * np.array([1.0, 0.8, 0.5, 0.3]) + rng.normal(0, 0.08, (len(t), 4))
 
 
 def test_the_chain_runs_its_steps_in_order_says_what_each_changed_and_ends_inside_the_limits() -> None:
@@ -190,6 +196,7 @@ def test_the_chain_runs_its_steps_in_order_says_what_each_changed_and_ends_insid
     # The order is the chain's: project, then smooth, then the filter.
     by_hand = smooth(project_dynamics(poses, Limits.from_robot(robot, joints=4, fraction=0.8).per_frame(fps)), 6.0)
     from mdlt.robot.safety import limit_trajectory
+
     np.testing.assert_array_equal(deploy(poses, fps, robot).poses, limit_trajectory(by_hand, 1 / fps, limits)[0])
     with pytest.raises(ValueError, match="deploy"):
         DeployConfig(limit_fraction=0.0)
@@ -203,8 +210,10 @@ def test_the_live_chain_gives_the_offline_projection_and_smoothing_frame_by_fram
     assert len(given) == len(poses) - live.delay_frames  # each frame waits for the Gaussian's reach
     given.extend(live.flush())
     config = DeployConfig()
-    offline = smooth(project_dynamics(poses, Limits.from_robot(robot, joints=4, fraction=0.8).per_frame(fps)),
-                     config.smoothing_s * fps)
+    offline = smooth(
+        project_dynamics(poses, Limits.from_robot(robot, joints=4, fraction=0.8).per_frame(fps)),
+        config.smoothing_s * fps,
+    )
     np.testing.assert_allclose(np.angle(np.exp(1j * (np.stack(given) - offline))), 0, atol=1e-9)
     finished = live.finish(np.stack(given))
     assert list(finished.changed) == ["project", "smooth", "filter"] and finished.changed["smooth"] > 0.5
@@ -216,8 +225,15 @@ def test_no_module_but_the_chain_composes_the_steps() -> None:
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    steps = {"smooth", "project_dynamics", "project_step", "widen_slow_moves", "ease_into_beats", "limit_trajectory",
-             "StreamingSmoother"}
+    steps = {
+        "smooth",
+        "project_dynamics",
+        "project_step",
+        "widen_slow_moves",
+        "ease_into_beats",
+        "limit_trajectory",
+        "StreamingSmoother",
+    }
     callers = set()
     for folder in ("src", "stages", "bench", "experiments"):
         for path in (root / folder).rglob("*.py"):

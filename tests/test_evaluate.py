@@ -13,21 +13,29 @@ import torch
 
 from mdlt import metrics
 from mdlt.audio import FeatureConfig, Normaliser
+from mdlt.baselines import mean_pose, nearest_neighbour, random_dance
 from mdlt.checkpoint import Checkpoint, save_checkpoint
-from mdlt.project import ProjectConfig
 from mdlt.cli import main as cli_main
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, read_table, write_table
-from mdlt.baselines import mean_pose, nearest_neighbour, random_dance
 from mdlt.deploy import DeployConfig, deploy_piece
 from mdlt.evaluate import LAYERS, TRACK_METRICS, evaluate_files, summary
 from mdlt.folds import FoldsConfig, write_folds
 from mdlt.generate import generate
-from mdlt.robot import RobotConfig
 from mdlt.models import build_model, read_model_config
+from mdlt.project import ProjectConfig
+from mdlt.robot import RobotConfig
 
 FPS = 60
-TINY_TRANSFORMER = {"d_model": 16, "encoder_layers": 1, "decoder_layers": 1, "heads": 2, "feedforward": 32,
-                    "dropout": 0.0, "context": 8, "max_positions": 400}
+TINY_TRANSFORMER = {
+    "d_model": 16,
+    "encoder_layers": 1,
+    "decoder_layers": 1,
+    "heads": 2,
+    "feedforward": 32,
+    "dropout": 0.0,
+    "context": 8,
+    "max_positions": 400,
+}
 TRACKS = [f"m{g}{i}" for g in ("BR", "HO") for i in range(3)]
 
 
@@ -46,8 +54,15 @@ def _pairs(seed: int = 0) -> pd.DataFrame:
         features[:, FEATURE_COLUMNS.index("beat")] = beat
         features[:, FEATURE_COLUMNS.index("onset")] = 5 * beat
         phase = np.pi * (frame - period // 2) / period  # turns on every beat
-        angles = np.stack([(0.2 + 0.03 * k) * np.cos(phase), 0.5 - 0.2 * np.cos(phase),
-                           1.0 + 0.3 * np.cos(phase), np.full(n, 0.1 * k)], axis=1)
+        angles = np.stack(
+            [
+                (0.2 + 0.03 * k) * np.cos(phase),
+                0.5 - 0.2 * np.cos(phase),
+                1.0 + 0.3 * np.cos(phase),
+                np.full(n, 0.1 * k),
+            ],
+            axis=1,
+        )
         table = pd.DataFrame(features, columns=FEATURE_COLUMNS)
         table[list(ANGLE_COLUMNS)] = metrics.wrap_angle(angles).astype(np.float32)
         table.insert(0, "t", frame / FPS)
@@ -63,9 +78,17 @@ def _checkpoint(pairs: pd.DataFrame, train_tracks: list[str], select_tracks: lis
     torch.manual_seed(0)
     model = build_model("transformer", read_model_config("transformer", TINY_TRANSFORMER))
     normaliser = Normaliser.fit_tracks(pairs, train_tracks)
-    return Checkpoint("transformer", dict(TINY_TRANSFORMER), model.state_dict(), normaliser.to_dict(),
-                      dataclasses.asdict(FeatureConfig(fps=FPS)), sorted(train_tracks), sorted(select_tracks),
-                      "select", step=7)
+    return Checkpoint(
+        "transformer",
+        dict(TINY_TRANSFORMER),
+        model.state_dict(),
+        normaliser.to_dict(),
+        dataclasses.asdict(FeatureConfig(fps=FPS)),
+        sorted(train_tracks),
+        sorted(select_tracks),
+        "select",
+        step=7,
+    )
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -108,10 +131,22 @@ def evaluated(files: dict[str, Path]) -> dict:
     root = files["root"]
     write_table(_dancers(_pairs()), root / "dancers.parquet", "dancers")
     out, angles, deployed = root / "eval.json", root / "eval.parquet", root / "eval.deployed.parquet"
-    evaluate_files(files["model"], files["pairs"], folds_path=files["folds"], fold=1, out=out, angles_out=angles,
-                   deployed_out=deployed, dancers_path=root / "dancers.parquet", progress=False)
-    return {"result": json.loads(out.read_text()), "angles": read_table(angles, "angles"),
-            "deployed": read_table(deployed, "angles")}
+    evaluate_files(
+        files["model"],
+        files["pairs"],
+        folds_path=files["folds"],
+        fold=1,
+        out=out,
+        angles_out=angles,
+        deployed_out=deployed,
+        dancers_path=root / "dancers.parquet",
+        progress=False,
+    )
+    return {
+        "result": json.loads(out.read_text()),
+        "angles": read_table(angles, "angles"),
+        "deployed": read_table(deployed, "angles"),
+    }
 
 
 def _rows(result: dict, method: str, layer: str) -> dict[str, dict]:
@@ -122,8 +157,15 @@ def test_every_method_is_scored_on_the_fold_tracks_in_both_layers(evaluated: dic
     result = evaluated["result"]
     assert result["fold"] == "all-1" and result["variant"] == "transformer" and result["step"] == 7
     assert [t["track"] for t in result["tracks"]] == ["mBR1", "mHO1"]
-    assert result["methods"] == ["model", "model_sliding", "mean_pose", "random_dance", "nearest_neighbour",
-                                 "second_dancer", "ground_truth"]
+    assert result["methods"] == [
+        "model",
+        "model_sliding",
+        "mean_pose",
+        "random_dance",
+        "nearest_neighbour",
+        "second_dancer",
+        "ground_truth",
+    ]
     assert result["generation"] == "crossfade" and result["scored"] == "test" and result["selection"] == "select"
     assert len(result["rows"]) == len(result["methods"]) * 2 * len(LAYERS)
     assert all(set(TRACK_METRICS) <= set(r) for r in result["rows"])
@@ -136,7 +178,9 @@ def test_every_method_is_scored_on_the_fold_tracks_in_both_layers(evaluated: dic
     assert list(result["changed"]["model"]) == ["project", "smooth", "widen", "ease", "filter"]
 
 
-def test_own_is_generate_and_deployed_is_the_chain_that_mdlt_dance_runs(files: dict[str, Path], evaluated: dict) -> None:
+def test_own_is_generate_and_deployed_is_the_chain_that_mdlt_dance_runs(
+    files: dict[str, Path], evaluated: dict
+) -> None:
     from mdlt.checkpoint import load_checkpoint
 
     checkpoint = load_checkpoint(files["model"])
@@ -156,12 +200,14 @@ def test_own_is_generate_and_deployed_is_the_chain_that_mdlt_dance_runs(files: d
     np.testing.assert_allclose(got, chain.poses.astype(np.float32), atol=1e-5)
     true = rows[list(ANGLE_COLUMNS)].to_numpy(np.float64)
     result = evaluated["result"]
-    assert _rows(result, "model", "own")["mHO1"]["aje"] == pytest.approx(metrics.aje(own.astype(np.float64), true),
-                                                                         rel=1e-5)
+    assert _rows(result, "model", "own")["mHO1"]["aje"] == pytest.approx(
+        metrics.aje(own.astype(np.float64), true), rel=1e-5
+    )
     (sliding,) = generate(model, audio, device="cpu", progress=False, generation="sliding")
     assert not np.allclose(sliding, expected, atol=1e-3)  # the same checkpoint generated the paper's way
     assert _rows(result, "model_sliding", "own")["mHO1"]["aje"] == pytest.approx(
-        metrics.aje(sliding.astype(np.float64), true), rel=1e-5)
+        metrics.aje(sliding.astype(np.float64), true), rel=1e-5
+    )
 
 
 def test_baselines_are_what_they_claim(files: dict[str, Path], evaluated: dict) -> None:
@@ -177,23 +223,28 @@ def test_baselines_are_what_they_claim(files: dict[str, Path], evaluated: dict) 
         # the second dancer: the dancers table's, its missing last frames holding its last pose
         other = 0.9 * np.roll(true[track], 3, axis=0)[:-10]
         held = np.concatenate([other, np.repeat(other[-1:], 10, axis=0)]).astype(np.float32).astype(np.float64)
-        assert _rows(result, "second_dancer", "own")[track]["aje"] == pytest.approx(metrics.aje(held, true[track]),
-                                                                                    rel=1e-6)
+        assert _rows(result, "second_dancer", "own")[track]["aje"] == pytest.approx(
+            metrics.aje(held, true[track]), rel=1e-6
+        )
     # random dance: seeded, an unbroken stretch of a training dance at least as long as the track
     draws = random_dance(train, [len(true["mBR1"]), len(true["mHO1"])], np.random.default_rng(0))
     for q in draws:
         if any(len(d) >= len(q) for d in train):
-            assert any(np.array_equal(q, d[s:s + len(q)]) for d in train for s in range(len(d) - len(q) + 1))
+            assert any(np.array_equal(q, d[s : s + len(q)]) for d in train for s in range(len(d) - len(q) + 1))
     assert any(len(d) >= len(true["mBR1"]) for d in train)  # so the check above ran at least once
     (tiled,) = random_dance(train, [1000], np.random.default_rng(0))  # none long enough: one tiled from its start
-    assert len(tiled) == 1000 and any(np.array_equal(tiled[:len(d)], d) and np.array_equal(tiled[len(d):2 * len(d)], d)
-                                      for d in train)
+    assert len(tiled) == 1000 and any(
+        np.array_equal(tiled[: len(d)], d) and np.array_equal(tiled[len(d) : 2 * len(d)], d) for d in train
+    )
     for track, q in zip(("mBR1", "mHO1"), draws):
         assert _rows(result, "random_dance", "own")[track]["aje"] == pytest.approx(metrics.aje(q, true[track]))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 46, not met: on this fixture (2 training pieces per genre) FID_k "
-                   "against the training clips ranks the mean pose (16.1) below the ground truth (17.6)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 46, not met: on this fixture (2 training pieces per genre) FID_k "
+    "against the training clips ranks the mean pose (16.1) below the ground truth (17.6)",
+)
 def test_fid_k_against_the_training_dances_tells_standing_from_dancing(evaluated: dict) -> None:
     """Standing still scores worse than a random dance, and both worse than the true dance (which is of
     the training dances' kind): the reference is the fold's training clips, not the test clips."""
@@ -237,9 +288,23 @@ def test_dishonest_evaluations_are_refused(files: dict[str, Path]) -> None:
 
 def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], capsys: pytest.CaptureFixture) -> None:
     out = files["root"] / "cli.json"
-    code = cli_main(["evaluate", "--model", str(files["model"]), "--pairs", str(files["pairs"]),
-                     "--tracks", "mHO1", "--out", str(out), "--params", str(files["root"] / "absent.yaml"),
-                     "--generation", "sliding"])
+    code = cli_main(
+        [
+            "evaluate",
+            "--model",
+            str(files["model"]),
+            "--pairs",
+            str(files["pairs"]),
+            "--tracks",
+            "mHO1",
+            "--out",
+            str(out),
+            "--params",
+            str(files["root"] / "absent.yaml"),
+            "--generation",
+            "sliding",
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr().out
     assert "nearest_neighbour" in printed and "fid_k" in printed and "deployed" in printed

@@ -17,10 +17,10 @@ import tarfile
 import threading
 import time
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import pytest
@@ -29,9 +29,9 @@ import soundfile as sf
 from mdlt.cli import main
 from mdlt.data import safe_pickle
 from mdlt.data.aistpp import AistppLayout, load_motion, validate_release
+from mdlt.data.archive import SafeArchive, UnsafeArchiveError, check_archive
 from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.download import AistppSource, PhantomDanceSource, acquire, download_aistpp, import_phantomdance
-from mdlt.data.archive import SafeArchive, UnsafeArchiveError, check_archive
 from mdlt.data.fetch import ChecksumError, DownloadError, FetchConfig, Manifest, Remote, fetch, sha256_of
 from mdlt.project import ProjectConfig
 
@@ -42,7 +42,9 @@ SEQUENCES = {
     "crossmodal_test.txt": ["gJS_sFM_cAll_d02_mJS4_ch09"],
 }
 SELECTED = {
-    "mBR2": "gBR_sBM_cAll_d04_mBR2_ch08", "mJS2": "gJS_sBM_cAll_d03_mJS2_ch07", "mJS4": "gJS_sFM_cAll_d02_mJS4_ch09"
+    "mBR2": "gBR_sBM_cAll_d04_mBR2_ch08",
+    "mJS2": "gJS_sBM_cAll_d03_mJS2_ch07",
+    "mJS4": "gJS_sFM_cAll_d02_mJS4_ch09",
 }
 
 
@@ -66,7 +68,9 @@ def release(aistpp_sample: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
     sr = 22050
     for k, music_id in enumerate(SELECTED):
         t = np.arange(int(2.0 * sr)) / sr
-        sf.write(root / "audio" / f"{music_id}.wav", 0.3 * np.sin(2 * np.pi * (220 + 110 * k) * t), sr, subtype="PCM_16")
+        sf.write(
+            root / "audio" / f"{music_id}.wav", 0.3 * np.sin(2 * np.pi * (220 + 110 * k) * t), sr, subtype="PCM_16"
+        )
     return root
 
 
@@ -88,7 +92,8 @@ def archives(release: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[st
     out = tmp_path_factory.mktemp("archives")
     ann = {
         f"aist_plusplus_final/{p.relative_to(release / 'annotations')}": p.read_bytes()
-        for p in sorted((release / "annotations").rglob("*")) if p.is_file()
+        for p in sorted((release / "annotations").rglob("*"))
+        if p.is_file()
     }
     music = {f"wav/{p.name}": p.read_bytes() for p in sorted((release / "audio").iterdir())}
     return {
@@ -429,7 +434,9 @@ def test_local_aistpp_root_is_checked_and_trimmed(release: Path, tmp_path: Path)
     assert motions == sorted(f"{s}.pkl" for s in SELECTED.values())
     for pair in pairs:
         k2d = release / "annotations" / "keypoints2d" / f"{pair.sequence}.pkl"
-        original = load_motion(release / "annotations" / "motions" / f"{pair.sequence}.pkl", k2d if k2d.is_file() else None)
+        original = load_motion(
+            release / "annotations" / "motions" / f"{pair.sequence}.pkl", k2d if k2d.is_file() else None
+        )
         copied = load_motion(pair.motion_path, pair.keypoints2d_path)
         np.testing.assert_array_equal(copied.poses, original.poses)
         if original.timestamps is None:
@@ -443,7 +450,9 @@ def test_local_aistpp_root_is_checked_and_trimmed(release: Path, tmp_path: Path)
     assert (out / ignore).read_bytes() == (release / ignore).read_bytes()
     summary = json.loads((out / "aistpp.json").read_text())
     assert [(p["music_id"], p["frames"], p["timestamps"]) for p in summary["pairs"]] == [
-        ("mBR2", 576, True), ("mJS2", 576, True), ("mJS4", 1919, False)
+        ("mBR2", 576, True),
+        ("mJS2", 576, True),
+        ("mJS4", 1919, False),
     ]
     assert summary["pairs"][0]["seconds"] == 2.0
 
@@ -474,7 +483,9 @@ def test_a_partial_copy_is_used_as_it_is_and_what_is_dropped_is_listed(release: 
         "mJS2": "no motion file (annotations/motions/gJS_sBM_cAll_d03_mJS2_ch07.pkl is the paper's dance)",
         "mJS4": "no music file (audio/mJS4.wav or .mp3)",
     }
-    assert summary["substituted"] == {"mBR2": "gBR_sBM_cAll_d06_mBR2_ch06 (the paper's gBR_sBM_cAll_d04_mBR2_ch08 is absent)"}
+    assert summary["substituted"] == {
+        "mBR2": "gBR_sBM_cAll_d06_mBR2_ch06 (the paper's gBR_sBM_cAll_d04_mBR2_ch08 is absent)"
+    }
     # The written copy is whole: its split lists name the imported dance only, so the pipeline's reader agrees.
     assert [(p.music_id, p.sequence) for p in AistppLayout(out).pairs()] == [("mBR2", "gBR_sBM_cAll_d06_mBR2_ch06")]
 
@@ -541,12 +552,18 @@ def test_local_root_corrupt_music_is_named(release: Path, tmp_path: Path) -> Non
 def _phantomdance_files() -> dict[str, bytes]:
     from mdlt.data.phantomdance import PHANTOMDANCE_BONES
 
-    motion = {"bone_name": list(PHANTOMDANCE_BONES), "root_positions": [[0.0, 1.0, 0.0]] * 4,
-              "rotations": [[[0.0, 0.0, 0.0, 1.0]] * 24] * 4}
+    motion = {
+        "bone_name": list(PHANTOMDANCE_BONES),
+        "root_positions": [[0.0, 1.0, 0.0]] * 4,
+        "rotations": [[[0.0, 0.0, 0.0, 1.0]] * 24] * 4,
+    }
     wav = io.BytesIO()
     sf.write(wav, np.zeros(1600), 16000, format="WAV", subtype="PCM_16")
-    return {f"{kind}/{track}.{ext}": (json.dumps(motion).encode() if kind == "motion" else wav.getvalue())
-            for track in ("a01", "a02") for kind, ext in (("motion", "json"), ("music", "wav"))}
+    return {
+        f"{kind}/{track}.{ext}": (json.dumps(motion).encode() if kind == "motion" else wav.getvalue())
+        for track in ("a01", "a02")
+        for kind, ext in (("motion", "json"), ("music", "wav"))
+    }
 
 
 def test_phantomdance_from_archive_and_from_root(tmp_path: Path) -> None:
@@ -555,7 +572,12 @@ def test_phantomdance_from_archive_and_from_root(tmp_path: Path) -> None:
     archive = _zip(tmp_path / "phantomdance.zip", files)
     out = import_phantomdance(PhantomDanceSource(archive=archive), tmp_path / "raw" / "pd", progress=False)
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == [
-        ".mdlt-output", "motion/a01.json", "motion/a02.json", "music/a01.wav", "music/a02.wav", "phantomdance.json"
+        ".mdlt-output",
+        "motion/a01.json",
+        "motion/a02.json",
+        "music/a01.wav",
+        "music/a02.wav",
+        "phantomdance.json",
     ]
     summary = json.loads((out / "phantomdance.json").read_text())
     assert summary["source"]["sha256"] == sha256_of(archive)
@@ -571,7 +593,9 @@ def test_phantomdance_without_data_says_how_to_get_it(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match=r"distributed through file-hosting links.*data\.phantomdance\.archive"):
         acquire(source("phantomdance", {"root": None, "archive": None}), out, progress=False)
     with pytest.raises(ValueError, match=r"set root or archive, not both"):
-        acquire(source("phantomdance", {"root": str(tmp_path), "archive": str(tmp_path / "x.zip")}), out, progress=False)
+        acquire(
+            source("phantomdance", {"root": str(tmp_path), "archive": str(tmp_path / "x.zip")}), out, progress=False
+        )
 
 
 def test_phantomdance_archive_with_a_bad_motion_names_it(tmp_path: Path) -> None:
@@ -584,8 +608,21 @@ def test_phantomdance_archive_with_a_bad_motion_names_it(tmp_path: Path) -> None
 
 
 def test_cli_fetch_does_what_the_stage_does(release: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert main(["fetch", "aistpp", "--root", str(release), "--out", str(tmp_path / "a"),
-                 "--params", str(tmp_path / "absent.yaml")]) == 0
+    assert (
+        main(
+            [
+                "fetch",
+                "aistpp",
+                "--root",
+                str(release),
+                "--out",
+                str(tmp_path / "a"),
+                "--params",
+                str(tmp_path / "absent.yaml"),
+            ]
+        )
+        == 0
+    )
     assert "3 pairs" in capsys.readouterr().out
     assert [t.track for t in list_tracks("aistpp", tmp_path / "a")] == list(SELECTED)
     archive = _zip(tmp_path / "pd.zip", _phantomdance_files())
@@ -599,8 +636,9 @@ def test_cli_fetch_does_what_the_stage_does(release: Path, tmp_path: Path, capsy
 def test_the_aistpp_section_keeps_its_remotes_apart() -> None:
     with pytest.raises(ValueError, match=r"data\.aistpp: unknown key\(s\) mirrors"):
         ProjectConfig.from_params({"data": {"aistpp": {"mirrors": []}}})
-    music = ProjectConfig.from_params({"data": {"aistpp": {"music": {"mirrors": ["https://example.org/wav.zip"]},
-                                                           "retries": 1}}}).sources["aistpp"]
+    music = ProjectConfig.from_params(
+        {"data": {"aistpp": {"music": {"mirrors": ["https://example.org/wav.zip"]}, "retries": 1}}}
+    ).sources["aistpp"]
     assert music.music.file == AistppSource().music.file and music.music.mirrors == ("https://example.org/wav.zip",)
     assert music.fetch.retries == 1
 

@@ -69,14 +69,14 @@ def test_phantomdance_holds_a_seeded_draw_aside_and_cuts_blocks_over_the_rest() 
     rest = [i for i in ids if i not in pool]
     bounds = [round(k * 234 / 10) for k in range(11)]
     for k, fold in enumerate(folds):
-        assert fold["test"] == rest[bounds[k]: bounds[k + 1]]  # contiguous blocks of the sorted ids left
+        assert fold["test"] == rest[bounds[k] : bounds[k + 1]]  # contiguous blocks of the sorted ids left
         assert fold["train"] == sorted(set(rest) - set(fold["test"]))
     _check_partition(folds, ids)
     # The draw is seeded: the same settings give the same pool, another seed another.
     assert make_folds(ids, "phantomdance") == folds
     assert make_folds(ids, "phantomdance", FoldsConfig(select_seed=1))[0]["select"] != pool
     unpooled = make_folds(ids, "phantomdance", FoldsConfig(phantomdance_select=0))
-    assert [f["test"] for f in unpooled] == [ids[26 * k: 26 * (k + 1)] for k in range(10)]
+    assert [f["test"] for f in unpooled] == [ids[26 * k : 26 * (k + 1)] for k in range(10)]
     with pytest.raises(ValueError, match=r"phantomdance has 30 ids, too few to hold 29 .*folds.phantomdance_select"):
         make_folds(ids[:30], "phantomdance", FoldsConfig(phantomdance_select=29))
 
@@ -90,11 +90,18 @@ def test_synthetic_set_follows_the_same_rules() -> None:
     _check_partition(genre_folds, SYNTHETIC)
 
 
-@pytest.mark.parametrize("tracks", [
-    [f"m{g}{i}" for g in ProjectConfig().sources["synthetic"].genres
-     for i in range(ProjectConfig().sources["synthetic"].pieces)],
-    AISTPP,
-], ids=["synthetic", "aistpp"])
+@pytest.mark.parametrize(
+    "tracks",
+    [
+        [
+            f"m{g}{i}"
+            for g in ProjectConfig().sources["synthetic"].genres
+            for i in range(ProjectConfig().sources["synthetic"].pieces)
+        ],
+        AISTPP,
+    ],
+    ids=["synthetic", "aistpp"],
+)
 def test_the_default_folds_test_no_selection_piece(tracks: list[str]) -> None:
     """The issue's rule (SPEC §6): over the default folds, no fold's select piece is tested by any fold."""
     project = ProjectConfig.load(ROOT / "params.yaml")
@@ -141,17 +148,25 @@ def test_aistpp_all_on_a_partial_copy_tests_the_pieces_that_exist() -> None:
     _check_partition(folds, partial)
     # The shared AIST++ sample's three pieces: BR has only piece 2, JS pieces 2 and 4; none is held aside.
     sample = make_folds(["mBR2", "mJS2", "mJS4"], "aistpp-all")
-    assert [(f["train"], f["select"], f["test"]) for f in sample] == [(["mJS4"], [], ["mBR2", "mJS2"]),
-                                                                      (["mBR2", "mJS2"], [], ["mJS4"])]
+    assert [(f["train"], f["select"], f["test"]) for f in sample] == [
+        (["mJS4"], [], ["mBR2", "mJS2"]),
+        (["mBR2", "mJS2"], [], ["mJS4"]),
+    ]
     held = make_folds(["mBR2", "mJS2", "mJS4", "mJS3"], "aistpp-all", FoldsConfig(select_pieces=[4]))
     assert [(f["name"], f["select"]) for f in held] == [("all-2", ["mJS4"]), ("all-3", ["mJS4"])]
 
 
-@pytest.mark.parametrize(("pieces", "message"), [
-    ([6], "must be a list of piece numbers 0..5"), ([-1], "must be a list of piece numbers 0..5"),
-    ([True], "must be a list of piece numbers 0..5"), ("5", "must be a list of piece numbers 0..5"),
-    ([5, 5], "must be distinct piece numbers"), ([0, 1, 2, 3, 4], "must leave at least 2 of the piece numbers"),
-])
+@pytest.mark.parametrize(
+    ("pieces", "message"),
+    [
+        ([6], "must be a list of piece numbers 0..5"),
+        ([-1], "must be a list of piece numbers 0..5"),
+        ([True], "must be a list of piece numbers 0..5"),
+        ("5", "must be a list of piece numbers 0..5"),
+        ([5, 5], "must be distinct piece numbers"),
+        ([0, 1, 2, 3, 4], "must leave at least 2 of the piece numbers"),
+    ],
+)
 def test_bad_select_pieces(pieces: object, message: str) -> None:
     with pytest.raises(ValueError, match=rf"^params\.yaml: folds\.select_pieces {message}"):
         FoldsConfig(select_pieces=pieces)

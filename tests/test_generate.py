@@ -12,8 +12,9 @@ from mdlt.generate import generate
 from mdlt.models import MambaConfig, MDLTMamba, MDLTTransformer, TransformerConfig
 
 K = 8
-SMALL_T = TransformerConfig(d_model=32, encoder_layers=2, decoder_layers=2, heads=4, feedforward=64,
-                            dropout=0.0, context=K, max_positions=64)
+SMALL_T = TransformerConfig(
+    d_model=32, encoder_layers=2, decoder_layers=2, heads=4, feedforward=64, dropout=0.0, context=K, max_positions=64
+)
 SMALL_M = MambaConfig(d_model=32, layers=2, dropout=0.0)
 
 
@@ -35,10 +36,15 @@ def _training_window(audio: np.ndarray, poses: np.ndarray, t: int) -> tuple[torc
     lo = max(0, t - K + 1)
     prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])
     window_audio, window_prev = np.zeros((K, 438), np.float32), np.zeros((K, 4), np.float32)
-    window_audio[: t + 1 - lo], window_prev[: t + 1 - lo] = audio[lo:t + 1], prev[lo:t + 1]
+    window_audio[: t + 1 - lo], window_prev[: t + 1 - lo] = audio[lo : t + 1], prev[lo : t + 1]
     valid = torch.arange(K) < t + 1 - lo
-    return (torch.from_numpy(window_audio)[None], torch.from_numpy(window_prev)[None], valid[None],
-            torch.tensor([lo]), t - lo)
+    return (
+        torch.from_numpy(window_audio)[None],
+        torch.from_numpy(window_prev)[None],
+        valid[None],
+        torch.tensor([lo]),
+        t - lo,
+    )
 
 
 def test_transformer_teacher_forced_generation_equals_training_windows() -> None:
@@ -56,7 +62,12 @@ def test_transformer_teacher_forced_generation_equals_training_windows() -> None
 def test_transformer_crossfade_windows_are_trained_positions_with_weights_summing_to_one() -> None:
     model = MDLTTransformer(SMALL_T, generation="crossfade")
     assert [model.generation_windows(t) for t in (0, 3, 4, 5, 7)] == [
-        [(0, 1.0)], [(0, 1.0)], [(4, 0.25), (0, 0.75)], [(4, 0.5), (0, 0.5)], [(4, 1.0)]]  # K = 8: h = 4
+        [(0, 1.0)],
+        [(0, 1.0)],
+        [(4, 0.25), (0, 0.75)],
+        [(4, 0.5), (0, 0.5)],
+        [(4, 1.0)],
+    ]  # K = 8: h = 4
     for t in range(40):
         windows = model.generation_windows(t)
         assert sum(w for _, w in windows) == pytest.approx(1.0)
@@ -70,14 +81,19 @@ def test_transformer_crossfade_generation_blends_training_window_outputs() -> No
     prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])
     h = K // 2
     with torch.no_grad():
+
         def output(lo: int, t: int) -> np.ndarray:
             """Frame t's output of the K-frame training window from frame lo (causal: t - lo < K)."""
             end = min(lo + K, 30)
             window = [torch.from_numpy(x[lo:end])[None] for x in (audio, prev)]
             return model(*window, torch.ones(1, end - lo, dtype=torch.bool), torch.tensor([lo]))[0, t - lo].numpy()
-        expected = [output(0, t) if t < h else
-                    (t % h + 1) / h * output(t - t % h, t) + (1 - (t % h + 1) / h) * output(t - t % h - h, t)
-                    for t in range(30)]
+
+        expected = [
+            output(0, t)
+            if t < h
+            else (t % h + 1) / h * output(t - t % h, t) + (1 - (t % h + 1) / h) * output(t - t % h - h, t)
+            for t in range(30)
+        ]
     np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
 
 
@@ -104,9 +120,10 @@ def test_generation_feeds_back_its_own_poses(variant: str) -> None:
     free = generate(model, [audio], device="cpu", progress=False)[0]
     assert free.shape == (25, 4) and np.all(np.abs(free) <= np.pi)
     # Teacher-forcing with its own output reproduces it: each frame was fed the previous generated pose.
-    np.testing.assert_allclose(generate(model, [audio], device="cpu", teacher_poses=[free], progress=False)[0],
-                               free, atol=1e-5)
-    assert np.abs(free[1:] - free[:-1]).max() > 1e-4   # not a constant output
+    np.testing.assert_allclose(
+        generate(model, [audio], device="cpu", teacher_poses=[free], progress=False)[0], free, atol=1e-5
+    )
+    assert np.abs(free[1:] - free[:-1]).max() > 1e-4  # not a constant output
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
@@ -132,7 +149,7 @@ def test_generation_is_causal_in_the_audio(variant: str) -> None:
 
 
 def test_transformer_generates_past_its_positional_vocabulary() -> None:
-    model = _model("transformer")                      # vocabulary of 64 frames
+    model = _model("transformer")  # vocabulary of 64 frames
     generated = generate(model, [_features(100, 8)], device="cpu", progress=False)[0]
     assert generated.shape == (100, 4) and np.isfinite(generated).all()
 
@@ -145,9 +162,19 @@ def test_transformer_crossfade_steps_equal_forwards_of_their_windows_past_the_vo
     generated = generate(model, [audio], device="cpu", teacher_poses=[poses], progress=False)[0]
     prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])
     with torch.no_grad():
-        expected = [sum(weight * model(torch.from_numpy(audio[lo:t + 1])[None], torch.from_numpy(prev[lo:t + 1])[None],
-                                       torch.ones(1, t + 1 - lo, dtype=torch.bool), torch.tensor([lo]))[0, -1].numpy()
-                        for lo, weight in model.generation_windows(t)) for t in range(100)]
+        expected = [
+            sum(
+                weight
+                * model(
+                    torch.from_numpy(audio[lo : t + 1])[None],
+                    torch.from_numpy(prev[lo : t + 1])[None],
+                    torch.ones(1, t + 1 - lo, dtype=torch.bool),
+                    torch.tensor([lo]),
+                )[0, -1].numpy()
+                for lo, weight in model.generation_windows(t)
+            )
+            for t in range(100)
+        ]
     np.testing.assert_allclose(generated, np.stack(expected), atol=1e-5)
 
 
@@ -157,8 +184,10 @@ def test_offline_crossfade_encodes_each_window_once_and_steps_the_decoder_alone(
     model = MDLTTransformer(SMALL_T, generation="crossfade").eval()
     audio = _features(30, 11)
     calls = {"encoder": 0, "decoder": 0}
-    hooks = [model.encoder.layers[0].register_forward_hook(lambda *_: calls.__setitem__("encoder", calls["encoder"] + 1)),
-             model.decoder.layers[0].register_forward_hook(lambda *_: calls.__setitem__("decoder", calls["decoder"] + 1))]
+    hooks = [
+        model.encoder.layers[0].register_forward_hook(lambda *_: calls.__setitem__("encoder", calls["encoder"] + 1)),
+        model.decoder.layers[0].register_forward_hook(lambda *_: calls.__setitem__("decoder", calls["decoder"] + 1)),
+    ]
     offline = generate(model, [audio], device="cpu", progress=False)[0]
     assert calls == {"encoder": 30 // (K // 2) + 1, "decoder": 30}  # windows from frames 0, 4, ..., 28
     for hook in hooks:

@@ -54,7 +54,7 @@ def test_fid_k_and_div_k_are_in_ground_truth_units() -> None:
     rng = np.random.default_rng(4)
     true = rng.normal(size=(400, 9)) * np.arange(1, 10)  # columns on very different scales
     same = rng.normal(size=(400, 9)) * np.arange(1, 10)
-    shifted = same + 2.0 * np.arange(1, 10)                # 2 std in every column
+    shifted = same + 2.0 * np.arange(1, 10)  # 2 std in every column
     assert metrics.fid_k(same, true) < 0.3
     assert metrics.fid_k(shifted, true) == pytest.approx(9 * 4.0, rel=0.1)
     # z-scored true features: mean pairwise distance of two standard normal 9-d points ≈ sqrt(2·9)
@@ -84,7 +84,7 @@ def test_bas_is_one_on_coinciding_beats_and_gaussian_for_a_shift() -> None:
     beats = np.array([30, 90, 150, 210])
     assert metrics.beat_alignment(beats, beats) == pytest.approx(1.0)
     for k in (1, 2, 4, 7):
-        assert metrics.beat_alignment(beats, beats + k) == pytest.approx(np.exp(-k**2 / 18))
+        assert metrics.beat_alignment(beats, beats + k) == pytest.approx(np.exp(-(k**2) / 18))
     assert metrics.beat_alignment(beats, []) == 0.0
     assert np.isnan(metrics.beat_alignment([], beats))
 
@@ -161,7 +161,7 @@ def test_motion_beats_aistpp_finds_the_turning_points_of_a_swing() -> None:
     t = np.arange(n)
     phase = 0.3  # turning points between frames: a turn exactly on a frame is a tie, which np.less never counts
     q = np.tile(0.8 * np.sin(np.pi * (t - phase) / fps)[:, None], (1, 4))  # a turn every 60 frames
-    turns = phase + fps / 2 + fps * np.arange(10)          # 30.3, 90.3, …
+    turns = phase + fps / 2 + fps * np.arange(10)  # 30.3, 90.3, …
     found = metrics.motion_beats_aistpp(q)
     assert found.dtype.kind == "i"
     assert len(found) == len(turns)
@@ -185,7 +185,7 @@ def test_motion_beats_aistpp_respects_its_order() -> None:
         assert len(found) > 0
         assert np.all(np.diff(found) > order)  # strict minima over ±order cannot be closer
         for i in found:  # each is below every frame within ±order
-            window = np.r_[max(i - order, 0):i, i + 1:min(i + order + 1, len(q))]
+            window = np.r_[max(i - order, 0) : i, i + 1 : min(i + order + 1, len(q))]
             assert np.all(envelope[i] < envelope[window])
     assert len(metrics.motion_beats_aistpp(q, 2)) > 2 * len(metrics.motion_beats_aistpp(q, 25))
     with pytest.raises(ValueError, match="motion_beats_aistpp"):
@@ -196,8 +196,8 @@ def test_bas_motion_averages_over_motion_beats() -> None:
     music = np.arange(30, 600, 30)
     assert metrics.bas_motion(music, music) == pytest.approx(1.0)
     for k in (1, 3, 6):
-        assert metrics.bas_motion(music, music[:5] + k) == pytest.approx(np.exp(-k**2 / 18))
-    assert metrics.bas_motion(music, music + 15) < 1e-5     # half-way between beats: far away
+        assert metrics.bas_motion(music, music[:5] + k) == pytest.approx(np.exp(-(k**2) / 18))
+    assert metrics.bas_motion(music, music + 15) < 1e-5  # half-way between beats: far away
     assert metrics.bas_motion(music, []) == 0.0
     assert np.isnan(metrics.bas_motion([], music))
     # every music beat hit, plus as many extra motion beats half-way between: bas_music stays 1,
@@ -212,9 +212,9 @@ def test_bas_motion_averages_over_motion_beats() -> None:
 
 def test_beat_lock_of_beats_given_as_frames() -> None:
     def g(d: float) -> float:
-        return float(np.exp(-d**2 / 18))
+        return float(np.exp(-(d**2) / 18))
 
-    music = np.arange(0, 300, 30)                         # 0 … 270, interval 30: shifts 7.5, 15, 22.5
+    music = np.arange(0, 300, 30)  # 0 … 270, interval 30: shifts 7.5, 15, 22.5
     motion = np.concatenate([music, [292]])
     # n_frames 280 drops 285 (shift ½) and 292.5 (shift ¾), which the motion beat at 292 would favour
     expected = 1.0 - (2 * g(7.5) + g(15)) / 3
@@ -227,7 +227,7 @@ def test_beat_lock_of_beats_given_as_frames() -> None:
 
 
 def test_beat_lock_high_for_stops_on_the_beat_near_zero_otherwise() -> None:
-    fps, n, interval = 60.0, 1200, 30
+    n, interval = 1200, 30
     t = np.arange(n)
     music = np.arange(15, n, interval)
     # q = sin² swing that stops once per beat, at each music beat (between frames: no tie for np.less)

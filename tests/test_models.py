@@ -12,15 +12,23 @@ import torch
 
 import mdlt.models.scan as scan
 from mdlt.cli import main
-from mdlt.models import (MambaConfig, MDLTMamba, MDLTTransformer, TransformerConfig, build_model,
-                         read_model_config, count_parameters)
+from mdlt.models import (
+    MambaConfig,
+    MDLTMamba,
+    MDLTTransformer,
+    TransformerConfig,
+    build_model,
+    count_parameters,
+    read_model_config,
+)
 from mdlt.models.dropout import Dropout
 from mdlt.models.scan import _LinearRecurrence, chunked_scan, reference_scan, selective_scan
 from mdlt.models.transformer import Attention, window_positions
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL_T = TransformerConfig(d_model=32, encoder_layers=2, decoder_layers=2, heads=4, feedforward=64,
-                            dropout=0.0, context=20, max_positions=64)
+SMALL_T = TransformerConfig(
+    d_model=32, encoder_layers=2, decoder_layers=2, heads=4, feedforward=64, dropout=0.0, context=20, max_positions=64
+)
 SMALL_M = MambaConfig(d_model=32, layers=2, dropout=0.0, context=60)
 
 
@@ -37,13 +45,19 @@ def _piece(frames: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torc
 
 def _expected_transformer(c: TransformerConfig) -> int:
     d, f = c.d_model, c.feedforward
-    attention = 4 * d * d + 4 * d                      # q, k, v, out projections with biases
+    attention = 4 * d * d + 4 * d  # q, k, v, out projections with biases
     feedforward = d * f + f + f * d + d
     encoder_layer = attention + feedforward + 2 * 2 * d  # two LayerNorms
     decoder_layer = 2 * attention + feedforward + 3 * 2 * d
-    return ((c.audio_dim + 1) * d + (c.pose_dim + 1) * d + c.max_positions * d
-            + c.encoder_layers * encoder_layer + c.decoder_layers * decoder_layer
-            + 2 * 2 * d + (d + 1) * c.pose_dim)     # final norms, head
+    return (
+        (c.audio_dim + 1) * d
+        + (c.pose_dim + 1) * d
+        + c.max_positions * d
+        + c.encoder_layers * encoder_layer
+        + c.decoder_layers * decoder_layer
+        + 2 * 2 * d
+        + (d + 1) * c.pose_dim
+    )  # final norms, head
 
 
 def _expected_mamba(c: MambaConfig) -> int:
@@ -54,14 +68,20 @@ def _expected_mamba(c: MambaConfig) -> int:
 
 def test_paper_parameter_counts_printed_by_model_info(capsys: pytest.CaptureFixture) -> None:
     paper_t, paper_m = TransformerConfig(), MambaConfig()
-    assert (paper_t.d_model, paper_t.encoder_layers, paper_t.heads, paper_t.feedforward, paper_t.context) == \
-        (128, 6, 8, 2048, 20)
+    assert (paper_t.d_model, paper_t.encoder_layers, paper_t.heads, paper_t.feedforward, paper_t.context) == (
+        128,
+        6,
+        8,
+        2048,
+        20,
+    )
     assert (paper_m.d_model, paper_m.layers, paper_m.d_state, paper_m.d_conv, paper_m.expand) == (128, 6, 16, 4, 2)
     expected = {"transformer": _expected_transformer(paper_t), "mamba": _expected_mamba(paper_m)}
     assert expected == {"transformer": 7_571_972 + 128 * 8001, "mamba": 757_124}
     assert main(["model-info", "--params", str(ROOT / "params.yaml")]) == 0
-    printed = {line.split(":")[0]: int(line.split()[1].replace(",", ""))
-               for line in capsys.readouterr().out.splitlines()}
+    printed = {
+        line.split(":")[0]: int(line.split()[1].replace(",", "")) for line in capsys.readouterr().out.splitlines()
+    }
     assert printed == expected
     small = {"transformer": _expected_transformer(SMALL_T), "mamba": _expected_mamba(SMALL_M)}
     assert {v: count_parameters(build_model(v, c)) for v, c in (("transformer", SMALL_T), ("mamba", SMALL_M))} == small
@@ -80,7 +100,7 @@ def test_audio_gains_scale_each_feature_group_about_the_middle_and_keep_the_para
     small = {"transformer": SMALL_T, "mamba": SMALL_M}[variant]
     plain = build_model(variant, dataclasses.replace(small, frame_gain=1.0, tempogram_gain=1.0))
     gained = build_model(variant, dataclasses.replace(small, frame_gain=4.0, tempogram_gain=0.25))
-    gained.load_state_dict(plain.state_dict())          # the same parameters: gains are not weights
+    gained.load_state_dict(plain.state_dict())  # the same parameters: gains are not weights
     audio = torch.rand(2, 5, 438) * 0.8 + 0.1
     expected = audio.clone()
     expected[..., :54] = 0.5 + 4.0 * (audio[..., :54] - 0.5)
@@ -93,6 +113,7 @@ def test_audio_gains_scale_each_feature_group_about_the_middle_and_keep_the_para
         read_model_config(variant, {"tempogram_dim": 500})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_each_model_overfits_one_short_piece(variant: str) -> None:
     torch.manual_seed(0)
@@ -114,10 +135,10 @@ def test_attention_equals_torchs_multihead_attention_with_the_same_weights() -> 
     torch.manual_seed(0)
     ours = Attention(32, 4, dropout=0.0)
     with torch.no_grad():
-        ours.in_proj_bias.normal_()                 # zero at initialisation: make the test see the biases
+        ours.in_proj_bias.normal_()  # zero at initialisation: make the test see the biases
         ours.out_proj.bias.normal_()
     torchs = torch.nn.MultiheadAttention(32, 4, batch_first=True)
-    torchs.load_state_dict(ours.state_dict())       # the same parameter names and shapes
+    torchs.load_state_dict(ours.state_dict())  # the same parameter names and shapes
     query, memory = torch.randn(3, 7, 32), torch.randn(3, 9, 32)
     causal = torch.ones(7, 7, dtype=torch.bool).tril()
     with torch.no_grad():
@@ -136,7 +157,7 @@ def test_transformer_is_causal_in_poses_and_audio_and_ignores_padding() -> None:
     with torch.no_grad():
         out = model(audio, prev, valid, start)
         changed = prev.clone()
-        changed[:, 12:] += 1.0                         # future previous poses
+        changed[:, 12:] += 1.0  # future previous poses
         assert torch.allclose(model(audio, changed, valid, start)[:, :12], out[:, :12], atol=1e-6)
         assert not torch.allclose(model(audio, changed, valid, start)[:, 12:], out[:, 12:], atol=1e-3)
         # ...and in the audio: generation never has the music of later frames, so training must not either.
@@ -208,10 +229,12 @@ def _scan_inputs(batch: int, frames: int, width: int, states: int, seed: int) ->
     gen = torch.Generator().manual_seed(seed)
     dt = torch.nn.functional.softplus(torch.randn(batch, frames, width, generator=gen, dtype=torch.float64) * 2 - 3)
     A = -torch.exp(torch.randn(width, states, generator=gen, dtype=torch.float64) * 2)
-    A[0, 0] = -1e4                                      # exp(dt A) underflows to 0
-    dt[:, :, 1] = 1e-9                                  # decay 1: the state keeps everything
-    x, b, c = (torch.randn(*shape, generator=gen, dtype=torch.float64)
-               for shape in ((batch, frames, width), (batch, frames, states), (batch, frames, states)))
+    A[0, 0] = -1e4  # exp(dt A) underflows to 0
+    dt[:, :, 1] = 1e-9  # decay 1: the state keeps everything
+    x, b, c = (
+        torch.randn(*shape, generator=gen, dtype=torch.float64)
+        for shape in ((batch, frames, width), (batch, frames, states), (batch, frames, states))
+    )
     return [x, dt, A, b, c]
 
 
@@ -233,8 +256,9 @@ def test_cpu_scan_kernel_matches_the_float64_reference(batch: int, frames: int, 
     _assert_scan_matches_reference(_scan_inputs(batch, frames, width, states, seed=frames), 2e-5)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available() or scan.selective_scan_fn is None,
-                    reason="needs a CUDA GPU and mamba_ssm")
+@pytest.mark.skipif(
+    not torch.cuda.is_available() or scan.selective_scan_fn is None, reason="needs a CUDA GPU and mamba_ssm"
+)
 def test_mamba_ssm_kernel_matches_the_reference_scan() -> None:
     _assert_scan_matches_reference([v.cuda() for v in _scan_inputs(4, 200, 64, 16, seed=2)], 1e-4)
 
@@ -281,13 +305,13 @@ def test_mamba_forward_without_autograd_equals_the_autograd_path(frames: int) ->
 
 def test_window_positions_are_absolute_and_stay_inside_the_vocabulary() -> None:
     valid = torch.ones(3, 5, dtype=torch.bool)
-    valid[2, 3:] = False                                # a window with 3 real frames
+    valid[2, 3:] = False  # a window with 3 real frames
     positions = window_positions(torch.tensor([0, 7, 98]), valid, max_positions=100)
     assert positions.tolist() == [[0, 1, 2, 3, 4], [7, 8, 9, 10, 11], [97, 98, 99, 99, 99]]
     # Windows past the vocabulary slide to its end, keeping consecutive positions for the real frames.
     beyond = window_positions(torch.tensor([96, 500]), torch.ones(2, 5, dtype=torch.bool), max_positions=100)
     assert beyond.tolist() == [[95, 96, 97, 98, 99]] * 2
-    model = MDLTTransformer(SMALL_T).eval()             # vocabulary 64: frame 1000 must not crash
+    model = MDLTTransformer(SMALL_T).eval()  # vocabulary 64: frame 1000 must not crash
     audio, _, prev = _piece(20)
     with torch.no_grad():
         out = model(audio, prev, torch.ones(1, 20, dtype=torch.bool), torch.tensor([1000]))
@@ -299,9 +323,16 @@ def test_mamba_mixer_has_the_parameters_of_mamba_ssm() -> None:
     """Same names and shapes as `mamba_ssm.Mamba(d_model=128, d_state=16, d_conv=4, expand=2)`."""
     mixer = MDLTMamba(MambaConfig()).blocks[0].mixer
     assert {name: tuple(p.shape) for name, p in mixer.named_parameters()} == {
-        "in_proj.weight": (512, 128), "conv1d.weight": (256, 1, 4), "conv1d.bias": (256,),
-        "x_proj.weight": (8 + 2 * 16, 256), "dt_proj.weight": (256, 8), "dt_proj.bias": (256,),
-        "A_log": (256, 16), "D": (256,), "out_proj.weight": (128, 256)}
+        "in_proj.weight": (512, 128),
+        "conv1d.weight": (256, 1, 4),
+        "conv1d.bias": (256,),
+        "x_proj.weight": (8 + 2 * 16, 256),
+        "dt_proj.weight": (256, 8),
+        "dt_proj.bias": (256,),
+        "A_log": (256, 16),
+        "D": (256,),
+        "out_proj.weight": (128, 256),
+    }
     dt = torch.nn.functional.softplus(mixer.dt_proj.bias)  # mamba_ssm's init: dt in [1e-3, 0.1]
     assert 1e-3 - 1e-6 <= dt.min() and dt.max() <= 0.1 + 1e-6
 
@@ -311,9 +342,19 @@ def test_the_papers_transformer_hears_later_music_and_generates_both_ways() -> N
     later audio; generation still runs both ways (crossfade without the cache: non-causal)."""
     from mdlt.generate import generate
 
-    config = TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
-                               dropout=0.0, context=6, max_positions=64, causal_encoder=False,
-                               causal_cross_attention=False, position_init_std=1.0)
+    config = TransformerConfig(
+        d_model=16,
+        encoder_layers=1,
+        decoder_layers=1,
+        heads=2,
+        feedforward=32,
+        dropout=0.0,
+        context=6,
+        max_positions=64,
+        causal_encoder=False,
+        causal_cross_attention=False,
+        position_init_std=1.0,
+    )
     torch.manual_seed(0)
     model = MDLTTransformer(config).eval()
     audio, prev = torch.rand(1, 6, 438), torch.rand(1, 6, 4)
@@ -332,20 +373,20 @@ def test_the_papers_transformer_hears_later_music_and_generates_both_ways() -> N
 
 def test_dropout_drops_the_asked_share_and_keeps_the_mean() -> None:
     drop = Dropout(0.1)
-    x = torch.ones(1000, 1001)                                        # not a multiple of a draw's 4 lanes
+    x = torch.ones(1000, 1001)  # not a multiple of a draw's 4 lanes
     torch.manual_seed(0)
     out = drop(x)
-    assert abs((out == 0).double().mean().item() - 0.1) < 0.002      # 1e6 draws: std 0.0003
-    lanes = (out.flatten()[:1000 * 1000] == 0).double().view(-1, 4).mean(0)  # each 16-bit lane of a draw
-    assert torch.all((lanes - 0.1).abs() < 0.003)                     # 2.5e5 each: std 0.0006
+    assert abs((out == 0).double().mean().item() - 0.1) < 0.002  # 1e6 draws: std 0.0003
+    lanes = (out.flatten()[: 1000 * 1000] == 0).double().view(-1, 4).mean(0)  # each 16-bit lane of a draw
+    assert torch.all((lanes - 0.1).abs() < 0.003)  # 2.5e5 each: std 0.0006
     assert abs(out.mean().item() - 1.0) < 0.003
     torch.manual_seed(0)
-    assert torch.equal(drop(x), out)                                  # torch's seed decides the mask
+    assert torch.equal(drop(x), out)  # torch's seed decides the mask
     assert torch.equal(drop.eval()(x), x)
     x = torch.randn(50, 40, requires_grad=True)
     out = Dropout(0.5).train()(x)
     out.sum().backward()
-    assert torch.equal(x.grad, (out != 0).float() * 2.0)              # gradient through kept elements only
+    assert torch.equal(x.grad, (out != 0).float() * 2.0)  # gradient through kept elements only
 
 
 def test_dropout_after_relu_equals_dropout_of_relu_forward_and_backward() -> None:
@@ -358,13 +399,13 @@ def test_dropout_after_relu_equals_dropout_of_relu_forward_and_backward() -> Non
     for fused in (True, False):
         leaf = x.clone().requires_grad_()
         torch.manual_seed(5)
-        hidden = leaf * 1.0                                           # a fresh tensor, as linear1's output
+        hidden = leaf * 1.0  # a fresh tensor, as linear1's output
         out = drop.after_relu(hidden) if fused else drop(torch.relu(hidden))
         (out * weights).sum().backward()
         grads.append((out.detach(), leaf.grad))
     (fused_out, fused_grad), (plain_out, plain_grad) = grads
     assert torch.equal(fused_out, plain_out) and torch.equal(fused_grad, plain_grad)
-    assert 0.09 < (fused_out[x > 0] == 0).float().mean().item() < 0.11   # a tenth of the positive units dropped
+    assert 0.09 < (fused_out[x > 0] == 0).float().mean().item() < 0.11  # a tenth of the positive units dropped
     with torch.no_grad():
         assert torch.equal(drop.eval().after_relu(x.clone()), torch.relu(x))
 

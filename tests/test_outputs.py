@@ -39,17 +39,45 @@ def tables(synthetic_root: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     return {"root": root, "song": song, "motion": motion, "features": root / "features.parquet"}
 
 
-@pytest.mark.parametrize("command", [
-    lambda t: ["features", str(t["song"]), "--out", str(t["song"])],
-    lambda t: ["retarget", str(t["motion"]), "--out", str(t["motion"])],
-    lambda t: ["sync", "--features", str(t["features"]), "--angles", str(t["features"]), "--out", str(t["features"])],
-    lambda t: ["folds", "--protocol", "aistpp-all", "--pairs", str(t["features"]), "--out", str(t["features"])],
-    lambda t: ["dance", str(t["song"]), "--model", str(t["features"]), "--out", str(t["song"])],
-    lambda t: ["dance", str(t["song"]), "--model", str(t["features"]), "--out", str(t["root"] / "d.csv"),
-               "--urscript", str(t["features"])],
-    lambda t: ["evaluate", "--model", str(t["features"]), "--pairs", str(t["features"]), "--out", str(t["features"])],
-    lambda t: ["evaluate", "--model", str(t["features"]), "--pairs", str(t["song"]), "--angles", str(t["song"])],
-], ids=["features", "retarget", "sync", "folds", "dance-out", "dance-urscript", "evaluate-out", "evaluate-angles"])
+@pytest.mark.parametrize(
+    "command",
+    [
+        lambda t: ["features", str(t["song"]), "--out", str(t["song"])],
+        lambda t: ["retarget", str(t["motion"]), "--out", str(t["motion"])],
+        lambda t: [
+            "sync",
+            "--features",
+            str(t["features"]),
+            "--angles",
+            str(t["features"]),
+            "--out",
+            str(t["features"]),
+        ],
+        lambda t: ["folds", "--protocol", "aistpp-all", "--pairs", str(t["features"]), "--out", str(t["features"])],
+        lambda t: ["dance", str(t["song"]), "--model", str(t["features"]), "--out", str(t["song"])],
+        lambda t: [
+            "dance",
+            str(t["song"]),
+            "--model",
+            str(t["features"]),
+            "--out",
+            str(t["root"] / "d.csv"),
+            "--urscript",
+            str(t["features"]),
+        ],
+        lambda t: [
+            "evaluate",
+            "--model",
+            str(t["features"]),
+            "--pairs",
+            str(t["features"]),
+            "--out",
+            str(t["features"]),
+        ],
+        lambda t: ["evaluate", "--model", str(t["features"]), "--pairs", str(t["song"]), "--angles", str(t["song"])],
+    ],
+    ids=["features", "retarget", "sync", "folds", "dance-out", "dance-urscript", "evaluate-out", "evaluate-angles"],
+)
 def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tables: dict, command, capsys) -> None:
     args = command(tables)
     before = {p: _digest(p) for p in (tables["song"], tables["motion"], tables["features"])}
@@ -64,12 +92,25 @@ def test_a_stage_script_reports_a_user_error_in_one_line(tmp_path: Path) -> None
     params.write_text("dataset: synthetic\nprotocol: aistpp-all\nfolds: {select_pieces: [6]}\n")
     pairs_info = tmp_path / "pairs.json"
     pairs_info.write_text('{"per_track": {"mBR0": 10, "mBR1": 10, "mBR2": 10}}')
-    run = subprocess.run([sys.executable, str(ROOT / "stages" / "folds.py"), "--params", str(params),
-                          "--pairs-info", str(pairs_info), "--out", str(tmp_path / "folds.json")],
-                         capture_output=True, text=True, cwd=tmp_path)
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "stages" / "folds.py"),
+            "--params",
+            str(params),
+            "--pairs-info",
+            str(pairs_info),
+            "--out",
+            str(tmp_path / "folds.json"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert run.returncode == 2
-    assert run.stderr.strip() == ("stage folds: error: params.yaml: folds.select_pieces must be a list of piece "
-                                  "numbers 0..5, got [6]")
+    assert run.stderr.strip() == (
+        "stage folds: error: params.yaml: folds.select_pieces must be a list of piece numbers 0..5, got [6]"
+    )
     assert not (tmp_path / "folds.json").exists()
 
 
@@ -85,7 +126,9 @@ def test_synth_never_replaces_a_folder_mdlt_did_not_write(target: str, tmp_path:
     args = ["synth", "--out", out, "--genres", "BR", "--pieces", "1", "--seconds", "2"]
     assert main(args) == 2
     assert "was not written by mdlt" in capsys.readouterr().err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"] and (tmp_path / "notes.txt").read_text() == "mine"
+    assert (
+        sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"] and (tmp_path / "notes.txt").read_text() == "mine"
+    )
     if target == "cwd":
         assert main(["synth", "--out", "raw", *args[3:]]) == 0 and (tmp_path / "raw" / OUTPUT_MARKER).is_file()
         assert main(["synth", "--out", "raw", *args[3:]]) == 0  # its own output: replaced whole
@@ -133,6 +176,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc to see worker processes")
 def test_sigterm_of_a_parallel_features_run_leaves_no_worker_and_no_file(synthetic_root: Path, tmp_path: Path) -> None:
     import signal
@@ -141,9 +185,24 @@ def test_sigterm_of_a_parallel_features_run_leaves_no_worker_and_no_file(synthet
     songs = sorted((synthetic_root / "audio").glob("*.wav"))
     out = tmp_path / "out"
     out.mkdir()
-    run = subprocess.Popen([sys.executable, "-m", "mdlt.cli", "features", *map(str, songs), "--jobs", "2",
-                            "--out", str(out / "features.parquet"), "--params", str(tmp_path / "none.yaml")],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mdlt.cli",
+            "features",
+            *map(str, songs),
+            "--jobs",
+            "2",
+            "--out",
+            str(out / "features.parquet"),
+            "--params",
+            str(tmp_path / "none.yaml"),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     workers: set[int] = set()
     while time.monotonic() < deadline and len(workers) < 2 and run.poll() is None:

@@ -20,14 +20,44 @@ from mdlt.train import VariantWeights, train_fold
 ROOT = Path(__file__).resolve().parents[1]
 
 # The published method (paper/mdlt.tex, SPEC §5), written out here independently of the command.
-PAPER_TRAIN = {"steps": 250_000, "eval_every": 1000, "batch_size": 16, "lr": 1e-4, "rollout_passes": 1,
-               "pose_offset": 0.0, "velocity_weight": 0.0, "tempogram_dropout": 0.0, "start_at_pose": False,
-               "val_generation": "sliding", "swing_weight": VariantWeights(transformer=0.0, mamba=0.0)}
-PAPER_TRANSFORMER = {"d_model": 128, "encoder_layers": 6, "decoder_layers": 6, "heads": 8, "feedforward": 2048,
-                     "dropout": 0.1, "context": 20, "causal_encoder": False, "causal_cross_attention": False,
-                     "position_init_std": 1.0, "frame_gain": 1.0, "tempogram_gain": 1.0}
-PAPER_MAMBA = {"d_model": 128, "layers": 6, "d_state": 16, "d_conv": 4, "expand": 2, "dropout": 0.1,
-               "context": 120, "frame_gain": 1.0, "tempogram_gain": 1.0}
+PAPER_TRAIN = {
+    "steps": 250_000,
+    "eval_every": 1000,
+    "batch_size": 16,
+    "lr": 1e-4,
+    "rollout_passes": 1,
+    "pose_offset": 0.0,
+    "velocity_weight": 0.0,
+    "tempogram_dropout": 0.0,
+    "start_at_pose": False,
+    "val_generation": "sliding",
+    "swing_weight": VariantWeights(transformer=0.0, mamba=0.0),
+}
+PAPER_TRANSFORMER = {
+    "d_model": 128,
+    "encoder_layers": 6,
+    "decoder_layers": 6,
+    "heads": 8,
+    "feedforward": 2048,
+    "dropout": 0.1,
+    "context": 20,
+    "causal_encoder": False,
+    "causal_cross_attention": False,
+    "position_init_std": 1.0,
+    "frame_gain": 1.0,
+    "tempogram_gain": 1.0,
+}
+PAPER_MAMBA = {
+    "d_model": 128,
+    "layers": 6,
+    "d_state": 16,
+    "d_conv": 4,
+    "expand": 2,
+    "dropout": 0.1,
+    "context": 120,
+    "frame_gain": 1.0,
+    "tempogram_gain": 1.0,
+}
 
 
 def _command(path: Path) -> str:
@@ -102,7 +132,16 @@ def test_a_two_step_run_of_the_paper_configuration(tmp_path: Path) -> None:
     write_folds(tracks, "aistpp-all", tmp_path / "folds.json", paper.folds)
     assert read_folds(tmp_path / "folds.json")[0]["select"] == []
     for variant in ("transformer", "mamba"):
-        summary = train_fold(tmp_path / "pairs.parquet", tmp_path / "folds.json", 0, variant, tmp_path / variant,
-                             paper.models[variant], FeatureConfig(), paper.train, progress=False)
+        summary = train_fold(
+            tmp_path / "pairs.parquet",
+            tmp_path / "folds.json",
+            0,
+            variant,
+            tmp_path / variant,
+            paper.models[variant],
+            FeatureConfig(),
+            paper.train,
+            progress=False,
+        )
         assert summary["step"] == 2 and summary["selection"] == "last" and summary["paper_step"] in (1, 2)
         assert np.isfinite(summary["paper_aje"])

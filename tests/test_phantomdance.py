@@ -11,10 +11,19 @@ from scipy.spatial.transform import Rotation
 
 from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.phantomdance import (
-    MOTION_FPS, PHANTOMDANCE_BONES, PhantomDanceLayout, load_motion, locate_release, read_motion_json,
+    MOTION_FPS,
+    PHANTOMDANCE_BONES,
+    PhantomDanceLayout,
+    load_motion,
+    locate_release,
+    read_motion_json,
 )
 from mdlt.skeleton import (
-    SMPL_JOINT_NAMES, SMPL_PARENTS, bundled_rest_joints, forward_kinematics, rest_joints_from_offsets,
+    SMPL_JOINT_NAMES,
+    SMPL_PARENTS,
+    bundled_rest_joints,
+    forward_kinematics,
+    rest_joints_from_offsets,
 )
 
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])  # SMPL's right-handed frame <-> Unity's left-handed one
@@ -87,11 +96,15 @@ def test_reads_back_the_forward_kinematics_of_known_poses(tmp_path: Path, rest_j
 
 def test_identity_rotations_are_the_smpl_rest_pose(tmp_path: Path, rest_joints: np.ndarray) -> None:
     path = tmp_path / "rest.json"
-    path.write_text(json.dumps({
-        "bone_name": list(PHANTOMDANCE_BONES),
-        "root_positions": [[0.5, 0.95, -1.0]] * 3,
-        "rotations": [[[0.0, 0.0, 0.0, 1.0]] * 24] * 3,
-    }))
+    path.write_text(
+        json.dumps(
+            {
+                "bone_name": list(PHANTOMDANCE_BONES),
+                "root_positions": [[0.5, 0.95, -1.0]] * 3,
+                "rotations": [[[0.0, 0.0, 0.0, 1.0]] * 24] * 3,
+            }
+        )
+    )
     motion = load_motion(path, rest_joints)
     assert np.abs(motion.poses).max() == 0.0
     joints, _ = forward_kinematics(motion.poses, motion.trans, rest_joints)
@@ -103,11 +116,15 @@ def test_a_turn_to_the_right_in_unity_is_a_turn_to_the_right_in_smpl(tmp_path: P
     """Unity: +90 deg about y turns forward (+z) to the right (+x). The dancer then faces its right."""
     s = np.sqrt(0.5)
     path = tmp_path / "turn.json"
-    path.write_text(json.dumps({
-        "bone_name": list(PHANTOMDANCE_BONES),
-        "root_positions": [[0.0, 1.0, 0.0]],
-        "rotations": [[[0.0, s, 0.0, s]] * 24],  # x, y, z, w: every bone turned with the pelvis
-    }))
+    path.write_text(
+        json.dumps(
+            {
+                "bone_name": list(PHANTOMDANCE_BONES),
+                "root_positions": [[0.0, 1.0, 0.0]],
+                "rotations": [[[0.0, s, 0.0, s]] * 24],  # x, y, z, w: every bone turned with the pelvis
+            }
+        )
+    )
     joints, _ = forward_kinematics(*(lambda m: (m.poses, m.trans))(load_motion(path, rest_joints)), rest_joints)
     left_hip = joints[0, 1] - joints[0, 0]
     # SMPL faces +z with its left at +x; facing its right (-x), its left is +z.

@@ -24,8 +24,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def _run(args: list[str], cwd: Path) -> str:
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
-    env.update(GIT_AUTHOR_NAME="t", GIT_AUTHOR_EMAIL="t@example.org", GIT_COMMITTER_NAME="t",
-               GIT_COMMITTER_EMAIL="t@example.org")
+    env.update(
+        GIT_AUTHOR_NAME="t",
+        GIT_AUTHOR_EMAIL="t@example.org",
+        GIT_COMMITTER_NAME="t",
+        GIT_COMMITTER_EMAIL="t@example.org",
+    )
     done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
     if done.returncode != 0:
         raise AssertionError(f"{' '.join(args)} failed:\n{done.stdout}\n{done.stderr}")
@@ -73,13 +77,22 @@ def test_every_training_setting_that_changes_a_run_reruns_its_stage() -> None:
 
     from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 
-    listed = set(yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["train"]["params"])
-    missing = [f"train.{f.name}" for f in fields(TrainConfig)  # per-variant settings: the run's variant's
-               if f.name not in RESUMABLE_CHANGES and not {f"train.{f.name}", f"train.{f.name}.${{item.variant}}"} & listed]
+    train = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["train"]
+    listed = set(train["params"])
+    missing = [
+        f"train.{f.name}"
+        for f in fields(TrainConfig)  # per-variant settings: the run's variant's
+        if f.name not in (*RESUMABLE_CHANGES, "seed")
+        and not {f"train.{f.name}", f"train.{f.name}.${{item.variant}}"} & listed
+    ]
     assert not missing, f"dvc.yaml's train stage does not depend on {missing}"
     assert "model.${item.variant}" in listed
+    # The seed is an axis of the matrix: a run per seed of train.seeds, named after it.
+    assert train["matrix"]["seed"] == "${train.seeds}" and "--seed ${item.seed}" in train["cmd"]
+    assert "-s${item.seed}" in train["cmd"]
 
 
+@pytest.mark.slow
 def test_repro_twice_then_experiment(project: Path) -> None:
     out = _run(["dvc", "repro", "download"], project)
     assert "Running stage 'download'" in out
@@ -110,19 +123,22 @@ def _partial_aistpp_root(aistpp_sample: Path, root: Path) -> Path:
     (root / "audio").mkdir()
     sr = 22050
     for k, (music_id, seconds) in enumerate([("mBR2", 10.0), ("mJS2", 10.0), ("mJS4", 32.5)]):
-        plan = MusicPlan(music_id, music_tempo(music_id), seconds, first_beat=0.1, key=k, section_intensity=(0.6, 1.0) * 4)
+        plan = MusicPlan(
+            music_id, music_tempo(music_id), seconds, first_beat=0.1, key=k, section_intensity=(0.6, 1.0) * 4
+        )
         audio = render_music(plan, genre_style(music_id[1:3]), sr, np.random.default_rng(k))
         sf.write(root / "audio" / f"{music_id}.wav", audio, sr, subtype="PCM_16")
     return root
 
 
+@pytest.mark.slow
 def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistpp_sample: Path, tmp_path: Path) -> None:
     root = _partial_aistpp_root(aistpp_sample, tmp_path / "aistpp")
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["dataset"] = "aistpp"
     params["data"]["aistpp"]["root"] = str(root)
     params["folds"]["select_pieces"] = []  # 3 pieces cannot spare selection pieces (docs/pipeline.md)
-    params["train"].update(steps=2, eval_every=2, folds=[0, 1])
+    params["train"].update(steps=2, eval_every=2, folds=[0, 1], seeds=[0])
     params["model"]["transformer"].update(d_model=16, heads=2, feedforward=32, encoder_layers=1, decoder_layers=1)
     params["model"]["mamba"].update(d_model=16, layers=1)
     params["report"]["video_seconds"] = 1.0
@@ -140,7 +156,31 @@ def test_a_partial_aistpp_copy_runs_from_download_to_report(project: Path, aistp
     index = (project / "reports" / "index.md").read_text()
     assert "fold all-4: selection none (best.pt: last); test mJS4" in index, index[:2500]
     # Each run danced to the five other clips; the report shows them beside the test pieces.
-    ranges = json.loads((project / "data" / "dance_range" / "mamba-1.json").read_text())
+    ranges = json.loads((project / "data" / "dance_range" / "mamba-1-s0.json").read_text())
     assert [(r["kind"], r["music"]) for r in ranges["rows"]][-2:] == [("test piece", "mJS4"), ("true dance", "mJS4")]
     assert len([r for r in ranges["rows"] if r["kind"] == "other music"]) == 5
     assert "| MDLT-M | waltz-swelling |" in index and "| MDLT-T | true dances |" in index
+
+
+@pytest.mark.slow
+def test_a_second_clone_pulls_what_the_first_pushed_and_runs_nothing(project: Path, tmp_path: Path) -> None:
+    """The default remote (.dvc/config: a folder beside the repository): `dvc push --run-cache` from one
+    clone, `dvc pull` in another clone of the same commit; there `dvc status` is clean and `dvc repro`
+    runs no stage."""
+    _run(["dvc", "repro", "sync"], project)
+    _run(["git", "add", "-A"], project)
+    _run(["git", "commit", "-qm", "lock"], project)
+    _run(["dvc", "push", "--run-cache"], project)
+    assert any((tmp_path / "mdlt-dvc-remote").rglob("*")), "nothing was pushed to the default remote"
+    clone = tmp_path / "clone"
+    _run(["git", "clone", "-q", str(project), str(clone)], tmp_path)
+    _run(["dvc", "pull", "sync", "--with-deps"], clone)
+    assert "up to date" in _run(["dvc", "status", "sync", "--with-deps"], clone)
+    out = _run(["dvc", "repro", "sync"], clone)
+    assert "Running stage" not in out and "didn't change, skipping" in out
+    for table in ("features/synthetic.parquet", "angles/synthetic.parquet", "pairs/synthetic.parquet"):
+        assert _digest_file(clone / "data" / table) == _digest_file(project / "data" / table)
+
+
+def _digest_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()

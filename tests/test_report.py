@@ -14,15 +14,21 @@ import soundfile as sf
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
 from mdlt.evaluate import TRACK_METRICS
 from mdlt.report import ReportConfig, aggregate, write_report
+from mdlt.report.aggregate import VARIANTS
 from mdlt.robot import RenderConfig, RobotConfig
 
 FPS = 60
 TRACK_FRAMES = {"mBR1": 150, "mHO1": 120}
 # AJE per (method, fold), the same on both pieces; every other metric is AJE × its index + 1 (so they differ);
 # the deployed layer adds 0.01 to every value.
-AJE = {"model": {"transformer": (0.2, 0.4), "mamba": (0.3, 0.3)}, "mean_pose": (0.5, 0.5),
-       "random_dance": (0.6, 0.4), "nearest_neighbour": (0.45, 0.55), "second_dancer": (0.1, 0.1),
-       "ground_truth": (0.0, 0.0)}
+AJE = {
+    "model": {"transformer": (0.2, 0.4), "mamba": (0.3, 0.3)},
+    "mean_pose": (0.5, 0.5),
+    "random_dance": (0.6, 0.4),
+    "nearest_neighbour": (0.45, 0.55),
+    "second_dancer": (0.1, 0.1),
+    "ground_truth": (0.0, 0.0),
+}
 METHODS = ("model", "mean_pose", "random_dance", "nearest_neighbour", "second_dancer", "ground_truth")
 
 
@@ -35,24 +41,40 @@ def _result(variant: str, fold: int) -> dict:
     rows = []
     for layer in ("own", "deployed"):
         for method in (*METHODS, *(["model_sliding"] if variant == "transformer" else [])):
-            aje = (AJE["model"][variant][fold] + 0.1 * (method == "model_sliding") if method.startswith("model")
-                   else AJE[method][fold])
-            rows += [_row(t, method, layer, aje - 0.1 * (t == "mBR1" and method != "ground_truth"))
-                     for t in TRACK_FRAMES]
+            aje = (
+                AJE["model"][variant][fold] + 0.1 * (method == "model_sliding")
+                if method.startswith("model")
+                else AJE[method][fold]
+            )
+            rows += [
+                _row(t, method, layer, aje - 0.1 * (t == "mBR1" and method != "ground_truth")) for t in TRACK_FRAMES
+            ]
     methods = sorted({r["method"] for r in rows})
-    return {"version": 2, "variant": variant, "step": 100, "fps": FPS, "fold": f"all-{fold}", "fold_index": fold,
-            "config": {"clip_seconds": 2.0, "nn_window": 60}, "deploy": {"dynamics_fraction": 0.8, "smoothing_s": 0.1},
-            "generation": "crossfade" if variant == "transformer" else None,
-            "select_tracks": ["mBR5", "mHO5"], "selection": "select",
-            "tracks": [{"track": t, "genre": t[1:3], "frames": n} for t, n in TRACK_FRAMES.items()],
-            "methods": methods, "changed": {m: {"project": 0.1, "smooth": 0.5, "filter": 0.0} for m in methods},
-            "rows": rows}
+    return {
+        "version": 2,
+        "variant": variant,
+        "seed": 0,
+        "step": 100,
+        "fps": FPS,
+        "fold": f"all-{fold}",
+        "fold_index": fold,
+        "config": {"clip_seconds": 2.0, "nn_window": 60},
+        "deploy": {"dynamics_fraction": 0.8, "smoothing_s": 0.1},
+        "generation": "crossfade" if variant == "transformer" else None,
+        "select_tracks": ["mBR5", "mHO5"],
+        "selection": "select",
+        "tracks": [{"track": t, "genre": t[1:3], "frames": n} for t, n in TRACK_FRAMES.items()],
+        "methods": methods,
+        "changed": {m: {"project": 0.1, "smooth": 0.5, "filter": 0.0} for m in methods},
+        "rows": rows,
+    }
 
 
 def _angles(n: int, scale: float) -> np.ndarray:
     t = np.arange(n) / FPS
-    return scale * np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), 0.5 * np.sin(4 * np.pi * t),
-                             np.zeros(n)], axis=1)
+    return scale * np.stack(
+        [np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), 0.5 * np.sin(4 * np.pi * t), np.zeros(n)], axis=1
+    )
 
 
 @pytest.fixture(scope="module")
@@ -76,33 +98,56 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> dict:
     write_table(pairs, root / "pairs.parquet", "pairs")
     for variant in ("transformer", "mamba"):
         for fold in (0, 1):
-            (evals / f"{variant}-{fold}.json").write_text(json.dumps(_result(variant, fold)))
+            (evals / f"{variant}-{fold}-s0.json").write_text(json.dumps(_result(variant, fold)))
             generated = pairs[["track", "frame", "t"]].copy()
-            generated[list(ANGLE_COLUMNS)] = np.concatenate([_angles(n, 0.8) for n in TRACK_FRAMES.values()]).astype(np.float32)
-            write_table(generated, evals / f"{variant}-{fold}.parquet", "angles")
-            write_table(generated, evals / f"{variant}-{fold}.deployed.parquet", "angles")
-            live = models / f"{variant}-{fold}" / "live" / "plots" / "metrics"
+            generated[list(ANGLE_COLUMNS)] = np.concatenate([_angles(n, 0.8) for n in TRACK_FRAMES.values()]).astype(
+                np.float32
+            )
+            write_table(generated, evals / f"{variant}-{fold}-s0.parquet", "angles")
+            write_table(generated, evals / f"{variant}-{fold}-s0.deployed.parquet", "angles")
+            live = models / f"{variant}-{fold}-s0" / "live" / "plots" / "metrics"
             (live / "select").mkdir(parents=True)
             (live / "select" / "aje.tsv").write_text("step\taje\n0\t0.9\n100\t0.5\n")  # dvclive 3 layout
             # the paper's selection figure of the run (lowest test AJE over training): 0.05 below the result
             (live.parents[2] / "summary.json").write_text(json.dumps({"paper_aje": AJE["model"][variant][fold] - 0.05}))
-    (evals / "mamba-7.json").write_text("{}")  # a stale result of a fold not configured: ignored
+    (evals / "mamba-7-s0.json").write_text("{}")  # a stale result of a fold not configured: ignored
     ranges = root / "dance_range"
     ranges.mkdir()
     for variant, scale in (("transformer", 0.2), ("mamba", 0.4)):
         for fold in (0, 1):
-            rows = [{"music": clip, "kind": "other music", "range": [scale + 0.1 * fold + k / 10] * 4,
-                     "swing": [0.5] * 4, "filter_share": 0.01 * (fold + k), "filter_max_deg": 1.0 + fold + k}
-                    for k, clip in enumerate(("waltz", "pop"))]
+            rows = [
+                {
+                    "music": clip,
+                    "kind": "other music",
+                    "range": [scale + 0.1 * fold + k / 10] * 4,
+                    "swing": [0.5] * 4,
+                    "filter_share": 0.01 * (fold + k),
+                    "filter_max_deg": 1.0 + fold + k,
+                }
+                for k, clip in enumerate(("waltz", "pop"))
+            ]
             for k, track in enumerate(TRACK_FRAMES):  # two test pieces per fold
                 rows.append({"music": track, "kind": "test piece", "range": [0.6 + 0.2 * k] * 4, "swing": [0.4] * 4})
                 rows.append({"music": track, "kind": "true dance", "range": [1.0 + fold] * 4, "swing": [1.0] * 4})
-            (ranges / f"{variant}-{fold}.json").write_text(json.dumps({"variant": variant, "rows": rows}))
+            (ranges / f"{variant}-{fold}-s0.json").write_text(json.dumps({"variant": variant, "rows": rows}))
     robot = RobotConfig(render=RenderConfig(width=64, height=64))
     config = ReportConfig(video_seconds=1.5, video_fps=12)
     out = root / "reports"
-    metrics = write_report(evals, models, root / "pairs.parquet", audio, out, "synthetic", "aistpp-all", [0, 1],
-                           config, robot, progress=False, dance_range_dir=ranges)
+    metrics = write_report(
+        evals,
+        models,
+        root / "pairs.parquet",
+        audio,
+        out,
+        "synthetic",
+        "aistpp-all",
+        [0, 1],
+        [0],
+        config,
+        robot,
+        progress=False,
+        dance_range_dir=ranges,
+    )
     return {"metrics": metrics, "out": out, "evals": evals, "ranges": ranges}
 
 
@@ -111,15 +156,23 @@ def test_metrics_json_holds_both_layers_with_intervals(report: dict) -> None:
     assert metrics == json.loads(json.dumps(report["metrics"]))
     t_aje = metrics["own"]["transformer"]["aje"]
     # pieces: fold 0 (0.1, 0.2), fold 1 (0.3, 0.4): mean 0.25, std of the fold means (0.15, 0.35), 4 pieces
-    assert (t_aje["mean"], t_aje["std"], t_aje["n"]) == pytest.approx((0.25, 0.2 / 2 ** 0.5, 4))
+    assert (t_aje["mean"], t_aje["std"], t_aje["n"]) == pytest.approx((0.25, 0.2 / 2**0.5, 4))
     lo, hi = t_aje["ci95"]
     assert 0.1 <= lo < 0.25 < hi <= 0.4  # a bootstrap interval inside the pieces' range
     assert metrics["deployed"]["transformer"]["aje"]["mean"] == pytest.approx(0.26)
     assert metrics["own"]["random_dance"]["fid"]["mean"] == pytest.approx(2 * 0.45)  # (AJE 0.45) × 2
     assert metrics["own"]["transformer_sliding"]["aje"]["mean"] == pytest.approx(0.35)
-    assert set(metrics["own"]) == {"transformer", "transformer_sliding", "mamba", "mean_pose", "random_dance",
-                                   "nearest_neighbour", "second_dancer", "ground_truth"}
-    assert metrics["floor_aje"] == pytest.approx(0.05 / 2 ** 0.5)  # the second dancer's AJE (0, 0.1 per piece)
+    assert set(metrics["own"]) == {
+        "transformer",
+        "transformer_sliding",
+        "mamba",
+        "mean_pose",
+        "random_dance",
+        "nearest_neighbour",
+        "second_dancer",
+        "ground_truth",
+    }
+    assert metrics["floor_aje"] == pytest.approx(0.05 / 2**0.5)  # the second dancer's AJE (0, 0.1 per piece)
     gap = metrics["differences"]["own"]["transformer"]["mean_pose"]["aje"]
     assert gap["mean"] == pytest.approx(-0.2) and gap["significant"] and gap["ci95"][1] < 0
     assert metrics["genres"]["transformer"]["BR"]["aje"]["mean"] == pytest.approx(0.2)
@@ -201,15 +254,19 @@ def test_video_has_the_expected_length_and_sound(report: dict) -> None:
     next(reader)
     images = [np.frombuffer(f, np.uint8).reshape(64, 128, 3).astype(int) for f in reader]
     assert max(np.abs(image[:, :64] - image[:, 64:]).mean() for image in images) > 1.0  # two different arms
-    assert {p.name for p in (report["out"] / "media").glob("*.png")} == {"angles_mBR1.png", "beats_mBR1.png",
-                                                                        "learning_curves.png", "dance_range.png"}
+    assert {p.name for p in (report["out"] / "media").glob("*.png")} == {
+        "angles_mBR1.png",
+        "beats_mBR1.png",
+        "learning_curves.png",
+        "dance_range.png",
+    }
 
 
 def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None:
     from mdlt.report import load_evaluations
     from mdlt.report.page import _main_table
 
-    metrics, _ = aggregate(load_evaluations(report["evals"], [0, 1]))
+    metrics, _ = aggregate(load_evaluations(report["evals"], [0, 1], [0]))
     header, rows = _main_table(metrics, ["transformer", "mamba"], "aistpp")
     assert "MDLT-T paper AJE" in header
     assert rows[0][3:5] == ["0.58 ± 0.10", "1.32 ± 0.64"] and rows[1][0] == "mBR"
@@ -220,19 +277,47 @@ def test_paper_numbers_appear_only_for_the_papers_data_set(report: dict) -> None
 def test_missing_fold_results_are_an_error(report: dict, tmp_path: Path) -> None:
     from mdlt.report import load_evaluations
 
-    with pytest.raises(FileNotFoundError, match="transformer-2.json"):
-        load_evaluations(report["evals"], [0, 2])
+    with pytest.raises(FileNotFoundError, match="transformer-2-s0.json"):
+        load_evaluations(report["evals"], [0, 2], [0])
+    with pytest.raises(FileNotFoundError, match="transformer-0-s1.json: no evaluation of transformer fold 0 seed 1"):
+        load_evaluations(report["evals"], [0], [0, 1])
     with pytest.raises(ValueError, match="not an evaluate result"):
-        load_evaluations(report["evals"], [7], variants=("mamba",))
+        load_evaluations(report["evals"], [7], [0], variants=("mamba",))
+    # A result of another seed under this run's name is refused, not averaged in as this seed's.
+    (tmp_path / "mamba-0-s1.json").write_text((report["evals"] / "mamba-0-s0.json").read_text())
+    with pytest.raises(ValueError, match="mamba-0-s1.json: holds a mamba evaluation of seed 0, expected mamba seed 1"):
+        load_evaluations(tmp_path, [0], [1], variants=("mamba",))
+
+
+def test_seeds_are_runs_of_their_own_and_pieces_average_over_them(report: dict) -> None:
+    """Two seeds: each (fold, seed) of a model a row set of pieces.parquet and a run of the std (the
+    baselines do not depend on the seed: once per fold); a piece's mean over seeds enters the interval,
+    so n stays the number of pieces."""
+    one = {v: [json.loads((report["evals"] / f"{v}-{f}-s0.json").read_text()) for f in (0, 1)] for v in VARIANTS}
+    two = {v: [dict(r, seed=s) for r in rs for s in (0, 1)] for v, rs in one.items()}
+    metrics, pieces = aggregate(two)
+    base, _ = aggregate(one)
+    assert metrics["seeds"] == [0, 1] and base["seeds"] == [0]
+    single_pieces = aggregate(one)[1]
+
+    def models(table):  # the models' rows, sliding mode included
+        return table["method"].str.startswith(VARIANTS)
+
+    assert set(pieces.loc[models(pieces), "seed"]) == {0, 1}
+    assert models(pieces).sum() == 2 * models(single_pieces).sum()
+    assert (~models(pieces)).sum() == (~models(single_pieces)).sum()  # baselines: once per fold
+    stats, single = metrics["own"]["transformer"]["aje"], base["own"]["transformer"]["aje"]
+    assert stats["n"] == single["n"] and stats["mean"] == pytest.approx(single["mean"])
 
 
 def test_one_fold_reports_no_spread(report: dict, tmp_path: Path) -> None:
     """A single fold has no measurable spread: its std is None in metrics.json and n/a on the page."""
-    results = {v: [json.loads((report["evals"] / f"{v}-0.json").read_text())] for v in ("transformer", "mamba")}
+    results = {v: [json.loads((report["evals"] / f"{v}-0-s0.json").read_text())] for v in ("transformer", "mamba")}
     metrics, _ = aggregate(results, ReportConfig(), {"transformer": [0.15], "mamba": [None]})
     assert metrics["own"]["transformer"]["aje"]["std"] is None and metrics["own"]["transformer"]["aje"]["n"] == 2
     assert metrics["paper_selection"]["mamba"] == {"mean": None, "std": None, "n": 0}
     from mdlt.report.page import _pm
+
     assert _pm(metrics["own"]["transformer"]["aje"]) == "0.150 ± n/a"
 
 
@@ -241,13 +326,34 @@ def test_mdlt_report_writes_what_the_stage_writes(report: dict, tmp_path: Path) 
 
     root = report["out"].parent
     params = tmp_path / "params.yaml"
-    params.write_text("dataset: synthetic\nprotocol: aistpp-all\ntrain:\n  folds: [0, 1]\n"
-                      "report:\n  video_seconds: 1.5\n  video_fps: 12\n"
-                      "robot:\n  render:\n    width: 64\n    height: 64\n")
+    params.write_text(
+        "dataset: synthetic\nprotocol: aistpp-all\ntrain:\n  folds: [0, 1]\n  seeds: [0]\n"
+        "report:\n  video_seconds: 1.5\n  video_fps: 12\n"
+        "robot:\n  render:\n    width: 64\n    height: 64\n"
+    )
     out = tmp_path / "reports"
-    assert main(["report", "--evals", str(report["evals"]), "--models", str(root / "models"), "--pairs",
-                 str(root / "pairs.parquet"), "--audio", str(root / "audio"), "--dance-range", str(report["ranges"]),
-                 "--out", str(out), "--params", str(params)]) == 0
+    assert (
+        main(
+            [
+                "report",
+                "--evals",
+                str(report["evals"]),
+                "--models",
+                str(root / "models"),
+                "--pairs",
+                str(root / "pairs.parquet"),
+                "--audio",
+                str(root / "audio"),
+                "--dance-range",
+                str(report["ranges"]),
+                "--out",
+                str(out),
+                "--params",
+                str(params),
+            ]
+        )
+        == 0
+    )
     assert json.loads((out / "metrics.json").read_text()) == json.loads((report["out"] / "metrics.json").read_text())
     assert (out / "index.md").read_text() == (report["out"] / "index.md").read_text()
 
@@ -265,12 +371,14 @@ def test_the_report_shows_how_far_the_arm_moves_on_other_music(report: dict, tmp
     assert "## Music the embedded generator did not make" in text
     assert "| MDLT-T | waltz | 25 · 25 · 25 · 25 % | 50 · 50 · 50 · 50 % | 0.5 % | 2.0° |" in text
     assert "| MDLT-M | true dances | 150 · 150 · 150 · 150 % | 100 · 100 · 100 · 100 % |  |  |" in text
-    assert ("**MDLT-M**: on the other music the shoulder joints (q1, q2) move over 45–55 % of the training "
-            "dances' range (the test pieces' true dances: 150 % and 150 %)") in text
+    assert (
+        "**MDLT-M**: on the other music the shoulder joints (q1, q2) move over 45–55 % of the training "
+        "dances' range (the test pieces' true dances: 150 % and 150 %)"
+    ) in text
     assert "at most 2.0 % of a clip's frames in any fold, by at most 3.0°" in text
     assert "](media/dance_range.png)" in text and (report["out"] / "media" / "dance_range.png").stat().st_size > 10_000
-    (tmp_path / "transformer-0.json").write_text(json.dumps({"variant": "mamba", "rows": []}))
-    with pytest.raises(ValueError, match="transformer-0.json: expected the transformer figures"):
-        load_dance_ranges(tmp_path, [0], ("transformer",))
-    with pytest.raises(FileNotFoundError, match="transformer-2.json: no dance range"):
-        load_dance_ranges(report["ranges"], [0, 2])
+    (tmp_path / "transformer-0-s0.json").write_text(json.dumps({"variant": "mamba", "rows": []}))
+    with pytest.raises(ValueError, match="transformer-0-s0.json: expected the transformer figures"):
+        load_dance_ranges(tmp_path, [0], [0], ("transformer",))
+    with pytest.raises(FileNotFoundError, match="transformer-2-s0.json: no dance range"):
+        load_dance_ranges(report["ranges"], [0, 2], [0])

@@ -14,10 +14,10 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from mdlt.cli import main
-from mdlt.project import ProjectConfig
 from mdlt.data.aistpp import load_motion
 from mdlt.data.dataset import list_tracks, load_track_motion
 from mdlt.data.motion import Motion
+from mdlt.project import ProjectConfig
 from mdlt.retarget import (
     RetargetConfig,
     arm_angles,
@@ -175,7 +175,11 @@ def test_round_trip_through_the_mujoco_ur3() -> None:
     q = arm_angles(joints)
     with Ur3() as robot:
         origins = robot.link_frames(q)[:, :, :3, 3]  # MuJoCo sites on DH frames 1..6
-    upper, forearm, wrist_link = origins[:, 1] - origins[:, 0], origins[:, 2] - origins[:, 1], origins[:, 4] - origins[:, 3]
+    upper, forearm, wrist_link = (
+        origins[:, 1] - origins[:, 0],
+        origins[:, 2] - origins[:, 1],
+        origins[:, 4] - origins[:, 3],
+    )
     assert _angle(upper, in_base).max() < 1e-6
     assert np.abs(_angle(upper, forearm) - elbow_flexion).max() < 1e-6
     assert np.abs(_angle(forearm, wrist_link) - wrist_flexion).max() < 1e-6
@@ -205,7 +209,10 @@ def test_invariant_to_heading_tilt_and_translation_on_real_aistpp(sample_motions
         reference = retarget_motion(motion)  # the default, calibrated skeleton
         for turn in TURNS[1::2]:  # headings 45..315 and three of the tilts
             poses, trans = _turned(motion.poses, motion.trans, turn, rng.normal(0, 5, 3))
-            assert np.abs(_angles(poses, trans, calibrated_rest_joints()) - reference).max() < 1e-6, (motion.name, turn.as_euler("yxz", degrees=True))
+            assert np.abs(_angles(poses, trans, calibrated_rest_joints()) - reference).max() < 1e-6, (
+                motion.name,
+                turn.as_euler("yxz", degrees=True),
+            )
 
 
 # --- Continuity --------------------------------------------------------------------------------------
@@ -380,16 +387,19 @@ def test_the_calibrated_skeleton_is_true_to_the_dancer_on_the_held_out_sequence_
     script = _calibration_script()
     assert "gJS_sFM_cAll_d02_mJS4_ch09" in script.CHECK and "gJS_sFM_cAll_d02_mJS4_ch09" not in script.FIT
     assert np.allclose(script.calibrate(aistpp_sample), calibrated_rest_joints(), atol=1e-6)  # the committed fit
-    rows = script.agreement_table(aistpp_sample, {"calibrated": calibrated_rest_joints(),
-                                                  "anthropometric": anthropometric_rest_joints()})
+    rows = script.agreement_table(
+        aistpp_sample, {"calibrated": calibrated_rest_joints(), "anthropometric": anthropometric_rest_joints()}
+    )
     calibrated = [r for r in rows if r["skeleton"] == "calibrated"]
     assert [r["role"] for r in calibrated] == ["fit", "fit", "fit", "check"]
     for row in calibrated:  # median degrees per sequence (docs/retargeting.md)
         assert row["elbow"] < 3 and row["upper_arm"] < 3, row
         assert row["upper_arm_base"] < 6.5 and row["forearm_base"] < 5, row
     old = {r["sequence"]: r for r in rows if r["skeleton"] == "anthropometric"}
-    assert all(r["elbow"] < old[r["sequence"]]["elbow"] and r["upper_arm"] < old[r["sequence"]]["upper_arm"]
-               for r in calibrated)
+    assert all(
+        r["elbow"] < old[r["sequence"]]["elbow"] and r["upper_arm"] < old[r["sequence"]]["upper_arm"]
+        for r in calibrated
+    )
 
 
 def _fake_smpl_file(folder: Path, rest: np.ndarray, fingertip: np.ndarray) -> None:
@@ -406,8 +416,12 @@ def _fake_smpl_file(folder: Path, rest: np.ndarray, fingertip: np.ndarray) -> No
     weights[5782] = np.eye(24)[23]
     kintree = np.array([[4294967295, *SMPL_PARENTS[1:]], list(range(24))], dtype=np.int64)
     model = {
-        "v_template": v_template, "J_regressor": regressor, "weights": weights, "kintree_table": kintree,
-        "posedirs": np.zeros((n_vertices, 3, 207)), "shapedirs": np.zeros((n_vertices, 3, 10)),
+        "v_template": v_template,
+        "J_regressor": regressor,
+        "weights": weights,
+        "kintree_table": kintree,
+        "posedirs": np.zeros((n_vertices, 3, 207)),
+        "shapedirs": np.zeros((n_vertices, 3, 10)),
         "f": np.array([[0, 1, 2]], dtype=np.int64),
     }
     with open(folder / "SMPL_NEUTRAL.pkl", "wb") as f:
@@ -493,8 +507,15 @@ def test_cli_retarget_reads_phantomdance_json(tmp_path: Path) -> None:
     rotations = np.tile([0.0, 0.0, 0.0, 1.0], (2, 24, 1))
     rotations[1, [17, 19, 21, 23]] = [0.0, 0.0, -np.sin(np.pi / 4), np.cos(np.pi / 4)]
     path = tmp_path / "dance.json"
-    path.write_text(json.dumps({"bone_name": list(PHANTOMDANCE_BONES), "root_positions": [[0, 1, 0], [0.1, 1, 0]],
-                                "rotations": rotations.tolist()}))
+    path.write_text(
+        json.dumps(
+            {
+                "bone_name": list(PHANTOMDANCE_BONES),
+                "root_positions": [[0, 1, 0], [0.1, 1, 0]],
+                "rotations": rotations.tolist(),
+            }
+        )
+    )
     out = tmp_path / "angles.parquet"
     params = tmp_path / "params.yaml"  # the T-pose skeleton, whose rest angles are known exactly
     params.write_text("dataset: phantomdance\nretarget:\n  skeleton: anthropometric\n")

@@ -97,8 +97,15 @@ def test_render_draws_segments(robot: Ur3) -> None:
 
 def test_play_tracks_a_smooth_trajectory_through_the_actuators(robot: Ur3) -> None:
     t = np.arange(600) / 60.0
-    q = np.stack([0.5 * np.sin(np.pi * t), 0.3 * np.sin(0.8 * np.pi * t), -0.8 + 0.4 * np.sin(1.2 * np.pi * t),
-                  -1.57 + 0.2 * np.sin(2 * np.pi * t)], axis=1)
+    q = np.stack(
+        [
+            0.5 * np.sin(np.pi * t),
+            0.3 * np.sin(0.8 * np.pi * t),
+            -0.8 + 0.4 * np.sin(1.2 * np.pi * t),
+            -1.57 + 0.2 * np.sin(2 * np.pi * t),
+        ],
+        axis=1,
+    )
     tracked = robot.play(q, fps=60.0)
     error = tracked - robot.configurations(q)
     assert tracked.shape == (600, 6) and np.array_equal(tracked[0], robot.configurations(q)[0])

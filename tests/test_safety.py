@@ -27,7 +27,10 @@ def _over_limits(q: np.ndarray, start: np.ndarray, limits: Limits, dt: float) ->
 
 violent = st.builds(
     lambda seed, n, scale, kind: _violent(seed, n, scale, kind),
-    st.integers(0, 2**31), st.integers(1, 400), st.floats(0.01, 50.0), st.sampled_from(["noise", "steps", "walk", "sine"]),
+    st.integers(0, 2**31),
+    st.integers(1, 400),
+    st.floats(0.01, 50.0),
+    st.sampled_from(["noise", "steps", "walk", "sine"]),
 )
 
 
@@ -62,7 +65,7 @@ def test_causal_pass_holds_the_limits_from_any_start_pose(q: np.ndarray, start_s
     # Causal: frame k of the output depends on frames <= k of the input only.
     k = len(q) // 2
     changed = q.copy()
-    changed[k + 1:] += 1.0
+    changed[k + 1 :] += 1.0
     np.testing.assert_array_equal(limit_trajectory(changed, DT, LIMITS, start=start)[0][: k + 1], out[: k + 1])
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from test_sync import angles_of, features_of
 
 from mdlt.data.schema import beat_frames, read_table, write_table
-from test_sync import angles_of, features_of
 
 
 @pytest.fixture()
@@ -34,8 +34,14 @@ def test_valid_tables_round_trip(tmp_path: Path, angles: pd.DataFrame) -> None:
         (lambda t: t.assign(q5=np.float32(0)), r"extra columns \['q5'\]"),
         (lambda t: t.assign(q2=t["q2"].astype(np.float64)), "column 'q2' must be float32"),
         (lambda t: t.assign(frame=t["frame"].astype(float)), "column 'frame' must be integers"),
-        (lambda t: t.assign(q4=t["q4"].where(t["frame"] != 7)), r"1 NaN/inf values in angle columns \(first: 'q4' at track 'mBR0' frame 7\)"),
-        (lambda t: pd.concat([t, t.iloc[[3]]], ignore_index=True), r"1 duplicate \(track, frame\) keys, first \('mBR0', 3\)"),
+        (
+            lambda t: t.assign(q4=t["q4"].where(t["frame"] != 7)),
+            r"1 NaN/inf values in angle columns \(first: 'q4' at track 'mBR0' frame 7\)",
+        ),
+        (
+            lambda t: pd.concat([t, t.iloc[[3]]], ignore_index=True),
+            r"1 duplicate \(track, frame\) keys, first \('mBR0', 3\)",
+        ),
         (lambda t: t.iloc[:0], "has no rows"),
     ],
 )

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
+from test_dance import make_checkpoint, make_song
 
 from mdlt.audio import FeatureConfig, extract_features
 from mdlt.checkpoint import load_checkpoint
@@ -16,7 +15,6 @@ from mdlt.generate import generate
 from mdlt.robot import RobotConfig
 from mdlt.robot.safety import Limits
 from mdlt.stream import IncrementalGenerator, StreamConfig, StreamingFeatures, stream_dance
-from test_dance import make_checkpoint, make_song
 
 
 @pytest.fixture(scope="module")
@@ -24,8 +22,9 @@ def song(tmp_path_factory):
     return make_song(tmp_path_factory.mktemp("stream") / "song.flac", 4.0, rate=22050, channels=1, seed=1)
 
 
-@pytest.mark.parametrize("variant, generation", [("transformer", "sliding"), ("transformer", "crossfade"),
-                                                ("mamba", None)])
+@pytest.mark.parametrize(
+    "variant, generation", [("transformer", "sliding"), ("transformer", "crossfade"), ("mamba", None)]
+)
 @pytest.mark.parametrize("chunk", [1, 7, 60])
 def test_incremental_generation_equals_batched_generation(variant, generation, chunk, song, tmp_path) -> None:
     """Heard in chunks of any size (7 frames: windows of 20 open across a chunk's end, and are encoded
@@ -39,8 +38,8 @@ def test_incremental_generation_equals_batched_generation(variant, generation, c
     live = IncrementalGenerator(model, "cpu")
     poses = []
     for i in range(0, len(features), chunk):
-        live.hear(features[i:i + chunk])
-        poses.extend(live.step() for _ in features[i:i + chunk])
+        live.hear(features[i : i + chunk])
+        poses.extend(live.step() for _ in features[i : i + chunk])
     np.testing.assert_allclose(np.stack(poses), offline, atol=1e-5)
     with pytest.raises(ValueError, match="every heard frame is generated"):
         live.step()
@@ -57,7 +56,7 @@ def test_streaming_features_match_offline_away_from_the_live_edge(song) -> None:
 
     samples = load_audio(song, config)
     live = StreamingFeatures(config, context_s=8.0)
-    chunks = [live.push(samples[i:i + 15360], final=i + 15360 >= len(samples)) for i in range(0, len(samples), 15360)]
+    chunks = [live.push(samples[i : i + 15360], final=i + 15360 >= len(samples)) for i in range(0, len(samples), 15360)]
     streamed = np.concatenate(chunks)
     assert streamed.shape == offline.shape
     # MFCCs need no future beyond the STFT window, only the dB reference (ref=max) is the buffer's
@@ -68,7 +67,9 @@ def test_streaming_features_match_offline_away_from_the_live_edge(song) -> None:
     warmed = StreamingFeatures(config, context_s=8.0)
     warmed.warm_up()
     assert warmed.emitted == 0 and len(warmed.buffer) == 0
-    again = [warmed.push(samples[i:i + 15360], final=i + 15360 >= len(samples)) for i in range(0, len(samples), 15360)]
+    again = [
+        warmed.push(samples[i : i + 15360], final=i + 15360 >= len(samples)) for i in range(0, len(samples), 15360)
+    ]
     np.testing.assert_array_equal(np.concatenate(again), streamed)
 
 
@@ -84,8 +85,15 @@ def test_stream_has_offline_length_and_reports_latency(song, tmp_path, capsys) -
     assert len(pd.read_csv(out_live)) == len(pd.read_csv(out_offline)) == 1 + int(4.0 * 30720) // 512
 
     checkpoint = load_checkpoint(ckpt)
-    result = stream_dance(song, checkpoint.build_model(), checkpoint.build_normaliser(), FeatureConfig(),
-                          StreamConfig(chunk_s=0.5, context_s=4.0), device="cpu", progress=False)
+    result = stream_dance(
+        song,
+        checkpoint.build_model(),
+        checkpoint.build_normaliser(),
+        FeatureConfig(),
+        StreamConfig(chunk_s=0.5, context_s=4.0),
+        device="cpu",
+        progress=False,
+    )
     assert len(result.poses) == len(result.latency_s) == 241
     # A frame waits for the rest of its chunk: the latency is positive and, for a chunk's first
     # frame, most of a chunk long.
@@ -116,9 +124,19 @@ def test_a_smoothed_stream_is_the_stream_smoothed_later_by_its_reach(song, tmp_p
     config = StreamConfig(chunk_s=0.5, context_s=4.0)
     plain = stream_dance(song, model, normaliser, FeatureConfig(), config, device="cpu", progress=False)
     chain = DeployConfig(smoothing_s=0.1)  # 6 frames at 60 fps
-    smoothed = stream_dance(song, model, normaliser, FeatureConfig(), config, device="cpu", progress=False,
-                            live=LiveChain(60.0, RobotConfig(), chain))
-    projected = project_dynamics(plain.poses, Limits.from_robot(RobotConfig(), 4, chain.dynamics_fraction).per_frame(60))
+    smoothed = stream_dance(
+        song,
+        model,
+        normaliser,
+        FeatureConfig(),
+        config,
+        device="cpu",
+        progress=False,
+        live=LiveChain(60.0, RobotConfig(), chain),
+    )
+    projected = project_dynamics(
+        plain.poses, Limits.from_robot(RobotConfig(), 4, chain.dynamics_fraction).per_frame(60)
+    )
     np.testing.assert_allclose(smoothed.poses, smooth(projected, 6.0), atol=1e-6)
     assert np.abs(np.diff(smoothed.poses, 2, axis=0)).mean() < 0.5 * np.abs(np.diff(plain.poses, 2, axis=0)).mean()
     # Each frame waits for the 24 frames its Gaussian reaches (0.4 s at 60 fps), or for the end.

@@ -95,17 +95,23 @@ def test_write_pairs_and_sidecar(tmp_path: Path, real_times: np.ndarray) -> None
     angles = pd.concat([angles_of("mBR2", real_times), angles_of("mJS2", real_times)], ignore_index=True)
     write_table(features, tmp_path / "f.parquet", "features")
     write_table(angles, tmp_path / "a.parquet", "angles")
-    write_pairs(tmp_path / "f.parquet", tmp_path / "a.parquet", "aistpp", 60, tmp_path / "p.parquet", tmp_path / "p.json")
+    write_pairs(
+        tmp_path / "f.parquet", tmp_path / "a.parquet", "aistpp", 60, tmp_path / "p.parquet", tmp_path / "p.json"
+    )
     pairs = read_table(tmp_path / "p.parquet")
-    assert list(pairs.columns[:4]) == ["track", "genre", "frame", "t"] and list(pairs.columns[-4:]) == list(ANGLE_COLUMNS)
+    assert list(pairs.columns[:4]) == ["track", "genre", "frame", "t"] and list(pairs.columns[-4:]) == list(
+        ANGLE_COLUMNS
+    )
     assert pairs.shape[1] == 4 + 438 + 4
     assert dict(pairs.groupby("genre")["track"].first()) == {"BR": "mBR2", "JS": "mJS2"}
     info = json.loads((tmp_path / "p.json").read_text())
     assert info["schema_version"] == 1 and info["fps"] == 60 and info["dropped_frames"] == 124
     assert info["per_track"] == {"mBR2": {"frames": 576, "dropped": 124}, "mJS2": {"frames": 200, "dropped": 0}}
     # Feature values are carried through unchanged.
-    assert np.array_equal(pairs[pairs.track == "mJS2"][list(FEATURE_COLUMNS)].to_numpy(),
-                          features[features.track == "mJS2"][list(FEATURE_COLUMNS)].to_numpy())
+    assert np.array_equal(
+        pairs[pairs.track == "mJS2"][list(FEATURE_COLUMNS)].to_numpy(),
+        features[features.track == "mJS2"][list(FEATURE_COLUMNS)].to_numpy(),
+    )
 
 
 def test_mdlt_sync_pairs_aistpp_tables_made_outside_dvc(aistpp_sample: Path, tmp_path: Path) -> None:
@@ -114,21 +120,65 @@ def test_mdlt_sync_pairs_aistpp_tables_made_outside_dvc(aistpp_sample: Path, tmp
 
     sequence = "gBR_sBM_cAll_d04_mBR2_ch08"
     angles = tmp_path / "angles.parquet"
-    assert main(["retarget", str(aistpp_sample / "annotations" / "motions" / f"{sequence}.pkl"),
-                 "--out", str(angles), "--params", str(tmp_path / "none.yaml")]) == 0
+    assert (
+        main(
+            [
+                "retarget",
+                str(aistpp_sample / "annotations" / "motions" / f"{sequence}.pkl"),
+                "--out",
+                str(angles),
+                "--params",
+                str(tmp_path / "none.yaml"),
+            ]
+        )
+        == 0
+    )
     assert set(read_table(angles, "angles")["track"]) == {sequence}
     features = tmp_path / "features.parquet"
     write_table(features_of("mBR2", 570), features, "features")
     pairs = tmp_path / "pairs.parquet"
-    assert main(["sync", "--features", str(features), "--angles", str(angles), "--dataset", "aistpp",
-                 "--fps", "60", "--out", str(pairs)]) == 0
+    assert (
+        main(
+            [
+                "sync",
+                "--features",
+                str(features),
+                "--angles",
+                str(angles),
+                "--dataset",
+                "aistpp",
+                "--fps",
+                "60",
+                "--out",
+                str(pairs),
+            ]
+        )
+        == 0
+    )
     table = read_table(pairs, "pairs")
     assert set(table["track"]) == {"mBR2"} and set(table["genre"]) == {"BR"} and len(table) == 570
     assert json.loads(pairs.with_suffix(".json").read_text())["dataset"] == "aistpp"
     # Two dances to one music piece cannot both be paired with it.
-    both = pd.concat([read_table(angles, "angles"),
-                      read_table(angles, "angles").assign(track="gBR_sFM_cAll_d06_mBR2_ch21")])
+    both = pd.concat(
+        [read_table(angles, "angles"), read_table(angles, "angles").assign(track="gBR_sFM_cAll_d06_mBR2_ch21")]
+    )
     write_table(both, tmp_path / "two.parquet", "angles")
-    assert main(["sync", "--features", str(features), "--angles", str(tmp_path / "two.parquet"),
-                 "--dataset", "aistpp", "--fps", "60", "--out", str(tmp_path / "p2.parquet")]) == 2
+    assert (
+        main(
+            [
+                "sync",
+                "--features",
+                str(features),
+                "--angles",
+                str(tmp_path / "two.parquet"),
+                "--dataset",
+                "aistpp",
+                "--fps",
+                "60",
+                "--out",
+                str(tmp_path / "p2.parquet"),
+            ]
+        )
+        == 2
+    )
     assert not (tmp_path / "p2.parquet").exists()

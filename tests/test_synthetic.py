@@ -25,7 +25,9 @@ def _manifest(root: Path) -> dict[str, dict]:
 
 
 def test_same_seed_gives_identical_files(synthetic_root: Path, tmp_path: Path) -> None:
-    again = generate(tmp_path / "again", SynthConfig(seed=3, genres=("BR", "HO"), pieces=2, seconds=(6.0, 8.0)), progress=False)
+    again = generate(
+        tmp_path / "again", SynthConfig(seed=3, genres=("BR", "HO"), pieces=2, seconds=(6.0, 8.0)), progress=False
+    )
     first, second = _files(synthetic_root), _files(again)
     assert sorted(first) == sorted(second)
     # synthetic.json, SYNTHETIC.md, the mdlt-output marker, 4 songs, 3 split lists, the ignore list,
@@ -36,7 +38,9 @@ def test_same_seed_gives_identical_files(synthetic_root: Path, tmp_path: Path) -
 
 
 def test_another_seed_gives_other_music_and_dance(synthetic_root: Path, tmp_path: Path) -> None:
-    other = generate(tmp_path / "other", SynthConfig(seed=4, genres=("BR", "HO"), pieces=2, seconds=(6.0, 8.0)), progress=False)
+    other = generate(
+        tmp_path / "other", SynthConfig(seed=4, genres=("BR", "HO"), pieces=2, seconds=(6.0, 8.0)), progress=False
+    )
     for music_id in ("mBR0", "mHO1"):
         a, _ = sf.read(synthetic_root / "audio" / f"{music_id}.wav")
         b, _ = sf.read(other / "audio" / f"{music_id}.wav")
@@ -94,20 +98,24 @@ def test_every_genre_has_its_own_timbre_and_rhythm() -> None:
 def test_pieces_of_a_genre_are_produced_unlike_each_other(tmp_path: Path) -> None:
     """`varied`: each piece its own level and brightness (as real songs differ), the plan unchanged;
     the plain production gives every piece of a genre nearly the same level and spectrum."""
+
     def sound(varied: bool) -> tuple[dict, np.ndarray]:
         config = SynthConfig(genres=("BR", "HO"), pieces=6, seconds=(6.0, 6.0), varied=varied)
         root = generate(tmp_path / str(varied), config, progress=False)
         figures = []
         for music_id in sorted(_manifest(root)):
             y, sr = sf.read(root / "audio" / f"{music_id}.wav")
-            figures.append((20 * np.log10(np.sqrt(np.mean(y**2))), librosa.feature.spectral_centroid(y=y, sr=sr).mean()))
+            figures.append(
+                (20 * np.log10(np.sqrt(np.mean(y**2))), librosa.feature.spectral_centroid(y=y, sr=sr).mean())
+            )
         return _manifest(root), np.array(figures).reshape(2, 6, 2)  # genre x piece x (RMS dBFS, centroid Hz)
 
     plain, plain_sound = sound(False)
     varied, varied_sound = sound(True)
     for music_id, piece in varied.items():  # the production has its own generator: same tempo, beat, key, sections
-        assert {k: v for k, v in piece.items() if k != "production"} == \
-            {k: v for k, v in plain[music_id].items() if k != "production"}
+        assert {k: v for k, v in piece.items() if k != "production"} == {
+            k: v for k, v in plain[music_id].items() if k != "production"
+        }
     assert all(p["production"]["lead"] == 0 and p["production"]["peak"] == 0.9 for p in plain.values())
     level_spread, brightness_spread = varied_sound.std(axis=1).mean(axis=0)
     plain_level, plain_brightness = plain_sound.std(axis=1).mean(axis=0)

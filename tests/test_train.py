@@ -19,19 +19,43 @@ import torch
 from mdlt.audio import FeatureConfig, Normaliser
 from mdlt.checkpoint import load_checkpoint
 from mdlt.cli import main
-from mdlt.project import ProjectConfig
 from mdlt.data.schema import ANGLE_COLUMNS, FEATURE_COLUMNS, write_table
-from mdlt.folds import FoldsConfig, read_folds, write_folds
 from mdlt.deploy import dance_spread
+from mdlt.folds import FoldsConfig, read_folds, write_folds
 from mdlt.models import MambaConfig, TransformerConfig, build_model, resolve_device
-from mdlt.train import (TrackSet, TrainConfig, VariantWeights, draw_window_ends, drop_tempogram, gather_windows,
-                        precision, rollout_inputs, sample_windows, start_at_pose, train_fold, window_loss)
+from mdlt.project import ProjectConfig
+from mdlt.train import (
+    TrackSet,
+    TrainConfig,
+    VariantWeights,
+    draw_window_ends,
+    drop_tempogram,
+    gather_windows,
+    precision,
+    rollout_inputs,
+    sample_windows,
+    start_at_pose,
+    train_fold,
+    window_loss,
+)
 
 K = 8
 # Tiny models with the paper's audio gains (1, 1): these tests are on the training loop, not on the gains.
-SMALL = {"transformer": TransformerConfig(d_model=16, encoder_layers=1, decoder_layers=1, heads=2, feedforward=32,
-                                          dropout=0.1, context=K, max_positions=256, frame_gain=1.0, tempogram_gain=1.0),
-         "mamba": MambaConfig(d_model=16, layers=1, dropout=0.1, context=16, frame_gain=1.0, tempogram_gain=1.0)}
+SMALL = {
+    "transformer": TransformerConfig(
+        d_model=16,
+        encoder_layers=1,
+        decoder_layers=1,
+        heads=2,
+        feedforward=32,
+        dropout=0.1,
+        context=K,
+        max_positions=256,
+        frame_gain=1.0,
+        tempogram_gain=1.0,
+    ),
+    "mamba": MambaConfig(d_model=16, layers=1, dropout=0.1, context=16, frame_gain=1.0, tempogram_gain=1.0),
+}
 FAST = TrainConfig(steps=30, eval_every=15, batch_size=8, lr=1e-3, threads=1, log_every=5)
 TRACKS = [f"m{genre}{i}" for genre in ("BR", "HO") for i in range(3)]
 
@@ -84,18 +108,18 @@ def test_windows_end_at_the_drawn_frame_with_shifted_poses_and_a_zero_start_pose
     assert windows.audio.shape == (5, K, 438) and windows.prev.shape == windows.target.shape == (5, K, 4)
     np.testing.assert_array_equal(windows.start.numpy(), [0, 0, 0, 1, 112])
     np.testing.assert_array_equal(windows.valid.sum(1).numpy(), [1, 4, K, K, K])
-    assert not windows.valid[0, 1:].any() and windows.valid[1, :4].all()         # right padding
+    assert not windows.valid[0, 1:].any() and windows.valid[1, :4].all()  # right padding
     assert torch.all(windows.audio[~windows.valid] == 0) and torch.all(windows.target[~windows.valid] == 0)
     for row in range(5):
         audio, poses = tracks.piece(int(piece[row]))
         lo, n = int(windows.start[row]), int(windows.valid[row].sum())
-        np.testing.assert_array_equal(windows.target[row, :n].numpy(), poses[lo:lo + n])
-        np.testing.assert_array_equal(windows.audio[row, :n].numpy(), audio[lo:lo + n])
-        expected_prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])[lo:lo + n]  # shift by one
+        np.testing.assert_array_equal(windows.target[row, :n].numpy(), poses[lo : lo + n])
+        np.testing.assert_array_equal(windows.audio[row, :n].numpy(), audio[lo : lo + n])
+        expected_prev = np.concatenate([np.zeros((1, 4), np.float32), poses[:-1]])[lo : lo + n]  # shift by one
         np.testing.assert_array_equal(windows.prev[row, :n].numpy(), expected_prev)
     assert torch.all(windows.prev[0, 0] == 0) and torch.all(windows.prev[2, 0] == 0)  # frame 0: zero pose
-    assert torch.any(windows.prev[3, 0] != 0)                                          # mid-piece: the true pose
-    assert np.abs(tracks.poses.numpy()).max() < np.pi                                  # wrapped targets
+    assert torch.any(windows.prev[3, 0] != 0)  # mid-piece: the true pose
+    assert np.abs(tracks.poses.numpy()).max() < np.pi  # wrapped targets
 
 
 def test_vectorised_sampler_equals_a_per_sample_loop_on_the_same_draws(data) -> None:
@@ -110,10 +134,10 @@ def test_vectorised_sampler_equals_a_per_sample_loop_on_the_same_draws(data) -> 
         t = int(end[b])
         lo = max(0, t - K + 1)
         want = np.zeros((K, 4), np.float32)
-        want[: t + 1 - lo] = prev[lo:t + 1]
+        want[: t + 1 - lo] = prev[lo : t + 1]
         np.testing.assert_array_equal(fast.prev[b].numpy(), want)
         want_audio = np.zeros((K, 438), np.float32)
-        want_audio[: t + 1 - lo] = audio[lo:t + 1]
+        want_audio[: t + 1 - lo] = audio[lo : t + 1]
         np.testing.assert_array_equal(fast.audio[b].numpy(), want_audio)
         assert fast.start[b] == lo and fast.valid[b].sum() == t + 1 - lo
     # Same seed, same batch; end frames reach both ends of the pieces over many draws.
@@ -130,13 +154,13 @@ def test_tempogram_dropout_replaces_the_tempogram_of_a_share_of_the_windows_only
     batch = sample_windows(tracks, 400, K, torch.Generator().manual_seed(0))
     before = batch.audio.clone()
     drop_tempogram(batch, tempogram, 0.3, torch.Generator().manual_seed(1))
-    changed = (batch.audio != before).any(dim=2)                                       # (B, K)
+    changed = (batch.audio != before).any(dim=2)  # (B, K)
     dropped = changed.any(dim=1)
     assert 0.25 < float(dropped.float().mean()) < 0.35
-    assert torch.equal(batch.audio[:, :, ~tempogram], before[:, :, ~tempogram])      # other features kept
+    assert torch.equal(batch.audio[:, :, ~tempogram], before[:, :, ~tempogram])  # other features kept
     assert torch.all(batch.audio[dropped][..., tempogram][batch.valid[dropped]] == 0.5)
     assert torch.equal(batch.audio[~dropped], before[~dropped])
-    assert not (changed & ~batch.valid).any()                                          # padding stays zero
+    assert not (changed & ~batch.valid).any()  # padding stays zero
 
 
 def test_loss_counts_real_frames_only_and_pulls_saturated_outputs_back() -> None:
@@ -160,9 +184,9 @@ def test_velocity_loss_scores_frame_to_frame_changes_of_real_frames_across_pi() 
     predicted[0, :3, 0] = torch.tensor([2.9, 3.0, 3.0 + change])  # offset by -0.1, then the true changes
     plain = window_loss(predicted, target, valid).item()
     assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(plain, abs=1e-6)
-    predicted[0, 2, 0] = 3.0                                            # frame 2 still: misses a change
-    predicted[0, 3, 1] = 9.0                                            # padding: never counted
-    expected = window_loss(predicted, target, valid).item() + 100.0 * change ** 2 / (2 * 4)
+    predicted[0, 2, 0] = 3.0  # frame 2 still: misses a change
+    predicted[0, 3, 1] = 9.0  # padding: never counted
+    expected = window_loss(predicted, target, valid).item() + 100.0 * change**2 / (2 * 4)
     assert window_loss(predicted, target, valid, velocity_weight=100.0).item() == pytest.approx(expected, rel=1e-5)
 
 
@@ -175,15 +199,17 @@ def test_swing_loss_scores_each_windows_spread_not_its_place_across_pi() -> None
     valid = torch.tensor([[True, True, True, False], [True, True, True, True]])
     predicted = target.clone()
     predicted[0, :3, 0] = torch.tensor([3.0, 3.1, 3.1 + 2 * math.pi - 6.23]) - 0.5  # the true swing, lower
-    predicted[0, 3, 0] = 7.0                                                         # padding: never counted
-    predicted[1, :, 1] = 0.0                                                         # no swing at all
+    predicted[0, 3, 0] = 7.0  # padding: never counted
+    predicted[1, :, 1] = 0.0  # no swing at all
+
     def swing(p: torch.Tensor) -> float:
         return window_loss(p, target, valid, swing_weight=30.0).item() - window_loss(p, target, valid).item()
+
     # Only window 1's q2 misses its spread, by 0.1: one of 2 windows x 4 joints.
-    assert swing(predicted) == pytest.approx(30.0 * 0.1 ** 2 / 8, rel=1e-2)  # 1e-4 rad: the sqrt guard
-    predicted[1, :, 1] = 3 * target[1, :, 1]                                         # three times the swing
-    assert swing(predicted) == pytest.approx(30.0 * 0.2 ** 2 / 8, rel=1e-3)
-    predicted[1, :, 1] = -target[1, :, 1] + 0.4                                      # mirrored and moved
+    assert swing(predicted) == pytest.approx(30.0 * 0.1**2 / 8, rel=1e-2)  # 1e-4 rad: the sqrt guard
+    predicted[1, :, 1] = 3 * target[1, :, 1]  # three times the swing
+    assert swing(predicted) == pytest.approx(30.0 * 0.2**2 / 8, rel=1e-3)
+    predicted[1, :, 1] = -target[1, :, 1] + 0.4  # mirrored and moved
     assert swing(predicted) == pytest.approx(0.0, abs=1e-6)
 
 
@@ -207,13 +233,15 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's allocator")
 def test_keep_freed_memory_stops_page_faults_on_reallocated_activations() -> None:
     def faults(**env: str) -> int:
-        run = subprocess.run([sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True, check=True,
-                             env={**os.environ, **env})
+        run = subprocess.run(
+            [sys.executable, "-c", PAGE_FAULTS], capture_output=True, text=True, check=True, env={**os.environ, **env}
+        )
         return int(run.stdout)
+
     kept = faults()
     returned = faults(MALLOC_TRIM_THRESHOLD_="131072")  # a user's own setting: keep_freed_memory leaves it
-    assert returned > 15 * 600, returned                 # each allocation faults its pages in again
-    assert kept < returned / 4, (kept, returned)        # at most a few one-off heap extensions
+    assert returned > 15 * 600, returned  # each allocation faults its pages in again
+    assert kept < returned / 4, (kept, returned)  # at most a few one-off heap extensions
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
@@ -259,8 +287,18 @@ def test_a_fresh_model_starts_at_the_given_pose(variant: str) -> None:
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
 def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, tmp_path: Path, variant: str) -> None:
-    config = TrainConfig(steps=80, eval_every=40, batch_size=8, lr=3e-3, threads=1, log_every=5, loss_smoothing=0.5,
-                         rollout_passes=1, pose_offset=0.0, velocity_weight=0.0)  # teacher forcing, plain L2:
+    config = TrainConfig(
+        steps=80,
+        eval_every=40,
+        batch_size=8,
+        lr=3e-3,
+        threads=1,
+        log_every=5,
+        loss_smoothing=0.5,
+        rollout_passes=1,
+        pose_offset=0.0,
+        velocity_weight=0.0,
+    )  # teacher forcing, plain L2:
     # the loss can fall near zero
     summary = _train(data, tmp_path, variant, config)
     assert summary["step"] == 80 and summary["resumed_from"] is None
@@ -278,7 +316,9 @@ def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, 
     assert best.train_tracks == fold["train"] and best.select_tracks == fold["select"] and best.selection == "select"
     assert len(fold["train"]) == 2 and not set(fold["select"]) & {"mBR0", "mHO0"}  # test: piece 0 of each genre
     summary_file = json.loads((tmp_path / "summary.json").read_text())
-    assert summary_file == {k: v for k, v in summary.items() if k != "resumed_from"} and summary["best_step"] == best.step
+    assert (
+        summary_file == {k: v for k, v in summary.items() if k != "resumed_from"} and summary["best_step"] == best.step
+    )
     # The paper's figure: the lowest test AJE over training, whichever step it came at.
     assert summary["paper_aje"] == pytest.approx(test_aje["aje"].min())
     assert summary["paper_step"] == int(test_aje["step"][test_aje["aje"].idxmin()])
@@ -287,8 +327,9 @@ def test_short_training_lowers_the_loss_and_writes_checkpoints_and_curves(data, 
 
 
 @pytest.mark.parametrize("variant", ["transformer", "mamba"])
-def test_bfloat16_products_keep_float32_weights_poses_and_about_the_float32_loss(data, tmp_path: Path,
-                                                                              variant: str) -> None:
+def test_bfloat16_products_keep_float32_weights_poses_and_about_the_float32_loss(
+    data, tmp_path: Path, variant: str
+) -> None:
     torch.manual_seed(0)
     model = build_model(variant, SMALL[variant]).train()
     table = data[2]
@@ -304,8 +345,11 @@ def test_bfloat16_products_keep_float32_weights_poses_and_about_the_float32_loss
         losses[name] = window_loss(predicted, batch.target, batch.valid, 100.0)
         model.zero_grad()
         losses[name].backward()
-        assert all(p.grad.dtype == torch.float32 and torch.isfinite(p.grad).all() for p in model.parameters()
-                   if p.grad is not None)
+        assert all(
+            p.grad.dtype == torch.float32 and torch.isfinite(p.grad).all()
+            for p in model.parameters()
+            if p.grad is not None
+        )
     # bfloat16 keeps 8 bits of mantissa: the loss moves by a few tenths of a per cent (measured 0.2 and 0.3 %).
     assert losses["bfloat16"].item() == pytest.approx(losses["float32"].item(), rel=0.03)
     assert losses["bfloat16"].item() != losses["float32"].item()  # it did run in bfloat16
@@ -354,6 +398,7 @@ def test_each_variant_trains_with_its_own_swing_weight(data, tmp_path: Path) -> 
         out = tmp_path / f"{variant}-{swing.mamba}"
         _train(data, out, variant, TrainConfig(**{**FAST.__dict__, "steps": 2, "eval_every": 2, "swing_weight": swing}))
         return load_checkpoint(out / "last.pt", variant).state_dict
+
     for variant, moved in (("mamba", True), ("transformer", False)):  # only MDLT-M's weight changes
         a, b = trained(variant, VariantWeights(mamba=0.0)), trained(variant, VariantWeights(mamba=50.0))
         assert any(not torch.equal(a[k], b[k]) for k in a) == moved, variant
@@ -370,18 +415,21 @@ def test_checkpoint_normaliser_is_fitted_on_the_training_tracks_only(data, tmp_p
     fitted = Normaliser.fit_tracks(table, train_tracks)
     np.testing.assert_array_equal(normaliser.low, fitted.low)
     np.testing.assert_array_equal(normaliser.high, fitted.high)
-    everything = Normaliser.fit_tracks(table, TRACKS)   # test track mHO2 has the widest feature range
+    everything = Normaliser.fit_tracks(table, TRACKS)  # test track mHO2 has the widest feature range
     assert np.abs(normaliser.high - everything.high).max() > 1.0
     # So is the spread `mdlt dance` widens to: the training dances' (float32 rounding apart).
     dances = [table[table["track"] == t][list(ANGLE_COLUMNS)].to_numpy() for t in train_tracks]
     np.testing.assert_allclose(checkpoint.dance_spread, dance_spread(dances), rtol=1e-5)
-    assert np.abs(np.asarray(checkpoint.dance_spread) - dance_spread([table[list(ANGLE_COLUMNS)].to_numpy()])).max() > 1e-3
+    assert (
+        np.abs(np.asarray(checkpoint.dance_spread) - dance_spread([table[list(ANGLE_COLUMNS)].to_numpy()])).max() > 1e-3
+    )
 
 
 def test_device_auto_resolves_and_unavailable_cuda_is_refused(data, tmp_path: Path) -> None:
     assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
-    summary = _train(data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 1, "eval_every": 1,
-                                                            "device": "auto"}))
+    summary = _train(
+        data, tmp_path, "mamba", TrainConfig(**{**FAST.__dict__, "steps": 1, "eval_every": 1, "device": "auto"})
+    )
     assert summary["step"] == 1
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="CUDA is not available"):
@@ -398,10 +446,21 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
     write_table(table[table["track"] != "mHO2"], fewer, "pairs")
     with pytest.raises(ValueError, match=r"names track\(s\) \['mHO2'\] that .*fewer.parquet does not hold"):
         train_fold(fewer, folds, 0, "mamba", tmp_path / "m", SMALL["mamba"], FeatureConfig(), FAST)
-    with pytest.raises(ValueError, match=r"model.mamba: audio_dim 438 and tempogram_dim 300 do not match the "
-                                         r"features \(438 columns, the last 384 the tempogram\)"):
-        train_fold(pairs, folds, 0, "mamba", tmp_path / "m", dataclasses.replace(SMALL["mamba"], tempogram_dim=300),
-                   FeatureConfig(), FAST)
+    with pytest.raises(
+        ValueError,
+        match=r"model.mamba: audio_dim 438 and tempogram_dim 300 do not match the "
+        r"features \(438 columns, the last 384 the tempogram\)",
+    ):
+        train_fold(
+            pairs,
+            folds,
+            0,
+            "mamba",
+            tmp_path / "m",
+            dataclasses.replace(SMALL["mamba"], tempogram_dim=300),
+            FeatureConfig(),
+            FAST,
+        )
     with pytest.raises(ValueError, match="train: unknown key.*batchsize"):
         ProjectConfig.from_params({"train": {"batchsize": 4, "folds": [0]}})
     with pytest.raises(ValueError, match="train.steps must be a positive integer"):
@@ -426,12 +485,48 @@ def test_bad_inputs_give_clear_errors(data, tmp_path: Path) -> None:
 def test_cli_train_runs_the_stage_call(data, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     pairs, folds, _ = data
     params = yaml_params(tmp_path)
-    assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "1", "--variant", "transformer",
-                 "--out", str(tmp_path / "model"), "--params", str(params)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--pairs",
+                str(pairs),
+                "--folds",
+                str(folds),
+                "--fold",
+                "1",
+                "--variant",
+                "transformer",
+                "--out",
+                str(tmp_path / "model"),
+                "--params",
+                str(params),
+            ]
+        )
+        == 0
+    )
     assert "transformer all-1: step 4" in capsys.readouterr().out
     assert load_checkpoint(tmp_path / "model" / "best.pt", "transformer").train_tracks == read_folds(folds)[1]["train"]
-    assert main(["train", "--pairs", str(pairs), "--folds", str(folds), "--fold", "9", "--variant", "mamba",
-                 "--out", str(tmp_path / "model"), "--params", str(params)]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--pairs",
+                str(pairs),
+                "--folds",
+                str(folds),
+                "--fold",
+                "9",
+                "--variant",
+                "mamba",
+                "--out",
+                str(tmp_path / "model"),
+                "--params",
+                str(params),
+            ]
+        )
+        == 2
+    )
     assert "fold index 9 is out of range" in capsys.readouterr().err
 
 
@@ -447,8 +542,9 @@ def yaml_params(tmp_path: Path) -> Path:
     import yaml
 
     params = project_params()
-    params["model"]["transformer"] = {k: v for k, v in dataclasses.asdict(SMALL["transformer"]).items()
-                                      if k not in ("audio_dim", "pose_dim")}
+    params["model"]["transformer"] = {
+        k: v for k, v in dataclasses.asdict(SMALL["transformer"]).items() if k not in ("audio_dim", "pose_dim")
+    }
     params["train"] = {**params["train"], "steps": 4, "eval_every": 4, "batch_size": 4, "threads": 1}
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(params))
@@ -468,8 +564,17 @@ def test_test_pieces_cannot_change_which_checkpoint_is_best(data, tmp_path: Path
     config = TrainConfig(**{**FAST.__dict__, "steps": 24, "eval_every": 6})
     runs = {}
     for name, table_path in (("same", pairs), ("changed", tmp_path / "changed.parquet")):
-        runs[name] = train_fold(table_path, folds, 0, "transformer", tmp_path / name, SMALL["transformer"],
-                                FeatureConfig(), config, progress=False)
+        runs[name] = train_fold(
+            table_path,
+            folds,
+            0,
+            "transformer",
+            tmp_path / name,
+            SMALL["transformer"],
+            FeatureConfig(),
+            config,
+            progress=False,
+        )
     assert abs(runs["same"]["paper_aje"] - runs["changed"]["paper_aje"]) > 1e-5  # the test piece was generated (3e-4)
     assert runs["same"]["best_step"] == runs["changed"]["best_step"]
     a, b = (load_checkpoint(tmp_path / name / "best.pt").state_dict for name in ("same", "changed"))
@@ -482,9 +587,103 @@ def test_without_a_selection_set_best_is_the_last_checkpoint(tmp_path: Path) -> 
     write_table(table, tmp_path / "pairs.parquet", "pairs")
 
     write_folds(TRACKS, "aistpp-all", tmp_path / "folds.json", FoldsConfig(select_pieces=()))
-    summary = train_fold(tmp_path / "pairs.parquet", tmp_path / "folds.json", 0, "mamba", tmp_path / "m",
-                         SMALL["mamba"], FeatureConfig(), TrainConfig(**{**FAST.__dict__, "steps": 6, "eval_every": 3}),
-                         progress=False)
+    summary = train_fold(
+        tmp_path / "pairs.parquet",
+        tmp_path / "folds.json",
+        0,
+        "mamba",
+        tmp_path / "m",
+        SMALL["mamba"],
+        FeatureConfig(),
+        TrainConfig(**{**FAST.__dict__, "steps": 6, "eval_every": 3}),
+        progress=False,
+    )
     best = load_checkpoint(tmp_path / "m" / "best.pt")
     assert summary["selection"] == best.selection == "last" and best.step == 6 and best.select_tracks == []
     assert summary["best_select_aje"] is None and math.isfinite(summary["paper_aje"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["transformer", "mamba"])
+def test_torchrun_two_processes_train_as_one_with_the_same_batch(data, tmp_path: Path, variant: str) -> None:
+    """`torchrun --nproc_per_node 2 -m mdlt.cli train` (gloo, CPU): DistributedDataParallel over two
+    shares of each batch takes the steps one process takes (dropout off, so that the two draw the same
+    random numbers): the same losses and weights to 1e-5, and rank 0 alone writes."""
+    pairs, folds, _ = data
+    small = {k: v for k, v in dataclasses.asdict(SMALL[variant]).items() if k != "dropout"}
+    params = {
+        "dataset": "synthetic",
+        "model": {variant: {**small, "dropout": 0.0}},
+        "train": {
+            "steps": 6,
+            "eval_every": 6,
+            "batch_size": 8,
+            "lr": 1e-3,
+            "threads": 1,
+            "log_every": 1,
+            "loss_smoothing": 0.0,
+            "seeds": [0],
+        },
+    }
+    (tmp_path / "params.yaml").write_text(json.dumps(params))
+    args = [
+        "train",
+        "--pairs",
+        str(pairs),
+        "--folds",
+        str(folds),
+        "--fold",
+        "0",
+        "--variant",
+        variant,
+        "--params",
+        str(tmp_path / "params.yaml"),
+        "--out",
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    one = subprocess.run(
+        [sys.executable, "-m", "mdlt.cli", *args, str(tmp_path / "one")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert one.returncode == 0, one.stderr[-2000:]
+    two = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "-m",
+            "mdlt.cli",
+            *args,
+            str(tmp_path / "two"),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert two.returncode == 0, two.stderr[-2000:]
+    assert two.stdout.count("best.pt") == 1  # one summary line: rank 0's
+
+    def losses(run: str) -> np.ndarray:
+        return pd.read_csv(tmp_path / run / "live" / "plots" / "metrics" / "train" / "loss.tsv", sep="\t")[
+            "loss"
+        ].to_numpy()
+
+    assert len(losses("one")) == 6
+    np.testing.assert_allclose(losses("two"), losses("one"), rtol=1e-5)
+    # The weights give the same dance. (Not compared one by one: the attention's key bias has no gradient
+    # but rounding noise, which Adam scales up to full steps in both runs alike, yet differently.)
+    one_model, two_model = (load_checkpoint(tmp_path / run / "last.pt").build_model() for run in ("one", "two"))
+    rng = torch.Generator().manual_seed(0)
+    audio, prev = torch.rand(2, 16, 438, generator=rng), torch.rand(2, 16, 4, generator=rng)
+    valid, start = torch.ones(2, 16, dtype=torch.bool), torch.zeros(2, dtype=torch.long)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            two_model(audio, prev, valid, start), one_model(audio, prev, valid, start), rtol=1e-5, atol=1e-5
+        )

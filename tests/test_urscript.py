@@ -21,14 +21,19 @@ def parse_program(text: str) -> dict:
     assert body[0].startswith('  textmsg("') and re.fullmatch(r"  stopj\(" + NUMBER + r"\)", body[-1])
     move = re.fullmatch(rf"  movej\({POSE}, a=({NUMBER}), v=({NUMBER})\)", body[1])
     assert move, body[1]
-    servos = [re.fullmatch(rf"  servoj\({POSE}, t=({NUMBER}), lookahead_time=({NUMBER}), gain=({NUMBER})\)", line)
-              for line in body[2:-1]]
+    servos = [
+        re.fullmatch(rf"  servoj\({POSE}, t=({NUMBER}), lookahead_time=({NUMBER}), gain=({NUMBER})\)", line)
+        for line in body[2:-1]
+    ]
     assert all(servos), [line for line, m in zip(body[2:-1], servos) if not m][:2]
     return {
-        "movej": np.array(move.group(1).split(", "), float), "a": float(move.group(2)), "v": float(move.group(3)),
+        "movej": np.array(move.group(1).split(", "), float),
+        "a": float(move.group(2)),
+        "v": float(move.group(3)),
         "servoj": np.array([m.group(1).split(", ") for m in servos], float),
         "t": np.array([float(m.group(2)) for m in servos]),
-        "lookahead": {float(m.group(3)) for m in servos}, "gain": {float(m.group(4)) for m in servos},
+        "lookahead": {float(m.group(3)) for m in servos},
+        "gain": {float(m.group(4)) for m in servos},
     }
 
 

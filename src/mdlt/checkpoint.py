@@ -16,8 +16,9 @@ dicts), so it loads with `torch.load(weights_only=True)`: a downloaded checkpoin
     optimizer     optimiser state (None in exported checkpoints)
     rng           random generator states {"torch", "numpy", "python"} for an exact resume (or None)
     metrics       validation metrics at this step, e.g. {"aje": 0.41}
-    dance_spread  each joint's spread over the training dances (rad, `mdlt.generate.dance_spread`): what
-                  `mdlt.generate.widen_slow_moves` widens to (empty in files from before it)
+    dance_spread  each joint's spread over the training dances (rad, `mdlt.deploy.dance_spread`): what
+                  `mdlt.deploy.widen_slow_moves` widens to (empty in files from before it)
+    seed          the training run's seed (0 in files from before it)
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from mdlt.models import build_model, read_model_config
 
 FORMAT_VERSION = 1
 # Fields newer files have and older files of the same format lack (they take the defaults).
-_ADDED_LATER = {"select_tracks", "selection", "dance_spread"}
+_ADDED_LATER = {"select_tracks", "selection", "dance_spread", "seed"}
 
 
 @dataclass
@@ -57,6 +58,7 @@ class Checkpoint:
     rng: dict[str, Any] | None = None
     metrics: dict[str, float] = field(default_factory=dict)
     dance_spread: list[float] = field(default_factory=list)
+    seed: int = 0  # the training run's seed (train.seeds)
 
     def build_model(self, device: str | torch.device = "cpu") -> nn.Module:
         """The model with these weights, in eval mode, on `device`."""
@@ -78,8 +80,10 @@ class Checkpoint:
             raise ValueError(f"{where}: bad feature recipe or normaliser in the checkpoint ({err})") from err
         audio_dim = self.model_config.get("audio_dim", width)
         if not len(recipe.columns) == width == audio_dim:
-            raise ValueError(f"{where}: the checkpoint's recipe gives {len(recipe.columns)} features, its normaliser "
-                             f"has {width} and its model reads {audio_dim}")
+            raise ValueError(
+                f"{where}: the checkpoint's recipe gives {len(recipe.columns)} features, its normaliser "
+                f"has {width} and its model reads {audio_dim}"
+            )
         return recipe
 
 
@@ -122,8 +126,11 @@ def load_checkpoint(path: str | Path, variant: str | None = None) -> Checkpoint:
         raise ValueError(f"{path}: the checkpoint's weights hold NaN or infinite values")
     spread = data.get("dance_spread", [])
     joints = data["model_config"].get("pose_dim", 4)
-    if not (isinstance(spread, list) and all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0 for x in spread)
-            and len(spread) in (0, joints)):
+    if not (
+        isinstance(spread, list)
+        and all(isinstance(x, (int, float)) and math.isfinite(x) and x >= 0 for x in spread)
+        and len(spread) in (0, joints)
+    ):
         raise ValueError(f"{path}: the checkpoint's dance_spread must be {joints} finite numbers >= 0, got {spread!r}")
     checkpoint = Checkpoint(**{n: data[n] for n in names if n in data})
     # Generation became an inference setting: older files name it in the model config; drop it.

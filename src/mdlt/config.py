@@ -31,8 +31,10 @@ def read_section(cls: type[T], values: Any, where: str, ignore: tuple[str, ...] 
     known = [f.name for f in fields(cls) if f.init]
     unknown = sorted(set(values) - set(known) - set(ignore), key=str)
     if unknown:
-        raise ValueError(f"params.yaml: {where}: unknown key(s) {', '.join(map(str, unknown))}; "
-                         f"known: {', '.join(sorted([*known, *ignore]))}")
+        raise ValueError(
+            f"params.yaml: {where}: unknown key(s) {', '.join(map(str, unknown))}; "
+            f"known: {', '.join(sorted([*known, *ignore]))}"
+        )
     typed = {name: _typed(values[name], hints[name], f"{where}.{name}") for name in known if name in values}
     try:
         return cls(**typed)

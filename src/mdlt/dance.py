@@ -29,8 +29,8 @@ import pandas as pd
 from mdlt.audio import CHUNK_SECONDS, FeatureConfig, check_finite, features_from_signal, load_audio
 from mdlt.checkpoint import Checkpoint, load_checkpoint
 from mdlt.data.schema import ANGLE_COLUMNS
-from mdlt.fileio import atomic_path, check_outputs, check_suffix
 from mdlt.deploy import DeployConfig, LiveChain, deploy_piece
+from mdlt.fileio import atomic_path, check_outputs, check_suffix
 from mdlt.generate import generate, generation_mode, torch_threads
 from mdlt.models.transformer import check_generation
 from mdlt.robot import JOINT_NAMES, RobotConfig
@@ -89,9 +89,9 @@ class Dance:
     generation_s: float  # wall time of generation (offline; 0 when streamed: it is inside features_s)
     latency_s: np.ndarray | None = None  # per frame, with stream
     range_share: np.ndarray | None = None  # each joint's std as a share of the training dances' spread (the
-                                           # checkpoint's dance_spread; None without one)
+    # checkpoint's dance_spread; None without one)
     eased_beats: np.ndarray | None = None  # frames of the music's beats the dance was eased into (offline, with
-                                           # deploy.beat_easing; None otherwise)
+    # deploy.beat_easing; None otherwise)
 
     @property
     def joints(self) -> np.ndarray:
@@ -102,20 +102,32 @@ class Dance:
         speed = f"= {self.duration_s / max(total, 1e-9):.1f}x real time"
         lines = [f"{self.duration_s:.1f} s of music -> {len(self.table)} frames at {self.fps:g} fps"]
         if self.latency_s is None:
-            lines.append(f"features {self.features_s:.1f} s, generation {self.generation_s:.1f} s "
-                         f"({len(self.table) / max(self.generation_s, 1e-9):.0f} frames/s), total {total:.1f} s {speed}")
+            lines.append(
+                f"features {self.features_s:.1f} s, generation {self.generation_s:.1f} s "
+                f"({len(self.table) / max(self.generation_s, 1e-9):.0f} frames/s), total {total:.1f} s {speed}"
+            )
         else:
-            lines.append(f"streamed (features and generation) in {total:.1f} s {speed}; latency per frame: "
-                         f"median {1000 * np.median(self.latency_s):.0f} ms, worst {1000 * self.latency_s.max():.0f} ms")
+            lines.append(
+                f"streamed (features and generation) in {total:.1f} s {speed}; latency per frame: "
+                f"median {1000 * np.median(self.latency_s):.0f} ms, worst {1000 * self.latency_s.max():.0f} ms"
+            )
         if self.range_share is not None:
-            lines.append("the arm moves over " + " ".join(f"{100 * r:.0f} %" for r in self.range_share)
-                         + " of the training dances' range (q1..q4, std against std)")
+            lines.append(
+                "the arm moves over "
+                + " ".join(f"{100 * r:.0f} %" for r in self.range_share)
+                + " of the training dances' range (q1..q4, std against std)"
+            )
         if self.eased_beats is not None:  # without dance.ease_weak_beats, none of a quiet intro or ending
             beats = self.eased_beats / self.fps
-            lines.append(f"eased into the music's {len(beats)} beats from {beats[0]:.1f} s to {beats[-1]:.1f} s"
-                         if len(beats) else "no beats found in the music: the dance is not eased")
-        lines.append("deployment chain, share of frames changed: "
-                     + ", ".join(f"{step} {100 * share:.1f} %" for step, share in self.changed.items()))
+            lines.append(
+                f"eased into the music's {len(beats)} beats from {beats[0]:.1f} s to {beats[-1]:.1f} s"
+                if len(beats)
+                else "no beats found in the music: the dance is not eased"
+            )
+        lines.append(
+            "deployment chain, share of frames changed: "
+            + ", ".join(f"{step} {100 * share:.1f} %" for step, share in self.changed.items())
+        )
         lines.append(self.safety.summary())
         return "\n".join(lines)
 
@@ -130,7 +142,9 @@ def held_wrists(robot: RobotConfig) -> np.ndarray:
     """wrist_2, wrist_3 (rad) of params.yaml, checked against their position limits."""
     wrists = np.array([robot.wrist_2, robot.wrist_3], np.float64)
     if (np.abs(wrists) > robot.position_limits[4:]).any():
-        raise ValueError(f"params.yaml: robot.wrist_2/wrist_3 = {wrists.tolist()} rad lie outside their position limits")
+        raise ValueError(
+            f"params.yaml: robot.wrist_2/wrist_3 = {wrists.tolist()} rad lie outside their position limits"
+        )
     return wrists
 
 
@@ -168,9 +182,18 @@ def song_features(song: Path, recipe: FeatureConfig, chunk_seconds: float, progr
     return check_finite(features_from_signal(samples, recipe, chunk_seconds), str(song)), duration
 
 
-def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, config: DanceConfig = DanceConfig(),
-                   stream: bool = False, progress: bool = True, chunk_seconds: float = CHUNK_SECONDS,
-                   robot: RobotConfig = RobotConfig(), chain: DeployConfig = DeployConfig()) -> Generated:
+def generate_poses(
+    song: str | Path,
+    model,
+    normaliser,
+    recipe: FeatureConfig,
+    config: DanceConfig = DanceConfig(),
+    stream: bool = False,
+    progress: bool = True,
+    chunk_seconds: float = CHUNK_SECONDS,
+    robot: RobotConfig = RobotConfig(),
+    chain: DeployConfig = DeployConfig(),
+) -> Generated:
     """The poses `mdlt dance` generates for `song`, offline (the model's own output, `mdlt.generate.generate`
     on the song's normalised features) or live (`stream`: `mdlt.stream.stream_dance` with `config.stream`,
     the chain's causal steps run frame by frame). Either runs on `config.threads` torch threads on
@@ -183,8 +206,9 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         if stream:
             live = LiveChain(recipe.fps, robot, chain, config.stream.smoothing)
             result = stream_dance(song, model, normaliser, recipe, config.stream, config.device, progress, live)
-            return Generated(result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0,
-                             result.latency_s, live)
+            return Generated(
+                result.poses, result.features, result.audio_s, time.perf_counter() - begin, 0.0, result.latency_s, live
+            )
         raw, duration = song_features(song, recipe, chunk_seconds, progress)
         features_s = time.perf_counter() - begin
         begin = time.perf_counter()
@@ -192,9 +216,17 @@ def generate_poses(song: str | Path, model, normaliser, recipe: FeatureConfig, c
         return Generated(poses, raw, duration, features_s, time.perf_counter() - begin)
 
 
-def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = DanceConfig(),
-          robot: RobotConfig = RobotConfig(), variant: str | None = None, stream: bool = False,
-          progress: bool = True, chunk_seconds: float = CHUNK_SECONDS, chain: DeployConfig = DeployConfig()) -> Dance:
+def dance(
+    song: str | Path,
+    checkpoint_path: str | Path,
+    config: DanceConfig = DanceConfig(),
+    robot: RobotConfig = RobotConfig(),
+    variant: str | None = None,
+    stream: bool = False,
+    progress: bool = True,
+    chunk_seconds: float = CHUNK_SECONDS,
+    chain: DeployConfig = DeployConfig(),
+) -> Dance:
     """Generate the safe dance of `song` with the checkpoint (see the module docstring)."""
     song = Path(song)
     if not song.is_file():
@@ -202,11 +234,15 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     held_wrists(robot)
     checkpoint, recipe = load_dance_checkpoint(checkpoint_path, variant)
     model = checkpoint.build_model("cpu")
-    made = generate_poses(song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds,
-                          robot, chain)
+    made = generate_poses(
+        song, model, checkpoint.build_normaliser(), recipe, config, stream, progress, chunk_seconds, robot, chain
+    )
     if chain.widening.floor and not checkpoint.dance_spread and not stream:
-        warnings.warn(f"{checkpoint_path}: the checkpoint predates deploy.widening (no dance_spread); the dance is "
-                      "not widened (retrain, or set deploy.widening.floor 0 to silence this)", stacklevel=2)
+        warnings.warn(
+            f"{checkpoint_path}: the checkpoint predates deploy.widening (no dance_spread); the dance is "
+            "not widened (retrain, or set deploy.widening.floor 0 to silence this)",
+            stacklevel=2,
+        )
     if made.live is not None:  # streamed: projected and smoothed live, widening and easing need the whole song
         deployed, eased = made.live.finish(made.poses), None
     else:
@@ -214,8 +250,18 @@ def dance(song: str | Path, checkpoint_path: str | Path, config: DanceConfig = D
     safe = deployed.poses
     spread = np.asarray(checkpoint.dance_spread, np.float64)
     share = safe.std(axis=0) / np.maximum(spread, 1e-12) if len(spread) else None
-    return Dance(trajectory_table(safe, recipe.fps, robot), recipe.fps, made.duration_s, deployed.safety,
-                 deployed.changed, made.features_s, made.generation_s, made.latency_s, share, eased)
+    return Dance(
+        trajectory_table(safe, recipe.fps, robot),
+        recipe.fps,
+        made.duration_s,
+        deployed.safety,
+        deployed.changed,
+        made.features_s,
+        made.generation_s,
+        made.latency_s,
+        share,
+        eased,
+    )
 
 
 def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
@@ -229,13 +275,24 @@ def write_trajectory(table: pd.DataFrame, path: str | Path) -> Path:
     return path
 
 
-def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, config: DanceConfig = DanceConfig(),
-              robot: RobotConfig = RobotConfig(), video: str | Path | None = None,
-              urscript: str | Path | None = None, variant: str | None = None, stream: bool = False,
-              progress: bool = True, chunk_seconds: float = CHUNK_SECONDS, chain: DeployConfig = DeployConfig()) -> Dance:
+def run_dance(
+    song: str | Path,
+    checkpoint_path: str | Path,
+    out: str | Path,
+    config: DanceConfig = DanceConfig(),
+    robot: RobotConfig = RobotConfig(),
+    video: str | Path | None = None,
+    urscript: str | Path | None = None,
+    variant: str | None = None,
+    stream: bool = False,
+    progress: bool = True,
+    chunk_seconds: float = CHUNK_SECONDS,
+    chain: DeployConfig = DeployConfig(),
+) -> Dance:
     """`mdlt dance`: generate, then write the trajectory and the optional video and URScript."""
-    check_outputs({"the song": song, "the checkpoint": checkpoint_path},
-                  {"--out": out, "--video": video, "--urscript": urscript})
+    check_outputs(
+        {"the song": song, "the checkpoint": checkpoint_path}, {"--out": out, "--video": video, "--urscript": urscript}
+    )
     check_suffix(out, TRAJECTORY_SUFFIXES, "--out")
     if video is not None:
         check_suffix(video, (".mp4",), "--video")
@@ -244,10 +301,29 @@ def run_dance(song: str | Path, checkpoint_path: str | Path, out: str | Path, co
     if urscript is not None:
         write_urscript(result.joints, result.fps, urscript, config.urscript)
     if video is not None:
-        write_video([result.joints], result.fps, song, video, config.video.fps, robot=robot,
-                    quality=config.video.quality, audio_rate=config.video.audio_rate, progress=progress)
+        write_video(
+            [result.joints],
+            result.fps,
+            song,
+            video,
+            config.video.fps,
+            robot=robot,
+            quality=config.video.quality,
+            audio_rate=config.video.audio_rate,
+            progress=progress,
+        )
     return result
 
 
-__all__ = ["Dance", "DanceConfig", "Generated", "VideoConfig", "dance", "generate_poses", "load_dance_checkpoint",
-           "run_dance", "trajectory_table", "write_trajectory"]
+__all__ = [
+    "Dance",
+    "DanceConfig",
+    "Generated",
+    "VideoConfig",
+    "dance",
+    "generate_poses",
+    "load_dance_checkpoint",
+    "run_dance",
+    "trajectory_table",
+    "write_trajectory",
+]

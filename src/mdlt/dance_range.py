@@ -29,8 +29,8 @@ from mdlt.checkpoint import load_checkpoint
 from mdlt.dance import DanceConfig, dance
 from mdlt.data.other_music import OtherMusicConfig
 from mdlt.data.schema import ANGLE_COLUMNS, read_table
-from mdlt.fileio import atomic_path, check_outputs
 from mdlt.deploy import DeployConfig, dance_spread
+from mdlt.fileio import atomic_path, check_outputs
 from mdlt.robot import RobotConfig
 from mdlt.workers import one_torch_thread, parallel_map, resolve_jobs
 
@@ -44,8 +44,9 @@ def swing(arm: np.ndarray, fps: float, seconds: float) -> np.ndarray:
     return arm - uniform_filter1d(arm, size=size, axis=0, mode="nearest")
 
 
-def training_spreads(pairs: pd.DataFrame, tracks: list[str], fps: float,
-                     seconds: float) -> tuple[np.ndarray, np.ndarray]:
+def training_spreads(
+    pairs: pd.DataFrame, tracks: list[str], fps: float, seconds: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The training dances' spread per joint (`mdlt.generate.dance_spread`, what `mdlt dance` reports
     against) and that of their beat-scale swing (each track's own)."""
     chosen = pairs[pairs["track"].isin(tracks)]
@@ -55,28 +56,47 @@ def training_spreads(pairs: pd.DataFrame, tracks: list[str], fps: float,
     return dance_spread(arms), np.concatenate([swing(a, fps, seconds) for a in arms]).std(axis=0)
 
 
-def motion_figures(arm: np.ndarray, fps: float, spreads: tuple[np.ndarray, np.ndarray],
-                   seconds: float) -> dict[str, list[float]]:
+def motion_figures(
+    arm: np.ndarray, fps: float, spreads: tuple[np.ndarray, np.ndarray], seconds: float
+) -> dict[str, list[float]]:
     """`range` and `swing` of the angles `arm` (T, J): each joint's std as a share of `spreads`."""
     spread, swing_spread = (np.maximum(s, 1e-12) for s in spreads)
-    return {"range": (arm.std(axis=0) / spread).tolist(),
-            "swing": (swing(arm, fps, seconds).std(axis=0) / swing_spread).tolist()}
+    return {
+        "range": (arm.std(axis=0) / spread).tolist(),
+        "swing": (swing(arm, fps, seconds).std(axis=0) / swing_spread).tolist(),
+    }
 
 
-def _danced(song: Path, checkpoint_path: Path, config: DanceConfig, robot: RobotConfig,
-            spreads: tuple[np.ndarray, np.ndarray], seconds: float, chain: DeployConfig) -> dict[str, Any]:
+def _danced(
+    song: Path,
+    checkpoint_path: Path,
+    config: DanceConfig,
+    robot: RobotConfig,
+    spreads: tuple[np.ndarray, np.ndarray],
+    seconds: float,
+    chain: DeployConfig,
+) -> dict[str, Any]:
     """One clip danced: its figures (a worker's task)."""
     made = dance(song, checkpoint_path, config, robot, progress=False, chain=chain)
     arm = made.table[list(ANGLE_COLUMNS)].to_numpy(np.float64)
-    return {**motion_figures(arm, made.fps, spreads, seconds),
-            "filter_share": made.safety.frames_changed / max(made.safety.frames, 1),
-            "filter_max_deg": float(np.degrees(made.safety.max_deviation))}
+    return {
+        **motion_figures(arm, made.fps, spreads, seconds),
+        "filter_share": made.safety.frames_changed / max(made.safety.frames, 1),
+        "filter_max_deg": float(np.degrees(made.safety.max_deviation)),
+    }
 
 
-def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.DataFrame, generated: pd.DataFrame,
-                config: DanceConfig = DanceConfig(), robot: RobotConfig = RobotConfig(),
-                other: OtherMusicConfig = OtherMusicConfig(), progress: bool = True,
-                chain: DeployConfig = DeployConfig()) -> dict[str, Any]:
+def dance_range(
+    checkpoint_path: str | Path,
+    clips: dict[str, Path],
+    pairs: pd.DataFrame,
+    generated: pd.DataFrame,
+    config: DanceConfig = DanceConfig(),
+    robot: RobotConfig = RobotConfig(),
+    other: OtherMusicConfig = OtherMusicConfig(),
+    progress: bool = True,
+    chain: DeployConfig = DeployConfig(),
+) -> dict[str, Any]:
     """The figures (module docstring) of the checkpoint dancing to each of `clips` (name -> audio), of
     its `generated` test pieces (an angles table) and of their true dances in `pairs`."""
     checkpoint_path = Path(checkpoint_path)
@@ -84,16 +104,25 @@ def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.D
     fps = checkpoint.feature_recipe(checkpoint_path).fps
     seen = sorted(set(generated["track"]) & (set(checkpoint.train_tracks) | set(checkpoint.select_tracks)))
     if seen:
-        raise ValueError(f"{checkpoint_path}: the generated test pieces include tracks it was trained or selected on "
-                         f"({', '.join(seen)}); they would not be held out")
+        raise ValueError(
+            f"{checkpoint_path}: the generated test pieces include tracks it was trained or selected on "
+            f"({', '.join(seen)}); they would not be held out"
+        )
     spreads = training_spreads(pairs, list(checkpoint.train_tracks), fps, other.swing_seconds)
     workers = min(resolve_jobs(other.jobs, "params.yaml: other_music.jobs"), len(clips))
     names = list(clips)
     calls = [(clips[n], checkpoint_path, config, robot, spreads, other.swing_seconds, chain) for n in names]
     # spawn: fresh workers, since forking a process that has run torch's thread pool can hang
     done = parallel_map(_danced, calls, workers, "spawn", one_torch_thread)
-    figures = dict(tqdm(done, total=len(calls), desc=f"{checkpoint.variant} dancing to other music", unit="clip",
-                        disable=not progress))
+    figures = dict(
+        tqdm(
+            done,
+            total=len(calls),
+            desc=f"{checkpoint.variant} dancing to other music",
+            unit="clip",
+            disable=not progress,
+        )
+    )
     rows = [{"music": n, "kind": "other music", **figures[i]} for i, n in enumerate(names)]
     for track, table in generated.groupby("track", sort=True):
         truth = pairs[pairs["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
@@ -102,14 +131,26 @@ def dance_range(checkpoint_path: str | Path, clips: dict[str, Path], pairs: pd.D
         mine = table.sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
         rows.append({"music": track, "kind": "test piece", **motion_figures(mine, fps, spreads, other.swing_seconds)})
         rows.append({"music": track, "kind": "true dance", **motion_figures(truth, fps, spreads, other.swing_seconds)})
-    return {"checkpoint": str(checkpoint_path), "variant": checkpoint.variant, "swing_seconds": other.swing_seconds,
-            "rows": rows}
+    return {
+        "checkpoint": str(checkpoint_path),
+        "variant": checkpoint.variant,
+        "swing_seconds": other.swing_seconds,
+        "rows": rows,
+    }
 
 
-def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path: str | Path,
-                      generated_path: str | Path, out: str | Path, config: DanceConfig = DanceConfig(),
-                      robot: RobotConfig = RobotConfig(), other: OtherMusicConfig = OtherMusicConfig(),
-                      progress: bool = True, chain: DeployConfig = DeployConfig()) -> dict[str, Any]:
+def dance_range_files(
+    model_path: str | Path,
+    clips_dir: str | Path,
+    pairs_path: str | Path,
+    generated_path: str | Path,
+    out: str | Path,
+    config: DanceConfig = DanceConfig(),
+    robot: RobotConfig = RobotConfig(),
+    other: OtherMusicConfig = OtherMusicConfig(),
+    progress: bool = True,
+    chain: DeployConfig = DeployConfig(),
+) -> dict[str, Any]:
     """`dance_range` on files: every .wav in `clips_dir`, the pairs table, the `evaluate` stage's angles
     table; the result written atomically as JSON to `out`."""
     clips_dir = Path(clips_dir)
@@ -118,11 +159,27 @@ def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path:
     clips = {p.stem: p for p in sorted(clips_dir.glob("*.wav"))}
     if not clips:
         raise ValueError(f"{clips_dir}: no .wav clips in it")
-    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the generated angles": generated_path,
-                   **{f"the clip {name}": path for name, path in clips.items()}}, {"the result": out})
+    check_outputs(
+        {
+            "the checkpoint": model_path,
+            "the pairs table": pairs_path,
+            "the generated angles": generated_path,
+            **{f"the clip {name}": path for name, path in clips.items()},
+        },
+        {"the result": out},
+    )
     load_checkpoint(model_path)  # a bad checkpoint is named before the tables are read
-    result = dance_range(model_path, clips, read_table(pairs_path, "pairs"), read_table(generated_path, "angles"),
-                         config, robot, other, progress, chain)
+    result = dance_range(
+        model_path,
+        clips,
+        read_table(pairs_path, "pairs"),
+        read_table(generated_path, "angles"),
+        config,
+        robot,
+        other,
+        progress,
+        chain,
+    )
     with atomic_path(out) as tmp:
         tmp.write_text(json.dumps(result, indent=1) + "\n")
     return result
@@ -130,14 +187,16 @@ def dance_range_files(model_path: str | Path, clips_dir: str | Path, pairs_path:
 
 def format_rows(rows: list[dict[str, Any]]) -> str:
     """The figures as a text table, a row per piece."""
+
     def shares(values: list[float]) -> str:
         return " ".join(f"{100 * v:4.0f}" for v in values)
 
     lines = [f"{'music':28} {'kind':12} {'range % (q1..q4)':>20} {'swing % (q1..q4)':>20} {'filter changed':>15}"]
     for row in rows:
         changed = f"{100 * row['filter_share']:.1f} %, {row['filter_max_deg']:.1f} deg" if "filter_share" in row else ""
-        lines.append(f"{row['music']:28} {row['kind']:12} {shares(row['range']):>20} {shares(row['swing']):>20} "
-                     f"{changed:>15}")
+        lines.append(
+            f"{row['music']:28} {row['kind']:12} {shares(row['range']):>20} {shares(row['swing']):>20} {changed:>15}"
+        )
     return "\n".join(lines)
 
 

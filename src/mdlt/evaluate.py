@@ -51,8 +51,20 @@ from mdlt.sync import second_dancer
 RESULT_VERSION = 2
 LAYERS = ("own", "deployed")
 METHODS = ("model", *BASELINES, "second_dancer", "ground_truth")
-TRACK_METRICS = ("aje", "fid", "fid_k", "div_k", "bas_music", "bas_motion", "beat_lock", "range", "over_velocity",
-                 "over_acceleration", "jerk", "tracking_rms")
+TRACK_METRICS = (
+    "aje",
+    "fid",
+    "fid_k",
+    "div_k",
+    "bas_music",
+    "bas_motion",
+    "beat_lock",
+    "range",
+    "over_velocity",
+    "over_acceleration",
+    "jerk",
+    "tracking_rms",
+)
 
 
 @dataclass(frozen=True)
@@ -60,14 +72,14 @@ class EvalConfig:
     """Evaluation settings; defaults match params.yaml `evaluate:`. What runs after the model is `deploy:`."""
 
     generation: tuple[str, ...] = ("crossfade", "sliding")  # MDLT-T's modes, each scored; the first is `model`
-    seed: int = 0               # draws of the random-dance baseline
-    nn_window: int = 60         # frames per retrieval window of the nearest-neighbour baseline
-    clip_seconds: float = 2.0   # clip length for the kinetic features of FID_k and Div_k
-    bas_sigma: float = 3.0      # frames; the tolerance of the beat alignment scores
+    seed: int = 0  # draws of the random-dance baseline
+    nn_window: int = 60  # frames per retrieval window of the nearest-neighbour baseline
+    clip_seconds: float = 2.0  # clip length for the kinetic features of FID_k and Div_k
+    bas_sigma: float = 3.0  # frames; the tolerance of the beat alignment scores
     beat_smoothing: float = 5.0  # frames; Gaussian σ on the angular speed before bas_music's motion beats (Bailando)
-    beat_order: int = 10        # frames either side a motion beat of bas_motion is the minimum of (AIST++, 60 fps)
-    device: str = "auto"        # generation device: auto (cuda if available), cpu or cuda
-    threads: int = 1            # torch CPU threads while generating (small steps: more are slower); 0 = default
+    beat_order: int = 10  # frames either side a motion beat of bas_motion is the minimum of (AIST++, 60 fps)
+    device: str = "auto"  # generation device: auto (cuda if available), cpu or cuda
+    threads: int = 1  # torch CPU threads while generating (small steps: more are slower); 0 = default
 
     def __post_init__(self) -> None:
         generation = (self.generation,) if isinstance(self.generation, str) else tuple(self.generation)
@@ -76,10 +88,18 @@ class EvalConfig:
             raise ValueError(f"params.yaml: evaluate.generation must list distinct modes, got {list(generation)}")
         for mode in generation:
             check_generation(mode, 2, "params.yaml: evaluate.generation")
-        if (self.nn_window < 1 or self.clip_seconds <= 0 or self.bas_sigma <= 0 or self.beat_smoothing < 0
-                or self.beat_order < 1 or self.threads < 0):
-            raise ValueError("evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
-                             f"beat_order >= 1 and threads >= 0; got {self}")
+        if (
+            self.nn_window < 1
+            or self.clip_seconds <= 0
+            or self.bas_sigma <= 0
+            or self.beat_smoothing < 0
+            or self.beat_order < 1
+            or self.threads < 0
+        ):
+            raise ValueError(
+                "evaluate: need nn_window >= 1, clip_seconds > 0, bas_sigma > 0, beat_smoothing >= 0, "
+                f"beat_order >= 1 and threads >= 0; got {self}"
+            )
 
     def clip_frames(self, fps: float) -> int:
         """Frames per kinetic-feature clip at `fps` (at least 3: an acceleration needs them)."""
@@ -89,8 +109,15 @@ class EvalConfig:
 # --- Scoring -------------------------------------------------------------------------------------
 
 
-def score_track(q: np.ndarray, true: np.ndarray, music_beats: np.ndarray, reference: np.ndarray, fps: float,
-                config: EvalConfig, robot) -> dict[str, float]:
+def score_track(
+    q: np.ndarray,
+    true: np.ndarray,
+    music_beats: np.ndarray,
+    reference: np.ndarray,
+    fps: float,
+    config: EvalConfig,
+    robot,
+) -> dict[str, float]:
     """Every metric of generated angles `q` (T, 4) against the true ones; `reference` holds the kinetic
     clip features of the fold's training dances (FID_k, Div_k)."""
     limits = robot.config
@@ -103,8 +130,9 @@ def score_track(q: np.ndarray, true: np.ndarray, music_beats: np.ndarray, refere
         "fid_k": metrics.fid_k(clips, reference) if enough else float("nan"),
         "div_k": metrics.div_k(clips, reference) if enough else float("nan"),
         "bas_music": metrics.beat_alignment(music_beats, bailando_beats, config.bas_sigma),
-        "bas_motion": metrics.bas_motion(music_beats, metrics.motion_beats_aistpp(q, config.beat_order),
-                                         config.bas_sigma),
+        "bas_motion": metrics.bas_motion(
+            music_beats, metrics.motion_beats_aistpp(q, config.beat_order), config.bas_sigma
+        ),
         "beat_lock": metrics.beat_lock(music_beats, bailando_beats, len(q), config.bas_sigma),
         "range": metrics.motion_range(q, true),
         **metrics.feasibility(q, fps, limits.velocity_limits, limits.acceleration_limits),
@@ -112,8 +140,9 @@ def score_track(q: np.ndarray, true: np.ndarray, music_beats: np.ndarray, refere
     }
 
 
-def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
-                 allow_select: bool = False) -> tuple[list[str], list[str], list[str]]:
+def check_tracks(
+    checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], allow_select: bool = False
+) -> tuple[list[str], list[str], list[str]]:
     """The evaluation tracks (sorted, unique), the checkpoint's training tracks and the selection tracks
     among the evaluation ones; ValueError if a track is missing or is a training (or, unless
     `allow_select`, a selection) track of the checkpoint."""
@@ -129,20 +158,31 @@ def check_tracks(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str],
         raise ValueError(f"evaluate: tracks {leaked} are among the checkpoint's training tracks")
     selected = sorted(set(tracks) & set(checkpoint.select_tracks))
     if selected and not allow_select:
-        raise ValueError(f"evaluate: tracks {selected} are the selection tracks the checkpoint was chosen on; "
-                         "a result needs other tracks (--select-pieces scores them for tuning only)")
+        raise ValueError(
+            f"evaluate: tracks {selected} are the selection tracks the checkpoint was chosen on; "
+            "a result needs other tracks (--select-pieces scores them for tuning only)"
+        )
     return tracks, train_tracks, selected
 
 
-def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict[str, np.ndarray],
-                 tracks: list[str], train_tracks: list[str], config: EvalConfig, progress: bool,
-                 dancers: pd.DataFrame | None = None) -> tuple[dict[str, list[np.ndarray]], tuple]:
+def trajectories(
+    checkpoint: Checkpoint,
+    norm: dict[str, np.ndarray],
+    true: dict[str, np.ndarray],
+    tracks: list[str],
+    train_tracks: list[str],
+    config: EvalConfig,
+    progress: bool,
+    dancers: pd.DataFrame | None = None,
+) -> tuple[dict[str, list[np.ndarray]], tuple]:
     """Every method's own angles of `tracks` (module docstring) and MDLT-T's modes, the headline first."""
     model = checkpoint.build_model("cpu")
     modes = config.generation if checkpoint.variant == "transformer" else (None,)  # MDLT-M has one mode
     with torch_threads(config.threads):
-        runs = {mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress,
-                               generation=mode) for mode in modes}
+        runs = {
+            mode: generate(model, [norm[t] for t in tracks], device=config.device, progress=progress, generation=mode)
+            for mode in modes
+        }
     train_angles = [true[t] for t in train_tracks]
     lengths = [len(true[t]) for t in tracks]
     others = [None if dancers is None else second_dancer(dancers, t, len(true[t])) for t in tracks]
@@ -151,18 +191,26 @@ def trajectories(checkpoint: Checkpoint, norm: dict[str, np.ndarray], true: dict
         **{f"model_{mode}": runs[mode] for mode in modes[1:]},
         "mean_pose": [np.tile(mean_pose(train_angles), (n, 1)) for n in lengths],
         "random_dance": random_dance(train_angles, lengths, np.random.default_rng(config.seed)),
-        "nearest_neighbour": nearest_neighbour([norm[t] for t in train_tracks], train_angles,
-                                               [norm[t] for t in tracks], config.nn_window),
+        "nearest_neighbour": nearest_neighbour(
+            [norm[t] for t in train_tracks], train_angles, [norm[t] for t in tracks], config.nn_window
+        ),
         **({"second_dancer": others} if all(o is not None for o in others) else {}),
         "ground_truth": [true[t] for t in tracks],
     }
     return methods, modes
 
 
-def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], config: EvalConfig = EvalConfig(),
-             robot_config: RobotConfig | None = None, progress: bool = True, allow_select: bool = False,
-             chain: DeployConfig = DeployConfig(),
-             dancers: pd.DataFrame | None = None) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
+def evaluate(
+    checkpoint: Checkpoint,
+    pairs: pd.DataFrame,
+    tracks: list[str],
+    config: EvalConfig = EvalConfig(),
+    robot_config: RobotConfig | None = None,
+    progress: bool = True,
+    allow_select: bool = False,
+    chain: DeployConfig = DeployConfig(),
+    dancers: pd.DataFrame | None = None,
+) -> tuple[dict[str, Any], dict[str, pd.DataFrame]]:
     """Generate `tracks` with the checkpoint's model, score it and the baselines on them in both layers.
 
     Returns the result (JSON-ready: a row of metrics per track, method and layer, and each deployment
@@ -195,24 +243,37 @@ def evaluate(checkpoint: Checkpoint, pairs: pd.DataFrame, tracks: list[str], con
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     reference = metrics.clip_features(train_angles, fps, config.clip_frames(fps), wrists)
     result: dict[str, Any] = {
-        "version": RESULT_VERSION, "variant": checkpoint.variant, "step": checkpoint.step, "fps": fps,
-        "config": dataclasses.asdict(config), "deploy": dataclasses.asdict(chain), "generation": modes[0],
-        "train_tracks": train_tracks, "select_tracks": list(checkpoint.select_tracks),
-        "selection": checkpoint.selection, "scored": "select" if selected else "test",
+        "version": RESULT_VERSION,
+        "variant": checkpoint.variant,
+        "seed": checkpoint.seed,
+        "step": checkpoint.step,
+        "fps": fps,
+        "config": dataclasses.asdict(config),
+        "deploy": dataclasses.asdict(chain),
+        "generation": modes[0],
+        "train_tracks": train_tracks,
+        "select_tracks": list(checkpoint.select_tracks),
+        "selection": checkpoint.selection,
+        "scored": "select" if selected else "test",
         "tracks": [{"track": t, "genre": genre_of[t], "frames": len(true[t])} for t in tracks],
-        "methods": list(own), "changed": changed, "rows": [],
+        "methods": list(own),
+        "changed": changed,
+        "rows": [],
     }
     layers = {"own": own, "deployed": deployed}
     with Ur3(robot_config) as robot:
-        bar = tqdm(total=len(own) * len(tracks) * len(LAYERS), desc="scoring", unit="track", disable=not progress,
-                   leave=False)
+        bar = tqdm(
+            total=len(own) * len(tracks) * len(LAYERS), desc="scoring", unit="track", disable=not progress, leave=False
+        )
         for layer, methods in layers.items():
             for method, paths in methods.items():
                 for t, q in zip(tracks, paths):
-                    scores = score_track(np.asarray(q, np.float64), true[t], music_beats[t], reference, fps, config,
-                                         robot)
-                    result["rows"].append({"track": t, "genre": genre_of[t], "method": method, "layer": layer,
-                                           **scores})
+                    scores = score_track(
+                        np.asarray(q, np.float64), true[t], music_beats[t], reference, fps, config, robot
+                    )
+                    result["rows"].append(
+                        {"track": t, "genre": genre_of[t], "method": method, "layer": layer, **scores}
+                    )
                     bar.update()
         bar.close()
     tables = {}
@@ -231,20 +292,35 @@ def summary(result: dict[str, Any], layer: str = "own") -> dict[str, dict[str, f
     return {m: {k: float(v) for k, v in means.loc[m].items()} for m in means.index}
 
 
-def evaluate_files(model_path: str | Path, pairs_path: str | Path, tracks: list[str] | None = None,
-                   folds_path: str | Path | None = None, fold: int | None = None,
-                   config: EvalConfig = EvalConfig(), robot_config=None, out: str | Path | None = None,
-                   angles_out: str | Path | None = None, progress: bool = True,
-                   allow_select: bool = False, chain: DeployConfig = DeployConfig(),
-                   dancers_path: str | Path | None = None,
-                   deployed_out: str | Path | None = None) -> dict[str, Any]:
+def evaluate_files(
+    model_path: str | Path,
+    pairs_path: str | Path,
+    tracks: list[str] | None = None,
+    folds_path: str | Path | None = None,
+    fold: int | None = None,
+    config: EvalConfig = EvalConfig(),
+    robot_config=None,
+    out: str | Path | None = None,
+    angles_out: str | Path | None = None,
+    progress: bool = True,
+    allow_select: bool = False,
+    chain: DeployConfig = DeployConfig(),
+    dancers_path: str | Path | None = None,
+    deployed_out: str | Path | None = None,
+) -> dict[str, Any]:
     """`evaluate` on files: the tracks given, a fold's test tracks (the checkpoint's training and
     selection tracks must be the fold's), or else every pairs track the checkpoint neither trained
     nor was selected on. Writes the result JSON and the model's angles (angles schema) of the own
     (`angles_out`) and the deployed layer (`deployed_out`) atomically when paths are given."""
-    check_outputs({"the checkpoint": model_path, "the pairs table": pairs_path, "the folds file": folds_path,
-                   "the dancers table": dancers_path},
-                  {"the result": out, "the angles table": angles_out, "the deployed angles table": deployed_out})
+    check_outputs(
+        {
+            "the checkpoint": model_path,
+            "the pairs table": pairs_path,
+            "the folds file": folds_path,
+            "the dancers table": dancers_path,
+        },
+        {"the result": out, "the angles table": angles_out, "the deployed angles table": deployed_out},
+    )
     checkpoint = load_checkpoint(model_path)
     pairs = read_table(pairs_path, "pairs")
     dancers = read_table(dancers_path, "dancers") if dancers_path is not None else None
@@ -256,8 +332,10 @@ def evaluate_files(model_path: str | Path, pairs_path: str | Path, tracks: list[
         fold_name = sets["name"]
         for name, mine in (("train", checkpoint.train_tracks), ("select", checkpoint.select_tracks)):
             if sorted(sets[name]) != sorted(mine):
-                raise ValueError(f"{model_path}: its {name} tracks are not those of fold {fold_name} of {folds_path} "
-                                 f"(was it trained on this fold, with these folds?)")
+                raise ValueError(
+                    f"{model_path}: its {name} tracks are not those of fold {fold_name} of {folds_path} "
+                    f"(was it trained on this fold, with these folds?)"
+                )
         tracks = tracks or sets["test"]
     if not tracks:
         tracks = sorted(set(pairs["track"]) - set(checkpoint.train_tracks) - set(checkpoint.select_tracks))
@@ -292,6 +370,11 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [header, "-" * len(header)]
     for layer in LAYERS:
         for method, scores in summary(result, layer).items():
-            lines.append(f"{method:<20}{layer:<10}" + "".join(
-                f"{'n/a' if v is None or not np.isfinite(v) else f'{v:.4g}':>18}" for v in (scores[m] for m in shown)))
+            lines.append(
+                f"{method:<20}{layer:<10}"
+                + "".join(
+                    f"{'n/a' if v is None or not np.isfinite(v) else f'{v:.4g}':>18}"
+                    for v in (scores[m] for m in shown)
+                )
+            )
     return "\n".join(lines)

@@ -48,8 +48,10 @@ def atomic_dir(path: str | Path) -> Iterator[Path]:
     """
     path = Path(path).expanduser().resolve()
     if path.exists() and (not path.is_dir() or (any(path.iterdir()) and not (path / OUTPUT_MARKER).is_file())):
-        raise ValueError(f"{path}: exists and was not written by mdlt (no {OUTPUT_MARKER} in it); refusing to "
-                         "replace it: give a new or empty folder")
+        raise ValueError(
+            f"{path}: exists and was not written by mdlt (no {OUTPUT_MARKER} in it); refusing to "
+            "replace it: give a new or empty folder"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     tmp.chmod(0o777 & ~_UMASK)  # mkdtemp makes it private; give it the permissions mkdir would

@@ -45,10 +45,10 @@ MIN_TESTED = 2  # piece numbers a protocol must have left to test: one fold trai
 class FoldsConfig:
     """`params.yaml: folds`."""
 
-    phantomdance_folds: int = 10   # number of blocks of the phantomdance protocol (the ids left after selection)
+    phantomdance_folds: int = 10  # number of blocks of the phantomdance protocol (the ids left after selection)
     select_pieces: tuple[int, ...] = (5,)  # AIST++ piece numbers held aside as every fold's select; () = none
     phantomdance_select: int = 26  # ids held aside once as every fold's select set (phantomdance); 0 = none
-    select_seed: int = 0           # seeds the draw of the phantomdance selection ids
+    select_seed: int = 0  # seeds the draw of the phantomdance selection ids
 
     def __post_init__(self) -> None:
         for key in ("phantomdance_folds", "phantomdance_select", "select_seed"):
@@ -66,13 +66,16 @@ def _checked_pieces(pieces: object) -> tuple[int, ...]:
         raise ValueError(f"params.yaml: folds.select_pieces must be a list of piece numbers {numbers}, got {pieces!r}")
     pieces = tuple(pieces)
     if not all(isinstance(p, int) and not isinstance(p, bool) and 0 <= p < PIECES_PER_GENRE for p in pieces):
-        raise ValueError(f"params.yaml: folds.select_pieces must be a list of piece numbers {numbers}, "
-                         f"got {list(pieces)}")
+        raise ValueError(
+            f"params.yaml: folds.select_pieces must be a list of piece numbers {numbers}, got {list(pieces)}"
+        )
     if len(set(pieces)) != len(pieces):
         raise ValueError(f"params.yaml: folds.select_pieces must be distinct piece numbers, got {list(pieces)}")
     if PIECES_PER_GENRE - len(pieces) < MIN_TESTED:
-        raise ValueError(f"params.yaml: folds.select_pieces must leave at least {MIN_TESTED} of the piece numbers "
-                         f"{numbers} to test, got {list(pieces)}")
+        raise ValueError(
+            f"params.yaml: folds.select_pieces must leave at least {MIN_TESTED} of the piece numbers "
+            f"{numbers} to test, got {list(pieces)}"
+        )
     return pieces
 
 
@@ -90,8 +93,10 @@ def _pool(tracks: list[str], protocol: str, config: FoldsConfig) -> list[str]:
         return [t for t in tracks if check_music_id(t)[1] in config.select_pieces]
     count = config.phantomdance_select
     if count > len(tracks) - MIN_TESTED:
-        raise ValueError(f"folds: phantomdance has {len(tracks)} ids, too few to hold {count} aside for selection and "
-                         f"still test {MIN_TESTED} folds (folds.phantomdance_select: 0 for no selection set)")
+        raise ValueError(
+            f"folds: phantomdance has {len(tracks)} ids, too few to hold {count} aside for selection and "
+            f"still test {MIN_TESTED} folds (folds.phantomdance_select: 0 for no selection set)"
+        )
     rng = np.random.default_rng(config.select_seed)
     return sorted(rng.choice(tracks, size=count, replace=False).tolist()) if count else []
 
@@ -102,9 +107,11 @@ def _test_splits(tracks: list[str], protocol: str, n_folds: int) -> list[tuple[s
         folds = []
         for genre, pieces in _by_genre(tracks).items():
             if len(pieces) < MIN_TESTED:
-                raise ValueError(f"folds: genre {genre} has {len(pieces)} piece(s) outside folds.select_pieces; "
-                                 f"aistpp-genre needs at least {MIN_TESTED} in every genre (aistpp-all needs "
-                                 f"{MIN_TESTED} piece numbers in all)")
+                raise ValueError(
+                    f"folds: genre {genre} has {len(pieces)} piece(s) outside folds.select_pieces; "
+                    f"aistpp-genre needs at least {MIN_TESTED} in every genre (aistpp-all needs "
+                    f"{MIN_TESTED} piece numbers in all)"
+                )
             for index, track in sorted(pieces.items()):
                 folds.append((f"{genre}-{index}", [t for t in pieces.values() if t != track], [track]))
         return folds
@@ -112,17 +119,25 @@ def _test_splits(tracks: list[str], protocol: str, n_folds: int) -> list[tuple[s
         genres = _by_genre(tracks)
         indices = sorted({i for pieces in genres.values() for i in pieces})
         if len(indices) < MIN_TESTED:
-            raise ValueError(f"folds: aistpp-all needs at least {MIN_TESTED} piece numbers outside "
-                             f"folds.select_pieces, the tracks have {indices}")
+            raise ValueError(
+                f"folds: aistpp-all needs at least {MIN_TESTED} piece numbers outside "
+                f"folds.select_pieces, the tracks have {indices}"
+            )
         # A partial copy may lack some genre's piece k: fold k then tests the pieces k that exist.
-        return [(f"all-{i}", [t for t in tracks if check_music_id(t)[1] != i], [p[i] for p in genres.values() if i in p])
-                for i in indices]
+        return [
+            (f"all-{i}", [t for t in tracks if check_music_id(t)[1] != i], [p[i] for p in genres.values() if i in p])
+            for i in indices
+        ]
     if not 2 <= n_folds <= len(tracks):
-        raise ValueError(f"folds: phantomdance needs 2 <= folds.phantomdance_folds <= {len(tracks)} (the ids "
-                         f"left after folds.phantomdance_select), got {n_folds}")
+        raise ValueError(
+            f"folds: phantomdance needs 2 <= folds.phantomdance_folds <= {len(tracks)} (the ids "
+            f"left after folds.phantomdance_select), got {n_folds}"
+        )
     bounds = [round(k * len(tracks) / n_folds) for k in range(n_folds + 1)]
-    return [(f"pd-{k}", tracks[: bounds[k]] + tracks[bounds[k + 1]:], tracks[bounds[k]: bounds[k + 1]])
-            for k in range(n_folds)]
+    return [
+        (f"pd-{k}", tracks[: bounds[k]] + tracks[bounds[k + 1] :], tracks[bounds[k] : bounds[k + 1]])
+        for k in range(n_folds)
+    ]
 
 
 def make_folds(tracks: list[str], protocol: str, config: FoldsConfig = FoldsConfig()) -> list[dict]:
@@ -150,8 +165,10 @@ def check_no_selection_leak(folds: list[dict], where: str = "folds", hint: str =
     for fold in folds:
         leaked = sorted(set(fold["select"]) & set(tested))
         if leaked:
-            raise ValueError(f"{where}: fold {fold['name']} selects on {leaked}, tested by fold {tested[leaked[0]]}: "
-                             f"the selection pieces must be tested by no fold{hint}")
+            raise ValueError(
+                f"{where}: fold {fold['name']} selects on {leaked}, tested by fold {tested[leaked[0]]}: "
+                f"the selection pieces must be tested by no fold{hint}"
+            )
 
 
 def write_folds(tracks: list[str], protocol: str, out: str | Path, config: FoldsConfig = FoldsConfig()) -> list[dict]:
@@ -178,19 +195,22 @@ def read_folds(path: str | Path) -> list[dict]:
         raise ValueError(f"{path}: not a folds file (folds is not a list)")
     for fold in folds:
         if not isinstance(fold, dict) or not {"name", *SETS} <= set(fold):
-            raise ValueError(f"{path}: every fold needs name, train, select and test (a folds file from before "
-                             "the selection sets: re-run `dvc repro folds`)")
+            raise ValueError(
+                f"{path}: every fold needs name, train, select and test (a folds file from before "
+                "the selection sets: re-run `dvc repro folds`)"
+            )
         if not all(isinstance(fold[s], list) and all(isinstance(t, str) for t in fold[s]) for s in SETS):
             raise ValueError(f"{path}: fold {fold['name']}: train, select and test must be lists of track names")
         for i, first in enumerate(SETS):
-            for second in SETS[i + 1:]:
+            for second in SETS[i + 1 :]:
                 overlap = set(fold[first]) & set(fold[second])
                 if overlap:
                     raise ValueError(f"{path}: fold {fold['name']} has {sorted(overlap)} in both {first} and {second}")
         if not fold["train"] or not fold["test"]:
             raise ValueError(f"{path}: fold {fold['name']} has an empty training or test set")
-    check_no_selection_leak(folds, str(path), " (folds from before the held-aside selection pool: re-run "
-                                              "`dvc repro folds`)")
+    check_no_selection_leak(
+        folds, str(path), " (folds from before the held-aside selection pool: re-run `dvc repro folds`)"
+    )
     return folds
 
 
@@ -198,6 +218,7 @@ def fold_sets(folds_path: str | Path, index: int) -> dict:
     """Fold number `index` of a folds file: {name, train, select, test}."""
     folds = read_folds(folds_path)
     if not 0 <= index < len(folds):
-        raise ValueError(f"{folds_path}: fold index {index} is out of range (the file has {len(folds)} folds, "
-                         f"0..{len(folds) - 1})")
+        raise ValueError(
+            f"{folds_path}: fold index {index} is out of range (the file has {len(folds)} folds, 0..{len(folds) - 1})"
+        )
     return folds[index]

@@ -100,9 +100,14 @@ def generation_mode(model: nn.Module, generation: str | None) -> Iterator[None]:
 
 
 @torch.no_grad()
-def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | torch.device = "auto",
-             teacher_poses: Sequence[np.ndarray] | None = None, progress: bool = True,
-             generation: str | None = None) -> list[np.ndarray]:
+def generate(
+    model: nn.Module,
+    features: Sequence[np.ndarray],
+    device: str | torch.device = "auto",
+    teacher_poses: Sequence[np.ndarray] | None = None,
+    progress: bool = True,
+    generation: str | None = None,
+) -> list[np.ndarray]:
     """Joint angles (T_i, 4) in radians for each piece's normalised audio features (T_i, 438).
 
     teacher_poses: if given, the true poses (T_i, 4) are fed back instead of the model's own outputs
@@ -120,8 +125,8 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
     config = model.config
     features = _checked(features, config.audio_dim, "features")
     lengths = np.array([len(f) for f in features])
-    order = np.argsort(-lengths, kind="stable")       # longest first: running pieces are a prefix
-    audio = _padded(features, order, device)          # (B, T_max, 438)
+    order = np.argsort(-lengths, kind="stable")  # longest first: running pieces are a prefix
+    audio = _padded(features, order, device)  # (B, T_max, 438)
     teacher = None
     if teacher_poses is not None:
         teacher_poses = _checked(teacher_poses, config.pose_dim, "teacher_poses")
@@ -140,8 +145,9 @@ def generate(model: nn.Module, features: Sequence[np.ndarray], device: str | tor
     try:
         with generation_mode(model, generation):
             state = model.initial_state(batch, device, audio)  # offline: the whole audio, for what can use it
-            for t in tqdm(range(t_max), desc=f"generating {batch} piece(s)", unit="frame",
-                          disable=not progress, leave=False):
+            for t in tqdm(
+                range(t_max), desc=f"generating {batch} piece(s)", unit="frame", disable=not progress, leave=False
+            ):
                 n = int(running[t])
                 pose, state = model.step(audio[:n, t], prev[:n, t], first_rows(state, n))  # (n, 4)
                 poses[:n, t] = pose

@@ -13,8 +13,15 @@ from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, detect_kind, validate
 from mdlt.folds import read_folds
 
 # Feature families by column-name prefix, in table order.
-FAMILIES = (("mfcc", r"mfcc_\d+"), ("dmfcc", r"dmfcc_\d+"), ("chroma", r"chroma_\d+"),
-            ("onset", r"onset"), ("beat", r"beat"), ("tempo", r"tempo_\d+"), ("angles", r"q[1-4]"))
+FAMILIES = (
+    ("mfcc", r"mfcc_\d+"),
+    ("dmfcc", r"dmfcc_\d+"),
+    ("chroma", r"chroma_\d+"),
+    ("onset", r"onset"),
+    ("beat", r"beat"),
+    ("tempo", r"tempo_\d+"),
+    ("angles", r"q[1-4]"),
+)
 
 
 def column_families(columns: list[str]) -> dict[str, list[str]]:
@@ -64,8 +71,10 @@ def summarise_table(path: str | Path, track: str | None = None) -> str:
     ]
     if "dancer" in table:
         dances = table.groupby("track")["dancer"].nunique()
-        lines.append(f"other dances: {int(dances.sum())} (per track {dances.min()}–{dances.max()}); "
-                     "frames per track count every dancer's")
+        lines.append(
+            f"other dances: {int(dances.sum())} (per track {dances.min()}–{dances.max()}); "
+            "frames per track count every dancer's"
+        )
     if "genre" in table and table["genre"].notna().any():
         genres = table.groupby("genre")["track"].nunique()
         lines.append("genres: " + ", ".join(f"{g} ({n} tracks)" for g, n in genres.items()))
@@ -90,8 +99,10 @@ def summarise_folds(path: str | Path) -> str:
     lines = [f"{path}: {len(folds)} folds of protocol {protocol} over {len(tracks)} tracks"]
     for fold in folds:
         test = ", ".join(fold["test"][:8]) + (" …" if len(fold["test"]) > 8 else "")
-        lines.append(f"  {fold['name']:>8}: train {len(fold['train']):3d}, select {len(fold['select']):3d} "
-                     f"({', '.join(fold['select'][:8])}), test {len(fold['test']):3d}: {test}")
+        lines.append(
+            f"  {fold['name']:>8}: train {len(fold['train']):3d}, select {len(fold['select']):3d} "
+            f"({', '.join(fold['select'][:8])}), test {len(fold['test']):3d}: {test}"
+        )
     return "\n".join(lines)
 
 

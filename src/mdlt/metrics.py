@@ -42,8 +42,9 @@ def fid_paper(predicted: np.ndarray, true: np.ndarray) -> float:
     predicted, true = np.asarray(predicted, dtype=np.float64), np.asarray(true, dtype=np.float64)
     if predicted.ndim != 2 or predicted.shape[1] != true.shape[1] or len(predicted) < 2 or len(true) < 2:
         raise ValueError(f"fid_paper: need (T, J) arrays with T >= 2, got {predicted.shape} and {true.shape}")
-    return frechet_distance(predicted.mean(0), np.cov(predicted, rowvar=False),
-                            true.mean(0), np.cov(true, rowvar=False))
+    return frechet_distance(
+        predicted.mean(0), np.cov(predicted, rowvar=False), true.mean(0), np.cov(true, rowvar=False)
+    )
 
 
 # --- Dance quality: kinetic features, FID_k and Div_k, beat alignment -------------------------
@@ -86,8 +87,9 @@ def kinetic_features(q: np.ndarray, fps: float, wrists: tuple[float, float] = (0
     return np.concatenate([np.mean(velocity**2, axis=0), np.mean(acceleration**2, axis=0), [speed.mean()]])
 
 
-def clip_features(trajectories: list[np.ndarray], fps: float, clip_frames: int,
-                  wrists: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+def clip_features(
+    trajectories: list[np.ndarray], fps: float, clip_frames: int, wrists: tuple[float, float] = (0.0, 0.0)
+) -> np.ndarray:
     """Kinetic features (n_clips, 2J + 1) of consecutive, non-overlapping clips of `clip_frames`
     frames cut from each trajectory (a shorter remainder is dropped; a trajectory shorter than one clip
     is one clip if it has at least 3 frames)."""
@@ -97,7 +99,7 @@ def clip_features(trajectories: list[np.ndarray], fps: float, clip_frames: int,
     for q in trajectories:
         n_clips = max(1, len(q) // clip_frames)
         for k in range(n_clips):
-            clip = q[k * clip_frames:(k + 1) * clip_frames]
+            clip = q[k * clip_frames : (k + 1) * clip_frames]
             if len(clip) >= 3:
                 features.append(kinetic_features(clip, fps, wrists))
     if not features:
@@ -120,7 +122,9 @@ def fid_k(generated: np.ndarray, reference: np.ndarray) -> float:
     """
     generated, reference = np.atleast_2d(generated), np.atleast_2d(reference)
     if len(generated) < 2 or len(reference) < 2 or generated.shape[1] != reference.shape[1]:
-        raise ValueError(f"fid_k: need (n >= 2, F) clip features on both sides, got {generated.shape} and {reference.shape}")
+        raise ValueError(
+            f"fid_k: need (n >= 2, F) clip features on both sides, got {generated.shape} and {reference.shape}"
+        )
     g, r = _zscore(generated, reference), _zscore(reference, reference)
     return frechet_distance(g.mean(0), np.cov(g, rowvar=False), r.mean(0), np.cov(r, rowvar=False))
 
@@ -216,8 +220,7 @@ def bas_motion(music_beats: np.ndarray, motion_beat_frames: np.ndarray, sigma: f
     return _mean_gaussian_to_nearest(motion, music, sigma)
 
 
-def beat_lock(music_beats: np.ndarray, motion_beat_frames: np.ndarray, n_frames: int,
-              sigma: float = 3.0) -> float:
+def beat_lock(music_beats: np.ndarray, motion_beat_frames: np.ndarray, n_frames: int, sigma: float = 3.0) -> float:
     """Beat lock (SPEC §6): `beat_alignment` (music-beat convention) minus its mean with the music
     beats shifted by ¼, ½ and ¾ of their median interval, so about 0 for motion that ignores where
     this music's beats are. Shifted beats outside [0, n_frames) are dropped (a shift left with none
@@ -263,7 +266,9 @@ def motion_range(q: np.ndarray, true: np.ndarray) -> float:
 # --- Feasibility on the UR3 -------------------------------------------------------------------
 
 
-def feasibility(q: np.ndarray, fps: float, velocity_limits: np.ndarray, acceleration_limits: np.ndarray) -> dict[str, float]:
+def feasibility(
+    q: np.ndarray, fps: float, velocity_limits: np.ndarray, acceleration_limits: np.ndarray
+) -> dict[str, float]:
     """How performable arm angles (T, J) are at `fps` under per-joint limits (rad/s, rad/s²; the first
     J used): the share of velocity samples (T-1) with any joint over its velocity limit, the share of
     acceleration samples (T-2) over the acceleration limit, and the mean absolute jerk (rad/s³)."""

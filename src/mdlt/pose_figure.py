@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from mdlt.data.motion import Motion
 from mdlt.fileio import atomic_path
-from mdlt.retarget import (RIGHT_ELBOW, RIGHT_HAND, RIGHT_SHOULDER, RIGHT_WRIST, RetargetConfig, base_frames,
-                           joints_and_angles)
+from mdlt.retarget import (
+    RIGHT_ELBOW,
+    RIGHT_HAND,
+    RIGHT_SHOULDER,
+    RIGHT_WRIST,
+    RetargetConfig,
+    base_frames,
+    joints_and_angles,
+)
 from mdlt.robot import RobotConfig, Ur3
 from mdlt.robot.ur3 import DH_A, DH_D
 from mdlt.skeleton import SMPL_PARENTS
@@ -49,7 +56,7 @@ def write_pose_figure(
     frames: Sequence[int],
     out: str | Path,
     config: RetargetConfig = RetargetConfig(),
-    robot_config: "RobotConfig | None" = None,
+    robot_config: RobotConfig | None = None,
 ) -> Path:
     """A PNG with, per frame, the human skeleton (right arm red) above the UR3 in the retargeted pose.
 
@@ -92,8 +99,9 @@ def write_pose_figure(
         ax.set_axis_off()
         q = np.degrees(angles[col])
         ax.set_title("UR3  q1..q4 = " + ", ".join(f"{v:.0f}°" for v in q), fontsize=8)
-    fig.suptitle(f"{motion.name}: dancer (right arm red) and UR3 (the dancer's arm at UR3 link lengths in red)",
-                 fontsize=10)
+    fig.suptitle(
+        f"{motion.name}: dancer (right arm red) and UR3 (the dancer's arm at UR3 link lengths in red)", fontsize=10
+    )
     fig.tight_layout()
     with atomic_path(out) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

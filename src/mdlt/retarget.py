@@ -34,9 +34,9 @@ from __future__ import annotations
 
 import functools
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -196,12 +196,15 @@ def arm_agreement(joints: np.ndarray, keypoints: np.ndarray) -> dict[str, np.nda
         frames = base_frames(points)
         arms.append((upper, forearm, np.einsum("nij,ni->nj", frames, upper), np.einsum("nij,ni->nj", frames, forearm)))
     (upper, forearm, upper_base, forearm_base), (k_upper, k_forearm, k_upper_base, k_forearm_base) = arms
-    return {name: np.degrees(value) for name, value in (
-        ("upper_arm", _angle_between(upper, k_upper)),
-        ("upper_arm_base", _angle_between(upper_base, k_upper_base)),
-        ("forearm_base", _angle_between(forearm_base, k_forearm_base)),
-        ("elbow", np.abs(_angle_between(upper, forearm) - _angle_between(k_upper, k_forearm))),
-    )}
+    return {
+        name: np.degrees(value)
+        for name, value in (
+            ("upper_arm", _angle_between(upper, k_upper)),
+            ("upper_arm_base", _angle_between(upper_base, k_upper_base)),
+            ("forearm_base", _angle_between(forearm_base, k_forearm_base)),
+            ("elbow", np.abs(_angle_between(upper, forearm) - _angle_between(k_upper, k_forearm))),
+        )
+    }
 
 
 # --- Motions -----------------------------------------------------------------------------------
@@ -283,11 +286,13 @@ def angles_table(track: str, angles: np.ndarray, times: np.ndarray) -> pd.DataFr
 # --- Data sets ---------------------------------------------------------------------------------
 
 
-def _dance_table(dataset: str, config: RetargetConfig, track: Track,
-                 other: OtherDance | None = None) -> tuple[pd.DataFrame, str | None]:
+def _dance_table(
+    dataset: str, config: RetargetConfig, track: Track, other: OtherDance | None = None
+) -> tuple[pd.DataFrame, str | None]:
     """The angles rows of a track's own dance, or of `other` (another dance of its music) with `dancer`."""
-    motion = (load_track_motion(dataset, track, rest_joints(config)) if other is None
-              else load_other_motion(dataset, other))
+    motion = (
+        load_track_motion(dataset, track, rest_joints(config)) if other is None else load_other_motion(dataset, other)
+    )
     *_, angles, report = joints_and_angles(motion, config)
     table = angles_table(track.track, angles, motion.frame_times())
     if other is not None:
@@ -305,8 +310,13 @@ def retarget_dataset(
     return retarget_with_dancers(dataset, raw_dir, config, progress, others=False)[0]
 
 
-def retarget_with_dancers(dataset: str, raw_dir: str | Path, config: RetargetConfig = RetargetConfig(),
-                          progress: bool = True, others: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
+def retarget_with_dancers(
+    dataset: str,
+    raw_dir: str | Path,
+    config: RetargetConfig = RetargetConfig(),
+    progress: bool = True,
+    others: bool = True,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """`retarget_dataset`'s angles table and the dancers table of the tracks' other dances (`Track.others`),
     in one pool of workers.
 
@@ -324,14 +334,17 @@ def retarget_with_dancers(dataset: str, raw_dir: str | Path, config: RetargetCon
     results = parallel_map(_dance_table, calls, workers, "spawn", one_torch_thread)
     tables: list[pd.DataFrame | None] = [None] * len(calls)
     unit = "dance" if others else "track"
-    for i, (table, report) in tqdm(results, total=len(calls), desc=f"retarget {dataset}", unit=unit,
-                                   disable=not progress):
+    for i, (table, report) in tqdm(
+        results, total=len(calls), desc=f"retarget {dataset}", unit=unit, disable=not progress
+    ):
         tables[i] = table
         if report:
             warnings.warn(report, stacklevel=3)
-    dancers = tables[len(tracks):]
-    return (pd.concat(tables[: len(tracks)], ignore_index=True),
-            pd.concat(dancers, ignore_index=True) if dancers else empty_dancers())
+    dancers = tables[len(tracks) :]
+    return (
+        pd.concat(tables[: len(tracks)], ignore_index=True),
+        pd.concat(dancers, ignore_index=True) if dancers else empty_dancers(),
+    )
 
 
 def load_motion_file(path: str | Path, config: RetargetConfig = RetargetConfig()) -> Motion:
@@ -345,7 +358,9 @@ def load_motion_file(path: str | Path, config: RetargetConfig = RetargetConfig()
         return load_aistpp(path, keypoints2d if keypoints2d.is_file() else None)
     if path.suffix == ".json":
         return load_phantomdance(path, rest_joints(config))
-    raise ValueError(f"{path}: unknown motion file type {path.suffix!r}; expected .pkl (AIST++) or .json (PhantomDance)")
+    raise ValueError(
+        f"{path}: unknown motion file type {path.suffix!r}; expected .pkl (AIST++) or .json (PhantomDance)"
+    )
 
 
 def rest_joints(config: RetargetConfig) -> np.ndarray:

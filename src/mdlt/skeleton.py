@@ -20,10 +20,30 @@ from smplx.lbs import batch_rigid_transform, batch_rodrigues
 from mdlt.data import safe_pickle
 
 SMPL_JOINT_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
-    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-    "left_wrist", "right_wrist", "left_hand", "right_hand",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
 )
 SMPL_PARENTS = (-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21)
 
@@ -39,9 +59,7 @@ def rest_joints_from_offsets(offsets: np.ndarray) -> np.ndarray:
     return joints
 
 
-def forward_kinematics(
-    poses: np.ndarray, trans: np.ndarray, rest_joints: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(poses: np.ndarray, trans: np.ndarray, rest_joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Joint positions and global joint rotations of an SMPL pose sequence.
 
     poses:       (N, 24, 3) axis-angle, each joint relative to its parent (0 = global orientation)
@@ -76,9 +94,18 @@ def forward_kinematics(
 # modelling choice stated beside it. Arm angles depend only on directions, not on body size.
 BODY_HEIGHT_M = 1.70
 _ANTHROPOMETRY = {  # fraction of body height
-    "shoulder_height": 0.818, "chest_height": 0.720, "hip_height": 0.530, "knee_height": 0.285,
-    "ankle_height": 0.039, "chin_height": 0.870, "shoulder_breadth": 0.259, "hip_breadth": 0.191,
-    "upper_arm": 0.186, "forearm": 0.146, "hand": 0.108, "foot_length": 0.152,
+    "shoulder_height": 0.818,
+    "chest_height": 0.720,
+    "hip_height": 0.530,
+    "knee_height": 0.285,
+    "ankle_height": 0.039,
+    "chin_height": 0.870,
+    "shoulder_breadth": 0.259,
+    "hip_breadth": 0.191,
+    "upper_arm": 0.186,
+    "forearm": 0.146,
+    "hand": 0.108,
+    "foot_length": 0.152,
 }
 
 
@@ -123,8 +150,16 @@ def anthropometric_rest_joints() -> np.ndarray:
 # fit and its check on a held-out sequence.
 CALIBRATED_SKELETON = Path(__file__).with_name("skeleton_aistpp.json")
 # The COCO-17 keypoints (AIST++ keypoints3d) that stand for SMPL joints in the fit.
-COCO_FOR_SMPL = {"left_hip": 11, "right_hip": 12, "left_shoulder": 5, "right_shoulder": 6,
-                 "left_elbow": 7, "right_elbow": 8, "left_wrist": 9, "right_wrist": 10}
+COCO_FOR_SMPL = {
+    "left_hip": 11,
+    "right_hip": 12,
+    "left_shoulder": 5,
+    "right_shoulder": 6,
+    "left_elbow": 7,
+    "right_elbow": 8,
+    "left_wrist": 9,
+    "right_wrist": 10,
+}
 
 
 def _chain(joint: int) -> list[int]:
@@ -145,8 +180,9 @@ def rest_offsets(rest_joints: np.ndarray) -> np.ndarray:
     return offsets
 
 
-def fit_rest_joints(sequences: list[tuple[np.ndarray, np.ndarray, np.ndarray]], prior: np.ndarray,
-                    ridge: float = 1e-4) -> np.ndarray:
+def fit_rest_joints(
+    sequences: list[tuple[np.ndarray, np.ndarray, np.ndarray]], prior: np.ndarray, ridge: float = 1e-4
+) -> np.ndarray:
     """The rest skeleton (24, 3), pelvis at the origin, whose forward kinematics best matches keypoints.
 
     sequences: (poses (N, 24, 3) axis-angle, trans (N, 3), keypoints (N, 17, 3) COCO-17) per sequence,
@@ -166,20 +202,23 @@ def fit_rest_joints(sequences: list[tuple[np.ndarray, np.ndarray, np.ndarray]], 
         for joint, coco in targets.items():
             design = np.zeros((n, 3, 3 * len(free)))  # joint - trans = sum over the chain of G_parent @ offset
             for k in _chain(joint):
-                design[:, :, column[k]:column[k] + 3] = np.eye(3) if k == 0 else rotations[:, SMPL_PARENTS[k]]
+                design[:, :, column[k] : column[k] + 3] = np.eye(3) if k == 0 else rotations[:, SMPL_PARENTS[k]]
             design = design.reshape(3 * n, -1)
             normal += design.T @ design
             right_side += design.T @ (np.asarray(keypoints, np.float64)[:, coco] - trans).reshape(-1)
         frames += n
     prior_offsets = rest_offsets(prior)
     pull = ridge * frames * len(targets)
-    solution = np.linalg.solve(normal + pull * np.eye(len(normal)),
-                               right_side + pull * np.concatenate([prior_offsets[k] for k in free]))
+    solution = np.linalg.solve(
+        normal + pull * np.eye(len(normal)), right_side + pull * np.concatenate([prior_offsets[k] for k in free])
+    )
     offsets = prior_offsets.copy()
     for k in free:
-        offsets[k] = solution[column[k]:column[k] + 3]
-    for wrist, hand in ((SMPL_JOINT_NAMES.index("left_wrist"), SMPL_JOINT_NAMES.index("left_hand")),
-                        (SMPL_JOINT_NAMES.index("right_wrist"), SMPL_JOINT_NAMES.index("right_hand"))):
+        offsets[k] = solution[column[k] : column[k] + 3]
+    for wrist, hand in (
+        (SMPL_JOINT_NAMES.index("left_wrist"), SMPL_JOINT_NAMES.index("left_hand")),
+        (SMPL_JOINT_NAMES.index("right_wrist"), SMPL_JOINT_NAMES.index("right_hand")),
+    ):
         offsets[hand] = np.linalg.norm(prior_offsets[hand]) * offsets[wrist] / np.linalg.norm(offsets[wrist])
     joints = rest_joints_from_offsets(offsets)
     return joints - joints[0]
@@ -235,8 +274,9 @@ def load_smpl_model(model_dir: str | Path, gender: str = "neutral"):
     if missing:
         raise ValueError(f"{path}: not an SMPL model file (lacks {', '.join(missing)})")
     try:
-        return smplx.SMPL(str(path.parent), data_struct=Struct(**data), gender=gender, num_betas=SMPL_NUM_BETAS,
-                          dtype=torch.float64)
+        return smplx.SMPL(
+            str(path.parent), data_struct=Struct(**data), gender=gender, num_betas=SMPL_NUM_BETAS, dtype=torch.float64
+        )
     except (ValueError, TypeError, IndexError, RuntimeError) as err:
         raise ValueError(f"{path}: not a usable SMPL model file ({type(err).__name__}: {err})") from err
 
@@ -246,9 +286,7 @@ def smpl_model_rest_joints(model) -> np.ndarray:
     return (model.J_regressor @ model.v_template).detach().numpy().astype(np.float64)
 
 
-def smpl_model_joints(
-    poses: np.ndarray, trans: np.ndarray, model, chunk: int = 1024
-) -> tuple[np.ndarray, np.ndarray]:
+def smpl_model_joints(poses: np.ndarray, trans: np.ndarray, model, chunk: int = 1024) -> tuple[np.ndarray, np.ndarray]:
     """Joints (N, 24, 3) and right index fingertip (N, 3) from the SMPL model, zero shape, float64.
 
     The full linear blend skinning of `smplx.SMPL`, in chunks of frames to bound memory.
@@ -264,7 +302,9 @@ def smpl_model_joints(
         for start in range(0, n, chunk):
             p, t = flat[start : start + chunk], transl[start : start + chunk]
             out = model(
-                global_orient=p[:, :3], body_pose=p[:, 3:], transl=t,
+                global_orient=p[:, :3],
+                body_pose=p[:, 3:],
+                transl=t,
                 betas=torch.zeros(len(p), SMPL_NUM_BETAS, dtype=torch.float64),
             )
             joints.append(out.joints[:, :24])

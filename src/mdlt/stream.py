@@ -52,7 +52,7 @@ class StreamConfig:
     chunk_s: float = 1.0  # seconds of audio per chunk; latency grows with it, and it must exceed the compute per chunk
     context_s: float = 8.0  # seconds of past audio the features see (>= tempogram window 6.4 s + margin)
     smoothing: bool = True  # smooth as offline (deploy.smoothing_s), each frame given out once the frames its
-                            # Gaussian reaches (4σ) are generated: 4σ more latency
+    # Gaussian reaches (4σ) are generated: 4σ more latency
 
     def __post_init__(self) -> None:
         if not 0 < self.chunk_s <= 10 or not self.context_s >= 1:
@@ -84,7 +84,7 @@ class IncrementalGenerator:
         features = np.asarray(features, np.float32)
         if features.ndim != 2 or features.shape[1] != width:
             raise ValueError(f"hear: features must be (frames, {width}), got {features.shape}")
-        audio = torch.as_tensor(features, device=self.device)                     # (k, 438)
+        audio = torch.as_tensor(features, device=self.device)  # (k, 438)
         self.state = self.model.hear(self.state, audio[None])
         self.heard.extend(audio)
 
@@ -127,13 +127,13 @@ class StreamingFeatures:
         if last < self.emitted:
             return np.zeros((0, len(self.config.columns)), np.float32)
         keep_from = max(0, self.emitted - self.context_frames) * hop  # keep context before the first new frame
-        self.buffer = self.buffer[keep_from - self.offset:]
+        self.buffer = self.buffer[keep_from - self.offset :]
         self.offset = keep_from
         with warnings.catch_warnings():  # librosa warns about short signals at the start of a stream
             warnings.simplefilter("ignore", UserWarning)
             features = features_from_signal(self.buffer, self.config)
         first = self.offset // hop
-        new = check_finite(features[self.emitted - first: last + 1 - first], f"frames {self.emitted}..{last}")
+        new = check_finite(features[self.emitted - first : last + 1 - first], f"frames {self.emitted}..{last}")
         self.emitted = last + 1
         return new
 
@@ -147,9 +147,16 @@ class StreamResult:
     audio_s: float  # duration of the audio
 
 
-def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, features: FeatureConfig,
-                 config: StreamConfig = StreamConfig(), device: str | torch.device = "auto",
-                 progress: bool = True, live: LiveChain | None = None) -> StreamResult:
+def stream_dance(
+    path: str | Path,
+    model: nn.Module,
+    normaliser: Normaliser,
+    features: FeatureConfig,
+    config: StreamConfig = StreamConfig(),
+    device: str | torch.device = "auto",
+    progress: bool = True,
+    live: LiveChain | None = None,
+) -> StreamResult:
     """Generate while reading `path` chunk by chunk (see the module docstring); with `live`, each pose goes
     through the deployment chain's causal steps and is given out once final (`mdlt.deploy.LiveChain`)."""
     from tqdm import tqdm
@@ -177,16 +184,17 @@ def stream_dance(path: str | Path, model: nn.Module, normaliser: Normaliser, fea
             generator.hear(rows)
             for _ in rows:
                 # a frame is given out once it is final: at once unsmoothed, else `reach` frames later
-                pose = generator.step()
-                for pose in (live.push(pose) if live is not None else pose[None]):
+                generated = generator.step()
+                for pose in live.push(generated) if live is not None else generated[None]:
                     latency.append(start_clock + time.perf_counter() - begin - known_s(len(poses)))
                     poses.append(pose)
             spent = time.perf_counter() - begin
             compute += spent
             clock = start_clock + spent
             bar.update(len(rows))
-    for pose in (live.flush() if live is not None else ()):  # the last `reach` frames
+    for pose in live.flush() if live is not None else ():  # the last `reach` frames
         latency.append(clock - known_s(len(poses)))
         poses.append(pose)
-    return StreamResult(np.stack(poses), np.concatenate(raw), np.asarray(latency), compute,
-                        samples / features.sample_rate)
+    return StreamResult(
+        np.stack(poses), np.concatenate(raw), np.asarray(latency), compute, samples / features.sample_rate
+    )

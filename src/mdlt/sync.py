@@ -65,7 +65,9 @@ def _paired(features: pd.DataFrame, angles: pd.DataFrame, what: str) -> tuple[np
     return keep, kept, angles[list(ANGLE_COLUMNS)].to_numpy()[nearest_frames(kept["t"].to_numpy(), motion_t)]
 
 
-def pair_track(features: pd.DataFrame, angles: pd.DataFrame, track: str, genre: str | None) -> tuple[pd.DataFrame, TrackSync]:
+def pair_track(
+    features: pd.DataFrame, angles: pd.DataFrame, track: str, genre: str | None
+) -> tuple[pd.DataFrame, TrackSync]:
     """The pairs rows of one track from its features rows and angles rows."""
     keep, kept, poses = _paired(features, angles, f"track {track!r}")
     rows = pd.concat(
@@ -90,8 +92,10 @@ def music_id_tracks(angles: pd.DataFrame) -> pd.DataFrame:
     targets = [renamed.get(name, name) for name in names]
     clashes = sorted({music for music in targets if targets.count(music) > 1})
     if clashes:
-        raise ValueError(f"the angles table holds several dances to the same music {', '.join(clashes)}; "
-                         "keep one sequence per music id (the paper's rule: data/aistpp.select_pairs)")
+        raise ValueError(
+            f"the angles table holds several dances to the same music {', '.join(clashes)}; "
+            "keep one sequence per music id (the paper's rule: data/aistpp.select_pairs)"
+        )
     return angles.assign(track=angles["track"].map(lambda track: renamed.get(str(track), str(track))))
 
 
@@ -106,7 +110,8 @@ def sync_tables(features: pd.DataFrame, angles: pd.DataFrame, dataset: str) -> t
     if audio_tracks != motion_tracks:
         raise ValueError(
             "features and angles cover different tracks: "
-            f"only in features {sorted(audio_tracks - motion_tracks)}, only in angles {sorted(motion_tracks - audio_tracks)}"
+            f"only in features {sorted(audio_tracks - motion_tracks)}, "
+            f"only in angles {sorted(motion_tracks - audio_tracks)}"
         )
     by_track = angles.groupby("track", sort=False)
     pieces, report = [], []
@@ -118,11 +123,14 @@ def sync_tables(features: pd.DataFrame, angles: pd.DataFrame, dataset: str) -> t
     return pd.concat(pieces, ignore_index=True), report
 
 
-def write_pairs(features_path: str | Path, angles_path: str | Path, dataset: str, fps: float,
-                out: str | Path, sidecar: str | Path) -> pd.DataFrame:
+def write_pairs(
+    features_path: str | Path, angles_path: str | Path, dataset: str, fps: float, out: str | Path, sidecar: str | Path
+) -> pd.DataFrame:
     """Read the features and angles tables, pair them, write the pairs parquet and its JSON sidecar."""
-    check_outputs({"the features table": features_path, "the angles table": angles_path},
-                  {"the pairs table": out, "the sidecar": sidecar})
+    check_outputs(
+        {"the features table": features_path, "the angles table": angles_path},
+        {"the pairs table": out, "the sidecar": sidecar},
+    )
     features = read_table(features_path, "features")
     angles = read_table(angles_path, "angles")
     pairs, report = sync_tables(features, angles, dataset)

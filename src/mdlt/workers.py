@@ -59,6 +59,7 @@ def resolve_jobs(jobs: Any, key: str = "jobs") -> int:
 def terminate_cleanly() -> Iterator[None]:
     """While inside (in the main thread), SIGTERM raises SystemExit(143) instead of ending the process
     on the spot, so that cleanups run."""
+
     def stop(signum: int, frame: Any) -> None:
         raise SystemExit(128 + signum)
 
@@ -91,8 +92,13 @@ def one_torch_thread() -> None:
     torch.set_num_threads(1)
 
 
-def parallel_map(function: Callable[..., T], calls: Sequence[tuple], workers: int, start: str = "fork",
-                 initializer: Callable[[], None] | None = None) -> Iterator[tuple[int, T]]:
+def parallel_map(
+    function: Callable[..., T],
+    calls: Sequence[tuple],
+    workers: int,
+    start: str = "fork",
+    initializer: Callable[[], None] | None = None,
+) -> Iterator[tuple[int, T]]:
     """(index, function(*calls[index])) in order of completion, over `workers` processes (in this
     process when 1). `start` is the multiprocessing start method ("spawn" for work that runs torch,
     whose thread pool does not survive a fork); `initializer` runs once in each worker process (never

@@ -77,8 +77,9 @@ def check_finite(features: np.ndarray, what: str) -> np.ndarray:
     return features
 
 
-def read_blocks(path: str | Path, config: FeatureConfig,
-                block_seconds: float) -> Iterator[tuple[np.ndarray, float, bool]]:
+def read_blocks(
+    path: str | Path, config: FeatureConfig, block_seconds: float
+) -> Iterator[tuple[np.ndarray, float, bool]]:
     """Mono float32 blocks of the file at `config.sample_rate`, `block_seconds` of the file at a time.
 
     Yields (samples, seconds of the file read so far, is_last). Errors name the file: a missing, empty,
@@ -102,12 +103,14 @@ def read_blocks(path: str | Path, config: FeatureConfig,
         if source.frames == 0:
             raise BadAudioError(f"{path}: contains no audio samples")
         if source.frames / rate < config.min_seconds:
-            raise BadAudioError(f"{path}: {source.frames / rate:.3f} s long, shorter than features.min_seconds = "
-                                f"{config.min_seconds} s")
+            raise BadAudioError(
+                f"{path}: {source.frames / rate:.3f} s long, shorter than features.min_seconds = {config.min_seconds} s"
+            )
         resampler = None
         if rate != config.sample_rate:
-            resampler = soxr.ResampleStream(rate, config.sample_rate, 1, dtype="float32",
-                                            quality=SOXR_QUALITIES[config.resample])
+            resampler = soxr.ResampleStream(
+                rate, config.sample_rate, 1, dtype="float32", quality=SOXR_QUALITIES[config.resample]
+            )
         block = max(1, int(round(block_seconds * rate)))
         read, produced, peak = 0, 0, 0.0
         while True:
@@ -127,8 +130,9 @@ def read_blocks(path: str | Path, config: FeatureConfig,
                 if read == 0:
                     raise BadAudioError(f"{path}: contains no audio samples")
                 if read / rate < config.min_seconds:  # a header may claim more than the file holds
-                    raise BadAudioError(f"{path}: {read / rate:.3f} s long, shorter than features.min_seconds = "
-                                        f"{config.min_seconds} s")
+                    raise BadAudioError(
+                        f"{path}: {read / rate:.3f} s long, shorter than features.min_seconds = {config.min_seconds} s"
+                    )
                 check_not_silent(path, peak, config)
             if resampler is not None:
                 mono = resampler.resample_chunk(mono, last=last)

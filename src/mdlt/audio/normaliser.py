@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -56,16 +57,19 @@ class Normaliser:
         return self.high - self.low <= 4 * np.finfo(np.float32).eps * magnitude
 
     @classmethod
-    def fit(cls, frames: np.ndarray, target: tuple[float, float] = (0.1, 0.9)) -> "Normaliser":
+    def fit(cls, frames: np.ndarray, target: tuple[float, float] = (0.1, 0.9)) -> Normaliser:
         """Fit on (N, C) frames: the training pieces' rows, never validation ones."""
         frames = _check_frames(frames)
         return cls(frames.min(axis=0).astype(np.float64), frames.max(axis=0).astype(np.float64), target)
 
     @classmethod
     def fit_tracks(
-        cls, table: pd.DataFrame, tracks: Sequence[str], columns: Sequence[str] = FEATURE_COLUMNS,
+        cls,
+        table: pd.DataFrame,
+        tracks: Sequence[str],
+        columns: Sequence[str] = FEATURE_COLUMNS,
         target: tuple[float, float] = (0.1, 0.9),
-    ) -> "Normaliser":
+    ) -> Normaliser:
         """Fit on the rows of `tracks` only (e.g. a fold's training pieces) of a features table."""
         if not tracks:
             raise ValueError("Normaliser: no tracks to fit on")
@@ -91,11 +95,16 @@ class Normaliser:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (floats round-trip exactly)."""
-        return {"kind": "mdlt.Normaliser", "version": 1, "target": list(self.target),
-                "low": self.low.tolist(), "high": self.high.tolist()}
+        return {
+            "kind": "mdlt.Normaliser",
+            "version": 1,
+            "target": list(self.target),
+            "low": self.low.tolist(),
+            "high": self.high.tolist(),
+        }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "Normaliser":
+    def from_dict(cls, data: dict[str, Any]) -> Normaliser:
         if not isinstance(data, dict) or data.get("kind") != "mdlt.Normaliser":
             raise ValueError("not a saved mdlt.Normaliser (missing kind: mdlt.Normaliser)")
         missing = [k for k in ("target", "low", "high") if k not in data]
@@ -110,7 +119,7 @@ class Normaliser:
         return Path(path)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Normaliser":
+    def load(cls, path: str | Path) -> Normaliser:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such normaliser file")

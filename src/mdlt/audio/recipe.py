@@ -29,8 +29,8 @@ Chunked and whole recipe agree within 1e-6 of each block's range (tested).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -82,10 +82,16 @@ class FeatureConfig:
 
         need(math.isfinite(self.fps) and 0 < self.fps <= MAX_FPS, "fps", f"a positive number of at most {MAX_FPS}")
         need(self.hop > 0, "hop", "positive")
-        need(self.fps * self.hop <= MAX_SAMPLE_RATE, "hop", f"such that fps × hop, the rate the audio is resampled "
-             f"to, is at most {MAX_SAMPLE_RATE} Hz")
-        need(abs(self.fps * self.hop - round(self.fps * self.hop)) < 1e-9, "fps",
-             "such that fps × hop is a whole sample rate")
+        need(
+            self.fps * self.hop <= MAX_SAMPLE_RATE,
+            "hop",
+            f"such that fps × hop, the rate the audio is resampled to, is at most {MAX_SAMPLE_RATE} Hz",
+        )
+        need(
+            abs(self.fps * self.hop - round(self.fps * self.hop)) < 1e-9,
+            "fps",
+            "such that fps × hop is a whole sample rate",
+        )
         need(self.n_fft > 0, "n_fft", "positive")
         need(1 <= self.n_mfcc <= self.n_mels, "n_mfcc", f"between 1 and n_mels = {self.n_mels}")
         need(self.delta_width >= 3 and self.delta_width % 2 == 1, "delta_width", "odd and at least 3")
@@ -94,14 +100,20 @@ class FeatureConfig:
         # The CQT halves the rate once per octave below the top, so the hop must survive the halvings.
         halvings = 2 ** (self.chroma_octaves - 1)
         need(self.hop % halvings == 0, "hop", f"a multiple of 2^(chroma_octaves-1) = {halvings}")
-        need(_CQT_FMIN * 2**self.chroma_octaves < self.sample_rate / 2, "chroma_octaves",
-             f"small enough that C1 + that many octaves stays below {self.sample_rate / 2:.0f} Hz (fps × hop / 2)")
+        need(
+            _CQT_FMIN * 2**self.chroma_octaves < self.sample_rate / 2,
+            "chroma_octaves",
+            f"small enough that C1 + that many octaves stays below {self.sample_rate / 2:.0f} Hz (fps × hop / 2)",
+        )
         need(self.onset_aggregate in _AGGREGATES, "onset_aggregate", f"one of {', '.join(_AGGREGATES)}")
         need(self.tempogram_win >= 1, "tempogram_win", "at least 1")
         need(self.min_seconds > 0, "min_seconds", "positive")
         need(self.silence_dbfs < 0, "silence_dbfs", "negative (dB below full scale)")
-        need(self.resample in SOXR_QUALITIES, "resample", f"one of {', '.join(SOXR_QUALITIES)} (the audio is "
-             "resampled as it is read, by soxr's streaming resampler)")
+        need(
+            self.resample in SOXR_QUALITIES,
+            "resample",
+            f"one of {', '.join(SOXR_QUALITIES)} (the audio is resampled as it is read, by soxr's streaming resampler)",
+        )
 
     @property
     def sample_rate(self) -> int:
@@ -116,10 +128,15 @@ class FeatureConfig:
 
 def check_chunk_seconds(chunk_seconds: float, where: str = "features.chunk_seconds") -> float:
     """`chunk_seconds` as a float; ValueError naming `where` unless it is a number of at least 10 s."""
-    if (isinstance(chunk_seconds, bool) or not isinstance(chunk_seconds, (int, float))
-            or not math.isfinite(chunk_seconds) or chunk_seconds < MIN_CHUNK_SECONDS):
-        raise ValueError(f"{where} must be a number of seconds of at least {MIN_CHUNK_SECONDS:g}, "
-                         f"got {chunk_seconds!r}")
+    if (
+        isinstance(chunk_seconds, bool)
+        or not isinstance(chunk_seconds, (int, float))
+        or not math.isfinite(chunk_seconds)
+        or chunk_seconds < MIN_CHUNK_SECONDS
+    ):
+        raise ValueError(
+            f"{where} must be a number of seconds of at least {MIN_CHUNK_SECONDS:g}, got {chunk_seconds!r}"
+        )
     return float(chunk_seconds)
 
 
@@ -216,8 +233,9 @@ def _spectra(y: np.ndarray, config: FeatureConfig) -> tuple[np.ndarray, np.ndarr
         for mask in (mask_h, mask_p)
     )
     # What onset_strength(y=y_perc) computes first, kept as power: its dB scale needs the whole piece.
-    percussive_mel = librosa.feature.melspectrogram(y=y_perc, sr=sr, n_fft=n_fft, hop_length=hop,
-                                                    n_mels=config.n_mels, fmax=0.5 * sr)
+    percussive_mel = librosa.feature.melspectrogram(
+        y=y_perc, sr=sr, n_fft=n_fft, hop_length=hop, n_mels=config.n_mels, fmax=0.5 * sr
+    )
     return mel, y_harm, percussive_mel
 
 
@@ -226,8 +244,13 @@ def _tempogram_frames(padded_onset: np.ndarray, first: int, stop: int, win: int,
     envelope padded as it pads it (`_pad_onset`): each frame's window lies inside the padded envelope."""
     import librosa
 
-    return librosa.feature.tempogram(onset_envelope=padded_onset[first : stop + win - 1], sr=config.sample_rate,
-                                     hop_length=config.hop, win_length=win, center=False)
+    return librosa.feature.tempogram(
+        onset_envelope=padded_onset[first : stop + win - 1],
+        sr=config.sample_rate,
+        hop_length=config.hop,
+        win_length=win,
+        center=False,
+    )
 
 
 def _pad_onset(onset: np.ndarray, win: int) -> np.ndarray:
@@ -246,8 +269,9 @@ def _tempo(onset: np.ndarray, spans: list[tuple[int, int, int, int]], config: Fe
     return librosa.feature.tempo(tg=total / len(onset), sr=config.sample_rate, hop_length=config.hop)
 
 
-def _first_pass(y: np.ndarray, spans: list[tuple[int, int, int, int]],
-                config: FeatureConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def _first_pass(
+    y: np.ndarray, spans: list[tuple[int, int, int, int]], config: FeatureConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Chunk by chunk: the mel and percussive mel power spectrograms, the harmonic signal, and from
     it the piece's tuning (librosa.estimate_tuning's, whose median and histogram need every chunk)."""
     import librosa
@@ -267,8 +291,9 @@ def _first_pass(y: np.ndarray, spans: list[tuple[int, int, int, int]],
         # estimate_tuning's pitches, on its own frames (hop 512) whose centres are this chunk's samples
         pitch, magnitude = librosa.piptrack(y=chunk_harmonic, sr=config.sample_rate)
         offset = samples.start // _PIPTRACK_HOP
-        keep = slice(-(-own.start // _PIPTRACK_HOP) - offset,
-                     None if b == frames else -(-own.stop // _PIPTRACK_HOP) - offset)
+        keep = slice(
+            -(-own.start // _PIPTRACK_HOP) - offset, None if b == frames else -(-own.stop // _PIPTRACK_HOP) - offset
+        )
         found = pitch[:, keep] > 0
         pitches.append(pitch[:, keep][found])
         magnitudes.append(magnitude[:, keep][found])
@@ -278,8 +303,9 @@ def _first_pass(y: np.ndarray, spans: list[tuple[int, int, int, int]],
     return mel, percussive_mel, harmonic, tuning
 
 
-def _chroma(harmonic: np.ndarray, spans: list[tuple[int, int, int, int]], tuning: float,
-            config: FeatureConfig) -> np.ndarray:
+def _chroma(
+    harmonic: np.ndarray, spans: list[tuple[int, int, int, int]], tuning: float, config: FeatureConfig
+) -> np.ndarray:
     """(12, T) chroma_cqt of the harmonic signal, chunk by chunk, with the piece's tuning."""
     import librosa
 
@@ -287,15 +313,21 @@ def _chroma(harmonic: np.ndarray, spans: list[tuple[int, int, int, int]], tuning
     chroma = np.empty((12, frames), np.float32)
     for a, b, a0, b0 in spans:
         samples = harmonic[_chunk_samples(len(harmonic), frames, config.hop, a0, b0)]
-        chunk = librosa.feature.chroma_cqt(y=samples, sr=config.sample_rate, hop_length=config.hop,
-                                           n_octaves=config.chroma_octaves, tuning=tuning,
-                                           bins_per_octave=_CHROMA_BINS_PER_OCTAVE)
+        chunk = librosa.feature.chroma_cqt(
+            y=samples,
+            sr=config.sample_rate,
+            hop_length=config.hop,
+            n_octaves=config.chroma_octaves,
+            tuning=tuning,
+            bins_per_octave=_CHROMA_BINS_PER_OCTAVE,
+        )
         chroma[:, a:b] = chunk[:, a - a0 : b - a0]
     return chroma
 
 
-def features_from_signal(y: np.ndarray, config: FeatureConfig = FeatureConfig(),
-                         chunk_seconds: float = CHUNK_SECONDS) -> np.ndarray:
+def features_from_signal(
+    y: np.ndarray, config: FeatureConfig = FeatureConfig(), chunk_seconds: float = CHUNK_SECONDS
+) -> np.ndarray:
     """The (T, 438) float32 features of mono samples `y` at `config.sample_rate`; T = 1 + len(y) // hop.
 
     Memory grows with the piece only through what is kept whole: besides `y`, the harmonic signal and
@@ -312,11 +344,17 @@ def features_from_signal(y: np.ndarray, config: FeatureConfig = FeatureConfig(),
     del harmonic
     mfcc = librosa.feature.mfcc(S=librosa.power_to_db(mel, ref=np.max), n_mfcc=config.n_mfcc)
     del mel
-    onset = librosa.onset.onset_strength(S=librosa.power_to_db(percussive_mel), sr=sr, hop_length=hop,
-                                         n_fft=config.n_fft, aggregate=_AGGREGATES[config.onset_aggregate])
+    onset = librosa.onset.onset_strength(
+        S=librosa.power_to_db(percussive_mel),
+        sr=sr,
+        hop_length=hop,
+        n_fft=config.n_fft,
+        aggregate=_AGGREGATES[config.onset_aggregate],
+    )
     del percussive_mel
-    _, beat_frames = librosa.beat.beat_track(onset_envelope=onset, sr=sr, hop_length=hop,
-                                             bpm=_tempo(onset, spans, config))
+    _, beat_frames = librosa.beat.beat_track(
+        onset_envelope=onset, sr=sr, hop_length=hop, bpm=_tempo(onset, spans, config)
+    )
     beat = np.zeros_like(onset)
     beat[beat_frames] = 1.0
 
@@ -347,8 +385,9 @@ def with_weak_edge_beats(onset: np.ndarray, beats: np.ndarray, config: FeatureCo
     onset = np.asarray(onset, dtype=np.float64).ravel()
     if len(beats) == 0 or not onset.any():
         return beats
-    _, untrimmed = librosa.beat.beat_track(onset_envelope=onset, sr=config.sample_rate, hop_length=config.hop,
-                                           trim=False)
+    _, untrimmed = librosa.beat.beat_track(
+        onset_envelope=onset, sr=config.sample_rate, hop_length=config.hop, trim=False
+    )
     half = np.median(np.diff(beats)) / 2 if len(beats) > 1 else 0.0
     heard = maximum_filter1d(onset, 2 * round(0.05 * config.fps) + 1)[untrimmed] > 0
     edges = untrimmed[heard & ((untrimmed < beats[0] - half) | (untrimmed > beats[-1] + half))]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -23,8 +23,9 @@ class SkippedAudioWarning(UserWarning):
     """A piece left out of a features table because `features.skip_bad` is on."""
 
 
-def extract_features(audio_path: str | Path, config: FeatureConfig = FeatureConfig(),
-                     chunk_seconds: float = CHUNK_SECONDS) -> np.ndarray:
+def extract_features(
+    audio_path: str | Path, config: FeatureConfig = FeatureConfig(), chunk_seconds: float = CHUNK_SECONDS
+) -> np.ndarray:
     """The raw (unnormalised) (T, 438) float32 features of an audio file; frame i is at time i/fps.
 
     Errors as `load_audio`, plus BadAudioError if the recipe produced a non-finite value.
@@ -47,7 +48,10 @@ def _compile_in_parent(config: FeatureConfig) -> None:
 
 
 def _extract_all(
-    tracks: Sequence[tuple[str, str | Path]], config: FeatureConfig, jobs: int | None, chunk_seconds: float,
+    tracks: Sequence[tuple[str, str | Path]],
+    config: FeatureConfig,
+    jobs: int | None,
+    chunk_seconds: float,
     progress: bool,
 ) -> tuple[dict[str, np.ndarray], list[dict[str, str]]]:
     """Features of every piece, in parallel processes; skipped pieces with their errors."""
@@ -77,8 +81,9 @@ def _extract_all(
     return results, skipped
 
 
-def _features_or_error(path: str | Path, config: FeatureConfig,
-                       chunk_seconds: float) -> tuple[np.ndarray | None, Exception | None]:
+def _features_or_error(
+    path: str | Path, config: FeatureConfig, chunk_seconds: float
+) -> tuple[np.ndarray | None, Exception | None]:
     """A worker's result: the features, or the bad-audio error that `collect` may skip."""
     try:
         return extract_features(path, config, chunk_seconds), None
@@ -134,8 +139,9 @@ def write_features(
     given, a JSON report to `report`: the skipped pieces with their errors and the frames of every
     kept piece. Both are written atomically; nothing is written if the table cannot be built.
     """
-    check_outputs({f"the audio of {name}": path for name, path in tracks}, {"the features table": out,
-                                                                           "the report": report})
+    check_outputs(
+        {f"the audio of {name}": path for name, path in tracks}, {"the features table": out, "the report": report}
+    )
     table = features_table(tracks, config, jobs, progress, chunk_seconds)
     write_table(table, out, "features")
     if report is not None:

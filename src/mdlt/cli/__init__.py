@@ -19,12 +19,28 @@ from mdlt.cli import data, models
 from mdlt.workers import configure_process, terminate_cleanly
 
 # The errors a user's input can cause: reported in one line (a traceback only with MDLT_DEBUG=1).
-USER_ERRORS = (ValueError, FileNotFoundError, NotImplementedError, IsADirectoryError, NotADirectoryError,
-               PermissionError)
+USER_ERRORS = (
+    ValueError,
+    FileNotFoundError,
+    NotImplementedError,
+    IsADirectoryError,
+    NotADirectoryError,
+    PermissionError,
+)
 # The subcommand each DVC stage runs.
-STAGE_COMMANDS = {"params": "check-params", "download": "download", "features": "features", "retarget": "retarget",
-                  "sync": "sync", "folds": "folds", "train": "train", "evaluate": "evaluate", "other_music": "synth-other",
-                  "dance_range": "dance-range", "report": "report"}
+STAGE_COMMANDS = {
+    "params": "check-params",
+    "download": "download",
+    "features": "features",
+    "retarget": "retarget",
+    "sync": "sync",
+    "folds": "folds",
+    "train": "train",
+    "evaluate": "evaluate",
+    "other_music": "synth-other",
+    "dance_range": "dance-range",
+    "report": "report",
+}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,8 +16,10 @@ def _add_check_params(sub: argparse._SubParsersAction) -> None:
         from mdlt.project import ProjectConfig
 
         config = ProjectConfig.load(args.params)
-        print(f"{args.params}: every section checked (dataset {config.dataset}, protocol {config.protocol}, "
-              f"folds {list(config.train_folds)})")
+        print(
+            f"{args.params}: every section checked (dataset {config.dataset}, protocol {config.protocol}, "
+            f"folds {list(config.train_folds)})"
+        )
 
     p.set_defaults(func=run)
 
@@ -45,14 +47,22 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synth", help="generate the synthetic data set (AIST++ layout)")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced whole)")
     p.add_argument("--seed", type=int, default=SynthConfig.seed)
-    p.add_argument("--genres", nargs="+", default=list(SynthConfig.genres), metavar="GG",
-                   help="AIST++ genre codes, e.g. BR HO JS")
+    p.add_argument(
+        "--genres", nargs="+", default=list(SynthConfig.genres), metavar="GG", help="AIST++ genre codes, e.g. BR HO JS"
+    )
     p.add_argument("--pieces", type=int, default=SynthConfig.pieces, help="pieces per genre (1-6)")
-    p.add_argument("--seconds", type=float, nargs="+", default=list(SynthConfig.seconds),
-                   metavar="S", help="piece duration: S, or a range MIN MAX")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        nargs="+",
+        default=list(SynthConfig.seconds),
+        metavar="S",
+        help="piece duration: S, or a range MIN MAX",
+    )
     p.add_argument("--sample-rate", type=int, default=SynthConfig.sample_rate)
-    p.add_argument("--plain", action="store_true",
-                   help="one production for every piece (params.yaml data.synthetic.varied: false)")
+    p.add_argument(
+        "--plain", action="store_true", help="one production for every piece (params.yaml data.synthetic.varied: false)"
+    )
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.synthetic import generate
@@ -60,8 +70,9 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
         if len(args.seconds) not in (1, 2):
             raise ValueError("--seconds takes one duration or a range MIN MAX")
         low, high = args.seconds[0], args.seconds[-1]
-        config = SynthConfig(args.seed, tuple(args.genres), args.pieces, (low, high), args.sample_rate,
-                             varied=not args.plain)
+        config = SynthConfig(
+            args.seed, tuple(args.genres), args.pieces, (low, high), args.sample_rate, varied=not args.plain
+        )
         out = generate(args.out, config)
         print(f"wrote {len(config.genres) * config.pieces} synthetic pieces to {out}")
 
@@ -71,8 +82,12 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
 def _add_synth_other(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synth-other", help="synthesise five clips unlike the embedded generator's music (WAV)")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced whole)")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="its other_music section, if the file exists (default: params.yaml)")
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("params.yaml"),
+        help="its other_music section, if the file exists (default: params.yaml)",
+    )
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.other_music import write_other_music
@@ -91,8 +106,12 @@ def _add_fetch(sub: argparse._SubParsersAction) -> None:
     source.add_argument("--root", type=Path, help="an unpacked copy of the data set (default for aistpp: download)")
     source.add_argument("--archive", type=Path, help="phantomdance: the zip downloaded from its page")
     p.add_argument("--out", required=True, type=Path, help="output folder (replaced whole)")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="mirrors, genres, download folder from its data.<dataset> section, if the file exists")
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("params.yaml"),
+        help="mirrors, genres, download folder from its data.<dataset> section, if the file exists",
+    )
 
     def run(args: argparse.Namespace) -> None:
         import dataclasses
@@ -102,8 +121,10 @@ def _add_fetch(sub: argparse._SubParsersAction) -> None:
         from mdlt.project import ProjectConfig
 
         if args.archive is not None and args.dataset == "aistpp":
-            raise ValueError("--archive is for phantomdance; for aistpp use --root, or put the archives in the "
-                             "download folder (docs/data.md)")
+            raise ValueError(
+                "--archive is for phantomdance; for aistpp use --root, or put the archives in the "
+                "download folder (docs/data.md)"
+            )
         source = ProjectConfig.load(args.params, required=False).sources[args.dataset]
         if args.root is not None or args.archive is not None:  # instead of the params file's
             given = {"root": args.root, **({"archive": args.archive} if args.dataset == "phantomdance" else {})}
@@ -124,18 +145,38 @@ def _check_files_or_raw(files: list[Path], name: str, raw: Path | None, params: 
 
 def _add_features(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("features", help="the 438 audio features of audio files or of a data set (the features stage)")
-    p.add_argument("audio", nargs="*", type=Path, metavar="AUDIO",
-                   help="audio files librosa can read (wav, flac, ogg, mp3; any rate and channels)")
-    p.add_argument("--raw", type=Path, help="instead of AUDIO: every track of this raw folder of params.yaml's "
-                                            "data set (the features stage)")
+    p.add_argument(
+        "audio",
+        nargs="*",
+        type=Path,
+        metavar="AUDIO",
+        help="audio files librosa can read (wav, flac, ogg, mp3; any rate and channels)",
+    )
+    p.add_argument(
+        "--raw",
+        type=Path,
+        help="instead of AUDIO: every track of this raw folder of params.yaml's data set (the features stage)",
+    )
     p.add_argument("--out", required=True, type=Path, help="output parquet file (track = file name stem)")
     p.add_argument("--report", type=Path, help="also a JSON report: frames per piece, pieces skipped")
-    p.add_argument("--fps", type=float, default=None,
-                   help="feature frames per second (default: params.yaml features.fps of its data set, else 60)")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="recipe from its features section, if the file exists (default: params.yaml)")
-    p.add_argument("--jobs", type=int, default=None,
-                   help="worker processes (0: all cores; default: params.yaml features.jobs, else 0)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=None,
+        help="feature frames per second (default: params.yaml features.fps of its data set, else 60)",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("params.yaml"),
+        help="recipe from its features section, if the file exists (default: params.yaml)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="worker processes (0: all cores; default: params.yaml features.jobs, else 0)",
+    )
     p.add_argument("--skip-bad", action="store_true", help="leave unreadable or bad files out with a warning")
 
     def run(args: argparse.Namespace) -> None:
@@ -152,30 +193,57 @@ def _add_features(sub: argparse._SubParsersAction) -> None:
         if args.fps is not None:
             changes["fps"] = args.fps
         config = dataclasses.replace(config, **changes)
-        tracks = ([(t.track, t.audio_path) for t in list_tracks(project.dataset, args.raw)] if args.raw is not None
-                  else [(path.stem, path) for path in args.audio])
-        table = write_features(tracks, config, args.out, args.report,
-                               jobs=args.jobs if args.jobs is not None else project.feature_jobs,
-                               chunk_seconds=project.feature_chunk_seconds)
+        tracks = (
+            [(t.track, t.audio_path) for t in list_tracks(project.dataset, args.raw)]
+            if args.raw is not None
+            else [(path.stem, path) for path in args.audio]
+        )
+        table = write_features(
+            tracks,
+            config,
+            args.out,
+            args.report,
+            jobs=args.jobs if args.jobs is not None else project.feature_jobs,
+            chunk_seconds=project.feature_chunk_seconds,
+        )
         skipped = len(table.attrs["skipped"])
-        print(f"wrote {len(table)} frames of {table['track'].nunique()} pieces at {config.fps:g} fps to {args.out}"
-              + (f" ({skipped} bad files skipped)" if skipped else ""))
+        print(
+            f"wrote {len(table)} frames of {table['track'].nunique()} pieces at {config.fps:g} fps to {args.out}"
+            + (f" ({skipped} bad files skipped)" if skipped else "")
+        )
 
     p.set_defaults(func=run)
 
 
 def _add_retarget(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("retarget", help="UR3 arm angles q1..q4 of dance motions or of a data set (the retarget stage)")
-    p.add_argument("motions", nargs="*", type=Path, metavar="MOTION",
-                   help="AIST++ motion pickles (annotations/motions/<seq>.pkl; timestamps from the "
-                        "sibling keypoints2d/ folder when present) or PhantomDance motion .json files")
-    p.add_argument("--raw", type=Path, help="instead of MOTION: every track of this raw folder of params.yaml's "
-                                            "data set (the retarget stage; tracks are music ids)")
+    p.add_argument(
+        "motions",
+        nargs="*",
+        type=Path,
+        metavar="MOTION",
+        help="AIST++ motion pickles (annotations/motions/<seq>.pkl; timestamps from the "
+        "sibling keypoints2d/ folder when present) or PhantomDance motion .json files",
+    )
+    p.add_argument(
+        "--raw",
+        type=Path,
+        help="instead of MOTION: every track of this raw folder of params.yaml's "
+        "data set (the retarget stage; tracks are music ids)",
+    )
     p.add_argument("--out", required=True, type=Path, help="output parquet file (track = file name stem)")
-    p.add_argument("--dancers-out", type=Path, help="with --raw: also the other dances of each music piece, a "
-                                                    "dancers table (the retarget stage's <dataset>.dancers.parquet)")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="settings from its retarget section, if the file exists (default: params.yaml)")
+    p.add_argument(
+        "--dancers-out",
+        type=Path,
+        help="with --raw: also the other dances of each music piece, a "
+        "dancers table (the retarget stage's <dataset>.dancers.parquet)",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("params.yaml"),
+        help="settings from its retarget section, if the file exists (default: params.yaml)",
+    )
 
     def run(args: argparse.Namespace) -> None:
         from mdlt.data.schema import write_table
@@ -201,8 +269,10 @@ def _add_retarget(sub: argparse._SubParsersAction) -> None:
         print(f"wrote {len(table)} frames of {table['track'].nunique()} tracks to {args.out}")
         if dancers is not None:
             write_table(dancers, args.dancers_out, "dancers")
-            print(f"wrote {len(dancers)} frames of {dancers.groupby(['track', 'dancer']).ngroups} other dances "
-                  f"to {args.dancers_out}")
+            print(
+                f"wrote {len(dancers)} frames of {dancers.groupby(['track', 'dancer']).ngroups} other dances "
+                f"to {args.dancers_out}"
+            )
 
     p.set_defaults(func=run)
 
@@ -210,11 +280,21 @@ def _add_retarget(sub: argparse._SubParsersAction) -> None:
 def _add_show_pose(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("show-pose", help="PNG of a dance's skeleton beside the UR3 in the retargeted pose")
     p.add_argument("motion", type=Path, metavar="MOTION", help="an AIST++ motion pickle or PhantomDance .json")
-    p.add_argument("--frames", type=int, nargs="+", default=None, metavar="F",
-                   help="motion frame indices to show (default: 5 spread over the motion)")
+    p.add_argument(
+        "--frames",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="F",
+        help="motion frame indices to show (default: 5 spread over the motion)",
+    )
     p.add_argument("--out", required=True, type=Path, help="output PNG file")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="retarget and robot sections, if the file exists (default: params.yaml)")
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("params.yaml"),
+        help="retarget and robot sections, if the file exists (default: params.yaml)",
+    )
 
     def run(args: argparse.Namespace) -> None:
         import numpy as np
@@ -237,11 +317,18 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sync", help="pair a features table with an angles table (nearest timestamp)")
     p.add_argument("--features", required=True, type=Path, help="features parquet")
     p.add_argument("--angles", required=True, type=Path, help="angles parquet")
-    p.add_argument("--dataset", choices=("synthetic", "aistpp", "phantomdance"), default=None,
-                   help="decides the genre column and, for aistpp, maps sequence names to music ids "
-                        "(default: params.yaml's dataset)")
-    p.add_argument("--fps", type=float, help="feature frame rate, recorded in the sidecar "
-                                             "(default: params.yaml's features.fps of the data set)")
+    p.add_argument(
+        "--dataset",
+        choices=("synthetic", "aistpp", "phantomdance"),
+        default=None,
+        help="decides the genre column and, for aistpp, maps sequence names to music ids "
+        "(default: params.yaml's dataset)",
+    )
+    p.add_argument(
+        "--fps",
+        type=float,
+        help="feature frame rate, recorded in the sidecar (default: params.yaml's features.fps of the data set)",
+    )
     p.add_argument("--params", type=Path, default=Path("params.yaml"), help="where the defaults come from")
     p.add_argument("--out", required=True, type=Path, help="pairs parquet")
     p.add_argument("--sidecar", type=Path, help="JSON summary (default: OUT with .json)")
@@ -255,13 +342,17 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
         if (args.dancers is None) != (args.dancers_out is None):
             raise ValueError("give both --dancers and --dancers-out, or neither")
         sidecar = args.sidecar or args.out.with_suffix(".json")
-        check_outputs({"--features": args.features, "--angles": args.angles, "--dancers": args.dancers},
-                      {"--out": args.out, "--sidecar": sidecar, "--dancers-out": args.dancers_out})
+        check_outputs(
+            {"--features": args.features, "--angles": args.angles, "--dancers": args.dancers},
+            {"--out": args.out, "--sidecar": sidecar, "--dancers-out": args.dancers_out},
+        )
 
         if args.dataset is None or args.fps is None:
             if not args.params.is_file():
-                raise FileNotFoundError(f"{args.params}: no params file to take --dataset and --fps from; "
-                                        "give both, e.g. --dataset aistpp --fps 60")
+                raise FileNotFoundError(
+                    f"{args.params}: no params file to take --dataset and --fps from; "
+                    "give both, e.g. --dataset aistpp --fps 60"
+                )
             project = ProjectConfig.load(args.params)
             dataset = args.dataset or project.dataset
             fps = args.fps if args.fps is not None else project.recipes[dataset].fps
@@ -271,8 +362,10 @@ def _add_sync(sub: argparse._SubParsersAction) -> None:
         print(f"wrote {len(pairs)} frames of {pairs['track'].nunique()} tracks to {args.out}")
         if args.dancers is not None:
             dancers = write_dancer_pairs(args.features, args.dancers, args.dancers_out)
-            print(f"wrote {len(dancers)} frames of {dancers.groupby(['track', 'dancer']).ngroups} other dances "
-                  f"to {args.dancers_out}")
+            print(
+                f"wrote {len(dancers)} frames of {dancers.groupby(['track', 'dancer']).ngroups} other dances "
+                f"to {args.dancers_out}"
+            )
 
     p.set_defaults(func=run)
 
@@ -286,14 +379,26 @@ def _add_folds(sub: argparse._SubParsersAction) -> None:
     tracks.add_argument("--pairs", type=Path, help="a pairs parquet (its tracks are used)")
     tracks.add_argument("--pairs-info", type=Path, help="or the sync stage's JSON sidecar of one")
     p.add_argument("--n-folds", type=int, help="phantomdance protocol: number of folds")
-    p.add_argument("--select-pieces", type=int, nargs="*", metavar="N",
-                   help="AIST++ protocols: piece numbers (0-5) held aside in every genre as every fold's selection "
-                        "set (none given: no selection set)")
-    p.add_argument("--phantomdance-select", type=int,
-                   help="phantomdance protocol: ids held aside as every fold's selection set (0: none)")
+    p.add_argument(
+        "--select-pieces",
+        type=int,
+        nargs="*",
+        metavar="N",
+        help="AIST++ protocols: piece numbers (0-5) held aside in every genre as every fold's selection "
+        "set (none given: no selection set)",
+    )
+    p.add_argument(
+        "--phantomdance-select",
+        type=int,
+        help="phantomdance protocol: ids held aside as every fold's selection set (0: none)",
+    )
     p.add_argument("--select-seed", type=int, help="seed of the draw of the phantomdance selection ids")
-    p.add_argument("--params", type=Path, default=Path("params.yaml"),
-                   help="protocol and the folds section's defaults, if the file exists (default: params.yaml)")
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("params.yaml"),
+        help="protocol and the folds section's defaults, if the file exists (default: params.yaml)",
+    )
     p.add_argument("--out", required=True, type=Path)
 
     def run(args: argparse.Namespace) -> None:
@@ -311,8 +416,12 @@ def _add_folds(sub: argparse._SubParsersAction) -> None:
         project = ProjectConfig.load(args.params, required=False)
         protocol = args.protocol or project.protocol
         config = project.folds
-        overrides = {"phantomdance_folds": args.n_folds, "select_pieces": args.select_pieces,
-                     "phantomdance_select": args.phantomdance_select, "select_seed": args.select_seed}
+        overrides = {
+            "phantomdance_folds": args.n_folds,
+            "select_pieces": args.select_pieces,
+            "phantomdance_select": args.phantomdance_select,
+            "select_seed": args.select_seed,
+        }
         config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if v is not None})
         if args.pairs is not None:
             tracks = sorted(set(read_table(args.pairs, "pairs")["track"]))
@@ -345,5 +454,16 @@ def _add_inspect(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-COMMANDS = (_add_check_params, _add_download, _add_synth, _add_synth_other, _add_fetch, _add_features, _add_retarget, _add_show_pose,
-            _add_sync, _add_folds, _add_inspect)
+COMMANDS = (
+    _add_check_params,
+    _add_download,
+    _add_synth,
+    _add_synth_other,
+    _add_fetch,
+    _add_features,
+    _add_retarget,
+    _add_show_pose,
+    _add_sync,
+    _add_folds,
+    _add_inspect,
+)

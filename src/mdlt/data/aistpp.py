@@ -45,7 +45,7 @@ class SequenceName:
     choreo: int
 
     @classmethod
-    def parse(cls, name: str) -> "SequenceName":
+    def parse(cls, name: str) -> SequenceName:
         match = _NAME.match(name)
         if match is None:
             raise ValueError(f"{name!r} is not an AIST++ sequence name (g<GG>_s<BM|FM>_c.._d.._m<GG><i>_ch..)")
@@ -194,8 +194,9 @@ class AistppLayout:
             for sequence in sequences:
                 motion, k2d = self.motion_path(sequence), self.keypoints2d_path(sequence)
                 if not motion.is_file():
-                    raise FileNotFoundError(f"{motion}: motion of listed sequence {sequence} (another dance of "
-                                            f"{music_id}) is missing")
+                    raise FileNotFoundError(
+                        f"{motion}: motion of listed sequence {sequence} (another dance of {music_id}) is missing"
+                    )
                 dances.append((sequence, motion, k2d if k2d.is_file() else None))
             result[music_id] = dances
         return result
@@ -266,9 +267,7 @@ def load_motion(path: str | Path, keypoints2d_path: str | Path | None = None) ->
     if keypoints2d_path is not None:
         timestamps = load_timestamps(keypoints2d_path)
         if len(timestamps) != len(poses):
-            raise ValueError(
-                f"{keypoints2d_path}: {len(timestamps)} timestamps but {path} has {len(poses)} frames"
-            )
+            raise ValueError(f"{keypoints2d_path}: {len(timestamps)} timestamps but {path} has {len(poses)} frames")
     return Motion(
         name=path.stem,
         poses=poses.astype(np.float32).reshape(-1, N_SMPL_JOINTS, 3),
@@ -320,7 +319,7 @@ class ReleasePairs:
     """The pairs a local AIST++ copy yields, and why any music piece its split lists name is left out."""
 
     pairs: list[Pair]
-    dropped: dict[str, str]      # music id -> why it has no pair
+    dropped: dict[str, str]  # music id -> why it has no pair
     substituted: dict[str, str]  # music id -> which dance stands in for the paper's absent one
 
 
@@ -362,6 +361,8 @@ def validate_release(root: str | Path, genres: list[str] | tuple[str, ...] | Non
     if not pairs:
         shown = "\n  ".join(f"{m}: {why}" for m, why in list(dropped.items())[:12])
         more = f"\n  ... and {len(dropped) - 12} more" if len(dropped) > 12 else ""
-        raise FileNotFoundError(f"{layout.root}: this AIST++ copy has no complete pair (motion and music) of the "
-                                f"{len(paper)} music pieces its split lists name:\n  {shown}{more}")
+        raise FileNotFoundError(
+            f"{layout.root}: this AIST++ copy has no complete pair (motion and music) of the "
+            f"{len(paper)} music pieces its split lists name:\n  {shown}{more}"
+        )
     return ReleasePairs(pairs, dropped, substituted)

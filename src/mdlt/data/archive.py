@@ -33,6 +33,7 @@ class UnsafeArchiveError(ValueError):
 
 def _checked_name(raw: str, archive: Path) -> str:
     """The entry name as a relative POSIX path; UnsafeArchiveError if it could leave the target."""
+
     def refuse(why: str) -> UnsafeArchiveError:
         return UnsafeArchiveError(f"{archive}: refused: entry {raw!r} {why}")
 
@@ -97,8 +98,10 @@ class SafeArchive:
                 raise UnsafeArchiveError(f"{self.path}: refused: entry {info.filename!r} is not a regular file")
             if info.file_size > BOMB_MIN_BYTES and info.file_size > BOMB_RATIO * max(info.compress_size, 1):
                 raise UnsafeArchiveError(
-                    f"{self.path}: refused: entry {info.filename!r} expands {info.file_size / max(info.compress_size, 1):.0f}x "
-                    f"({info.compress_size} bytes to {info.file_size}), a compression bomb")
+                    f"{self.path}: refused: entry {info.filename!r} expands "
+                    f"{info.file_size / max(info.compress_size, 1):.0f}x "
+                    f"({info.compress_size} bytes to {info.file_size}), a compression bomb"
+                )
             self._add(info.filename, info, None if info.is_dir() else info.file_size)
 
     def _scan_tar(self) -> None:
@@ -108,8 +111,10 @@ class SafeArchive:
         for member in self._tar.getmembers():
             unpacked += member.size if member.isreg() else 0
             if unpacked > BOMB_MIN_BYTES and unpacked > BOMB_RATIO * packed:
-                raise UnsafeArchiveError(f"{self.path}: refused: its files expand past {BOMB_RATIO}x the archive's "
-                                         f"{packed} bytes, a compression bomb")
+                raise UnsafeArchiveError(
+                    f"{self.path}: refused: its files expand past {BOMB_RATIO}x the archive's "
+                    f"{packed} bytes, a compression bomb"
+                )
             if member.issym() or member.islnk():
                 raise UnsafeArchiveError(
                     f"{self.path}: refused: entry {member.name!r} is a link (to {member.linkname!r})"
@@ -118,7 +123,7 @@ class SafeArchive:
                 raise UnsafeArchiveError(f"{self.path}: refused: entry {member.name!r} is not a regular file")
             self._add(member.name, member, member.size if member.isreg() else None)
 
-    def __enter__(self) -> "SafeArchive":
+    def __enter__(self) -> SafeArchive:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -166,7 +171,7 @@ class SafeArchive:
         for name in names:
             if not name.startswith(strip):
                 raise ValueError(f"{self.path}: {name!r} is not under {strip!r}")
-            target = (dest / name[len(strip):]).resolve()
+            target = (dest / name[len(strip) :]).resolve()
             if root not in target.parents:
                 raise UnsafeArchiveError(f"{self.path}: refused: {name!r} would be written outside {dest}")
             target.parent.mkdir(parents=True, exist_ok=True)

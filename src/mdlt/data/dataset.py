@@ -51,8 +51,14 @@ def list_tracks(dataset: str, raw_dir: str | Path) -> list[Track]:
         layout = AistppLayout(raw_dir)
         others = layout.others()
         return [
-            Track(p.music_id, p.genre, p.audio_path, p.motion_path, p.keypoints2d_path,
-                  tuple(OtherDance(*dance) for dance in others.get(p.music_id, [])))
+            Track(
+                p.music_id,
+                p.genre,
+                p.audio_path,
+                p.motion_path,
+                p.keypoints2d_path,
+                tuple(OtherDance(*dance) for dance in others.get(p.music_id, [])),
+            )
             for p in layout.pairs()
         ]
     return [Track(p.track, None, p.audio_path, p.motion_path) for p in PhantomDanceLayout(raw_dir).pairs()]

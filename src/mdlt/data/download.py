@@ -32,13 +32,18 @@ import soundfile as sf
 from tqdm import tqdm
 
 from mdlt.data.aistpp import (
-    SPLIT_FILES, AistppLayout, check_genres, load_motion, select_pairs, validate_release,
+    SPLIT_FILES,
+    AistppLayout,
+    check_genres,
+    load_motion,
+    select_pairs,
+    validate_release,
 )
 from mdlt.data.archive import SafeArchive, check_archive
 from mdlt.data.fetch import FetchConfig, Manifest, Remote, default_download_dir, fetch, sha256_of
 from mdlt.data.phantomdance import PhantomDanceLayout, locate_release, read_motion_json
-from mdlt.fileio import atomic_dir
 from mdlt.data.synthetic import SynthConfig, generate
+from mdlt.fileio import atomic_dir
 
 # Official addresses (docs/data.md): the AIST++ annotation release (Google, CC BY 4.0) and the
 # AIST Dance Video Database's music (AIST, its own terms of use).
@@ -125,8 +130,11 @@ def import_aistpp(
     release = validate_release(root, genres)
     pairs = release.pairs
     if release.dropped:
-        tqdm.write(f"aistpp: {root}: {len(pairs)} of {len(pairs) + len(release.dropped)} music pieces have a pair; "
-                   f"the other {len(release.dropped)} are dropped (listed in aistpp.json)", file=sys.stderr)
+        tqdm.write(
+            f"aistpp: {root}: {len(pairs)} of {len(pairs) + len(release.dropped)} music pieces have a pair; "
+            f"the other {len(release.dropped)} are dropped (listed in aistpp.json)",
+            file=sys.stderr,
+        )
     layout = AistppLayout(root)
     with atomic_dir(out_dir) as tmp:
         ann = tmp / "annotations"
@@ -167,7 +175,7 @@ def import_aistpp(
                 "genres": list(genres) if genres is not None else "all",
                 "note": "keypoints2d pickles hold only the frame timestamps; see docs/data.md",
                 "pairs": records,
-                "dropped": release.dropped,          # music id -> why this copy gives it no pair
+                "dropped": release.dropped,  # music id -> why this copy gives it no pair
                 "substituted": release.substituted,  # music id -> the dance used instead of the paper's
             },
         )
@@ -184,9 +192,7 @@ def _archive_prefix(names: list[str], pattern: str, archive: Path) -> str:
     return prefixes.pop()
 
 
-def unpack_aistpp(
-    annotations: Path, music: Path, release: Path, genres: tuple[str, ...] | None = None
-) -> None:
+def unpack_aistpp(annotations: Path, music: Path, release: Path, genres: tuple[str, ...] | None = None) -> None:
     """Extract from the two archives only what the selected pairs need, as a release at `release`.
 
     The split and ignore lists come first, the pair rule picks the sequences, and only their motion
@@ -268,9 +274,10 @@ def import_phantomdance(source: PhantomDanceSource, out_dir: str | Path, progres
     if source.archive is None:
         raise FileNotFoundError(f"dataset phantomdance: no data given. {PHANTOMDANCE_HOWTO}")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    with SafeArchive(source.archive) as archive, tempfile.TemporaryDirectory(
-        prefix=f".{out_dir.name}.unpacked.", dir=out_dir.parent
-    ) as unpacked:
+    with (
+        SafeArchive(source.archive) as archive,
+        tempfile.TemporaryDirectory(prefix=f".{out_dir.name}.unpacked.", dir=out_dir.parent) as unpacked,
+    ):
         names = list(archive.files)
         prefix = _archive_prefix(names, r"motion/[^/]+\.json", source.archive)
         wanted = [n for n in names if re.fullmatch(rf"{re.escape(prefix)}(motion/[^/]+\.json|music/[^/]+\.wav)", n)]

@@ -20,10 +20,10 @@ import re
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable
 
 from tqdm import tqdm
 
@@ -76,10 +76,18 @@ def sha256_of(path: str | Path, progress: bool = False) -> str:
     """Hex SHA-256 of a file, read in pieces."""
     path = Path(path)
     digest = hashlib.sha256()
-    with open(path, "rb") as handle, tqdm(
-        total=path.stat().st_size, unit="B", unit_scale=True, unit_divisor=1024,
-        desc=f"sha256 {path.name}", disable=not progress, leave=False,
-    ) as bar:
+    with (
+        open(path, "rb") as handle,
+        tqdm(
+            total=path.stat().st_size,
+            unit="B",
+            unit_scale=True,
+            unit_divisor=1024,
+            desc=f"sha256 {path.name}",
+            disable=not progress,
+            leave=False,
+        ) as bar,
+    ):
         for block in iter(lambda: handle.read(_CHUNK_BYTES), b""):
             digest.update(block)
             bar.update(len(block))
@@ -121,7 +129,7 @@ class Manifest:
                 "bytes": size,
                 "sha256": digest,
                 "source": source,
-                "recorded": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                "recorded": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             }
             with atomic_path(self.path) as tmp:
                 tmp.write_text(json.dumps(self.entries, indent=2, sort_keys=True) + "\n")
@@ -190,10 +198,19 @@ def _transfer(url: str, part: Path, expected: int | None, config: FetchConfig, d
             raise _Refused(f"serves {total} bytes, the manifest records {expected}")
         mode = "ab" if offset else "wb"
         try:
-            with open(part, mode) as out, tqdm(
-                total=total, initial=offset, unit="B", unit_scale=True, unit_divisor=1024,
-                desc=desc, disable=not progress, leave=False,
-            ) as bar:
+            with (
+                open(part, mode) as out,
+                tqdm(
+                    total=total,
+                    initial=offset,
+                    unit="B",
+                    unit_scale=True,
+                    unit_divisor=1024,
+                    desc=desc,
+                    disable=not progress,
+                    leave=False,
+                ) as bar,
+            ):
                 for block in iter(lambda: response.read(_CHUNK_BYTES), b""):
                     out.write(block)
                     bar.update(len(block))
@@ -204,9 +221,7 @@ def _transfer(url: str, part: Path, expected: int | None, config: FetchConfig, d
         raise _Broken(f"transfer ended at byte {size} of {total}")
 
 
-def _from_mirror(
-    url: str, part: Path, expected: int | None, config: FetchConfig, desc: str, progress: bool
-) -> None:
+def _from_mirror(url: str, part: Path, expected: int | None, config: FetchConfig, desc: str, progress: bool) -> None:
     """Download `url` into `part`, retrying broken transfers with exponential backoff."""
     for attempt in range(config.retries + 1):
         try:
@@ -268,7 +283,9 @@ def fetch(
         return final
     kept = f"\n{part} keeps the bytes received so far; the next run resumes from them." if part.exists() else ""
     raise DownloadError(
-        f"could not download {remote.file} into {dest_dir}:\n" + "\n".join(failures) + kept
+        f"could not download {remote.file} into {dest_dir}:\n"
+        + "\n".join(failures)
+        + kept
         + (f"\n{hint}" if hint else "")
     )
 

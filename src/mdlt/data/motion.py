@@ -33,9 +33,7 @@ class Motion:
         if self.trans.shape != (n, 3):
             raise ValueError(f"{self.name}: trans must be ({n}, 3), got {self.trans.shape}")
         if self.timestamps is not None and self.timestamps.shape != (n,):
-            raise ValueError(
-                f"{self.name}: {len(self.timestamps)} timestamps for {n} motion frames"
-            )
+            raise ValueError(f"{self.name}: {len(self.timestamps)} timestamps for {n} motion frames")
         if self.fps <= 0:
             raise ValueError(f"{self.name}: fps must be positive, got {self.fps}")
 

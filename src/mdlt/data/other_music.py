@@ -127,8 +127,15 @@ def _kick_and_clap(kick_hz: float, rng: np.random.Generator, rate: int) -> tuple
     return kick, clap
 
 
-def _place_pad(track: np.ndarray, chords: list[tuple[int, ...]], b: int, beat: float, rng: np.random.Generator,
-               rate: int, v: Variation) -> None:
+def _place_pad(
+    track: np.ndarray,
+    chords: list[tuple[int, ...]],
+    b: int,
+    beat: float,
+    rng: np.random.Generator,
+    rate: int,
+    v: Variation,
+) -> None:
     """On every fourth beat `b`, the next of `chords` (moved by `v.transpose`) as a pad held for four beats."""
     if b % 4 == 0:
         pad = sum(_saw(_midi(m + v.transpose), int(4 * beat * rate), rng, rate) for m in chords[(b // 4) % 4])
@@ -144,9 +151,14 @@ def pop_with_vocal(rng: np.random.Generator, seconds: float, rate: int, v: Varia
         _place(track, kick, b * beat, rate, 0.8 if b % 2 == 0 else 0.0)
         _place(track, clap, b * beat, rate, 0.35 if b % 2 == 1 else 0.0)
         _place_pad(track, chords, b, beat, rng, rate, v)
-    vowels = [[(730, 90), (1090, 110), (2440, 170)], [(270, 60), (2290, 100), (3010, 120)],
-              [(570, 80), (840, 100), (2410, 150)]]  # a, i, o
-    melody = 220 * v.pitch * 2 ** (rng.choice([0, 2, 3, 5, 7], size=int(seconds / (2 * beat))) / 12)  # a note per two beats
+    vowels = [
+        [(730, 90), (1090, 110), (2440, 170)],
+        [(270, 60), (2290, 100), (3010, 120)],
+        [(570, 80), (840, 100), (2410, 150)],
+    ]  # a, i, o
+    melody = (
+        220 * v.pitch * 2 ** (rng.choice([0, 2, 3, 5, 7], size=int(seconds / (2 * beat))) / 12)
+    )  # a note per two beats
     f0 = np.repeat(melody, int(2 * beat * rate))[:n]
     f0 = np.pad(f0, (0, n - len(f0)), mode="edge") * (1 + 0.01 * np.sin(2 * np.pi * 5.5 * np.arange(n) / rate))
     note = np.arange(n) // int(2 * beat * rate)
@@ -166,7 +178,9 @@ def electronic_speeding_up(rng: np.random.Generator, seconds: float, rate: int, 
         bpm = (124 if t < seconds / 2 else 140) * v.tempo_scale
         _place(track, kick, t, rate, 0.9)
         _place(track, hat, t + 30 / bpm, rate, 0.3)
-        bass = np.sin(2 * np.pi * 41.2 * v.pitch * 2 ** ((b % 8 in (3, 6)) * 7 / 12) * np.arange(int(0.2 * rate)) / rate)
+        bass = np.sin(
+            2 * np.pi * 41.2 * v.pitch * 2 ** ((b % 8 in (3, 6)) * 7 / 12) * np.arange(int(0.2 * rate)) / rate
+        )
         _place(track, bass * _envelope(len(bass), 0.01, 0.1, rate), t + 30 / bpm, rate, 0.5)
         t, b = t + 60 / bpm, b + 1
     time = np.arange(n) / rate
@@ -189,8 +203,9 @@ def waltz_swelling(rng: np.random.Generator, seconds: float, rate: int, v: Varia
 def noisy_phone_mix(rng: np.random.Generator, seconds: float, rate: int, v: Variation = SCORED) -> np.ndarray:
     mix = 0.6 * pop_with_vocal(rng, seconds, rate, v) + 0.4 * electronic_speeding_up(rng, seconds, rate, v)
     mix /= np.abs(mix).max() + 1e-9
-    pink = lfilter([0.049922, -0.095993, 0.050612, -0.004408], [1, -2.494956, 2.017265, -0.522189],
-                   rng.standard_normal(len(mix)))
+    pink = lfilter(
+        [0.049922, -0.095993, 0.050612, -0.004408], [1, -2.494956, 2.017265, -0.522189], rng.standard_normal(len(mix))
+    )
     mix = mix + 0.1 * pink / (np.std(pink) + 1e-9) * np.std(mix)
     return np.clip(2.5 * mix, -0.8, 0.8)  # a loud, clipped phone recording
 
@@ -216,8 +231,12 @@ def verse_and_chorus(rng: np.random.Generator, seconds: float, rate: int, v: Var
 
 
 CLIPS: dict[str, Callable[[np.random.Generator, float, int, Variation], np.ndarray]] = {
-    "pop-vocal": pop_with_vocal, "electronic-speeding-up": electronic_speeding_up, "waltz-swelling": waltz_swelling,
-    "noisy-phone-mix": noisy_phone_mix, "verse-and-chorus": verse_and_chorus}
+    "pop-vocal": pop_with_vocal,
+    "electronic-speeding-up": electronic_speeding_up,
+    "waltz-swelling": waltz_swelling,
+    "noisy-phone-mix": noisy_phone_mix,
+    "verse-and-chorus": verse_and_chorus,
+}
 
 
 def selection_variation(rng: np.random.Generator) -> Variation:
@@ -225,8 +244,9 @@ def selection_variation(rng: np.random.Generator) -> Variation:
     return Variation(tempo_scale=float(rng.uniform(0.8, 1.25)), transpose=int(rng.integers(-5, 7)))
 
 
-def write_other_music(folder: str | Path, config: OtherMusicConfig = OtherMusicConfig(),
-                      selection: bool = False) -> dict[str, Path]:
+def write_other_music(
+    folder: str | Path, config: OtherMusicConfig = OtherMusicConfig(), selection: bool = False
+) -> dict[str, Path]:
     """The five clips as `<name>.wav` in `folder` (each peak-normalised to 0.9, 16-bit); the folder is
     written whole or not at all (`mdlt.fileio.atomic_dir`). Returns name -> path. With `selection`, the
     other songs of the same kinds (module docstring), `<name>-<j>.wav`, on which settings may be chosen."""
@@ -241,8 +261,9 @@ def write_other_music(folder: str | Path, config: OtherMusicConfig = OtherMusicC
         for name, (make, seed, varied) in songs.items():
             rng = np.random.default_rng(seed)
             audio = make(rng, config.seconds, config.sample_rate, selection_variation(rng) if varied else SCORED)
-            sf.write(tmp / f"{name}.wav", 0.9 * audio / (np.abs(audio).max() + 1e-9), config.sample_rate,
-                     subtype="PCM_16")
+            sf.write(
+                tmp / f"{name}.wav", 0.9 * audio / (np.abs(audio).max() + 1e-9), config.sample_rate, subtype="PCM_16"
+            )
     return {name: folder / f"{name}.wav" for name in songs}
 
 

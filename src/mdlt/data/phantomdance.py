@@ -39,9 +39,30 @@ from mdlt.data.motion import N_SMPL_JOINTS, Motion
 
 # PhantomDance's names of the 24 SMPL bones; position i is SMPL joint i (mdlt.skeleton.SMPL_JOINT_NAMES).
 PHANTOMDANCE_BONES = (
-    "Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle", "R_Ankle",
-    "Spine3", "L_Foot", "R_Foot", "Neck", "L_Collar", "R_Collar", "Head", "L_Shoulder",
-    "R_Shoulder", "L_Elbow", "R_Elbow", "L_Wrist", "R_Wrist", "L_Hand", "R_Hand",
+    "Pelvis",
+    "L_Hip",
+    "R_Hip",
+    "Spine1",
+    "L_Knee",
+    "R_Knee",
+    "Spine2",
+    "L_Ankle",
+    "R_Ankle",
+    "Spine3",
+    "L_Foot",
+    "R_Foot",
+    "Neck",
+    "L_Collar",
+    "R_Collar",
+    "Head",
+    "L_Shoulder",
+    "R_Shoulder",
+    "L_Elbow",
+    "R_Elbow",
+    "L_Wrist",
+    "R_Wrist",
+    "L_Hand",
+    "R_Hand",
 )
 MOTION_FPS = 30.0
 MUSIC_SAMPLE_RATE = 16_000
@@ -80,8 +101,10 @@ def read_motion_json(path: str | Path) -> PhantomDanceFrames:
         raise FileNotFoundError(f"{path}: no such file")
     size = path.stat().st_size
     if size > MAX_MOTION_JSON_BYTES:
-        raise ValueError(f"{path}: {size / 2**20:.0f} MiB is more than a PhantomDance motion file holds "
-                         f"(at most {MAX_MOTION_JSON_BYTES >> 20} MiB, over an hour at 30 fps); not read")
+        raise ValueError(
+            f"{path}: {size / 2**20:.0f} MiB is more than a PhantomDance motion file holds "
+            f"(at most {MAX_MOTION_JSON_BYTES >> 20} MiB, over an hour at 30 fps); not read"
+        )
     text = path.read_text(encoding="utf-8", errors="replace")
     if not text.strip():
         raise ValueError(f"{path}: empty file, expected a PhantomDance motion JSON")
@@ -105,7 +128,8 @@ def read_motion_json(path: str | Path) -> PhantomDanceFrames:
         absent = sorted(set(PHANTOMDANCE_BONES) - set(names))
         raise ValueError(
             f"{path}: bone_name must list the 24 SMPL bones once each, got {len(names)} names"
-            + (f"; unknown {unknown}" if unknown else "") + (f"; missing {absent}" if absent else "")
+            + (f"; unknown {unknown}" if unknown else "")
+            + (f"; missing {absent}" if absent else "")
         )
 
     positions = _array(data, "root_positions", path)
@@ -113,13 +137,9 @@ def read_motion_json(path: str | Path) -> PhantomDanceFrames:
     if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) == 0:
         raise ValueError(f"{path}: root_positions must be T x 3 with T > 0, got shape {positions.shape}")
     if rotations.ndim != 3 or rotations.shape[1:] != (N_SMPL_JOINTS, 4):
-        raise ValueError(
-            f"{path}: rotations must be T x 24 x 4 (quaternions x, y, z, w), got shape {rotations.shape}"
-        )
+        raise ValueError(f"{path}: rotations must be T x 24 x 4 (quaternions x, y, z, w), got shape {rotations.shape}")
     if len(rotations) != len(positions):
-        raise ValueError(
-            f"{path}: root_positions has {len(positions)} frames but rotations has {len(rotations)}"
-        )
+        raise ValueError(f"{path}: root_positions has {len(positions)} frames but rotations has {len(rotations)}")
     for key, array in (("root_positions", positions), ("rotations", rotations)):
         bad = ~np.isfinite(array)
         if bad.any():
@@ -209,7 +229,8 @@ class PhantomDanceLayout:
         unpaired += [f"music/{i}.wav has no motion/{i}.json" for i in sorted(set(music) - set(motions))]
         if unpaired:
             raise FileNotFoundError(
-                f"{self.root}: {len(unpaired)} unpaired file(s): " + "; ".join(unpaired[:10])
+                f"{self.root}: {len(unpaired)} unpaired file(s): "
+                + "; ".join(unpaired[:10])
                 + (" ..." if len(unpaired) > 10 else "")
             )
         if not motions:

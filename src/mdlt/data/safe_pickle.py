@@ -26,8 +26,11 @@ _ALLOWED = {
     ("_codecs", "encode"),  # bytes in protocol-2 pickles written by Python 3 (a pure string function)
 }
 # scipy sparse matrices as SMPL model files hold them (old and new module names) -> their format.
-_SPARSE = {(module, f"{fmt}_matrix"): fmt for fmt in ("csc", "csr")
-           for module in (f"scipy.sparse.{fmt}", f"scipy.sparse._{fmt}")}
+_SPARSE = {
+    (module, f"{fmt}_matrix"): fmt
+    for fmt in ("csc", "csr")
+    for module in (f"scipy.sparse.{fmt}", f"scipy.sparse._{fmt}")
+}
 
 
 class _SparseStandIn:
@@ -80,8 +83,10 @@ class _RestrictedUnpickler(pickle.Unpickler):
         if self._sparse and (module, name) in _SPARSE:
             return type(name, (_SparseStandIn,), {"format": _SPARSE[module, name]})
         if module.startswith("chumpy"):
-            raise UnsafePickleError(f"{self._source}: refused to load: the pickle holds chumpy objects "
-                                    f"({module}.{name}); use the chumpy-free model file")
+            raise UnsafePickleError(
+                f"{self._source}: refused to load: the pickle holds chumpy objects "
+                f"({module}.{name}); use the chumpy-free model file"
+            )
         raise UnsafePickleError(
             f"{self._source}: refused to load: the pickle asks for {module}.{name}; "
             "only numpy arrays and plain containers are accepted"

@@ -28,8 +28,12 @@ from mdlt.fileio import atomic_path
 SCHEMA_VERSION = 1
 ANGLE_COLUMNS = ("q1", "q2", "q3", "q4")
 KINDS = ("features", "angles", "pairs", "dancers")
-_INDEX = {"features": ("track", "frame", "t"), "angles": ("track", "frame", "t"), "pairs": ("track", "genre", "frame", "t"),
-          "dancers": ("track", "dancer", "frame", "t")}
+_INDEX = {
+    "features": ("track", "frame", "t"),
+    "angles": ("track", "frame", "t"),
+    "pairs": ("track", "genre", "frame", "t"),
+    "dancers": ("track", "dancer", "frame", "t"),
+}
 _STRINGS = ("track", "genre", "dancer")  # the string columns a table may have
 
 
@@ -65,15 +69,25 @@ def expected_columns(kind: str, columns: list[str] | None = None) -> tuple[str, 
     if kind not in KINDS:
         raise ValueError(f"unknown table kind {kind!r}: expected one of {', '.join(KINDS)}")
     features = _feature_columns_in(columns or [])
-    body = {"features": features, "angles": ANGLE_COLUMNS, "pairs": (*features, *ANGLE_COLUMNS),
-            "dancers": ANGLE_COLUMNS}[kind]
+    body = {
+        "features": features,
+        "angles": ANGLE_COLUMNS,
+        "pairs": (*features, *ANGLE_COLUMNS),
+        "dancers": ANGLE_COLUMNS,
+    }[kind]
     return (*_INDEX[kind], *body)
 
 
 def empty_dancers() -> pd.DataFrame:
     """A dancers table with no rows (a data set without other dances), its columns of the right dtypes."""
-    table = pd.DataFrame({"track": pd.Series([], dtype=str), "dancer": pd.Series([], dtype=str),
-                          "frame": pd.Series([], dtype=np.int64), "t": pd.Series([], dtype=np.float64)})
+    table = pd.DataFrame(
+        {
+            "track": pd.Series([], dtype=str),
+            "dancer": pd.Series([], dtype=str),
+            "frame": pd.Series([], dtype=np.int64),
+            "t": pd.Series([], dtype=np.float64),
+        }
+    )
     for name in ANGLE_COLUMNS:
         table[name] = pd.Series([], dtype=np.float32)
     return table
@@ -99,7 +113,9 @@ def validate(table: pd.DataFrame, kind: str, source: str | Path = "table") -> pd
     missing = [c for c in expected if c not in columns]
     extra = [c for c in columns if c not in expected]
     if missing or extra:
-        parts = ([f"missing columns {missing[:10]}"] if missing else []) + ([f"extra columns {extra[:10]}"] if extra else [])
+        parts = ([f"missing columns {missing[:10]}"] if missing else []) + (
+            [f"extra columns {extra[:10]}"] if extra else []
+        )
         raise ValueError(f"{source}: not a valid {kind} table: {'; '.join(parts)}")
     if columns != list(expected):
         raise ValueError(f"{source}: {kind} columns are out of order (expected {list(expected[:6])}…)")
@@ -125,7 +141,10 @@ def validate(table: pd.DataFrame, kind: str, source: str | Path = "table") -> pd
     wrong = [c for c in values if table[c].dtype != np.float32]
     if wrong:
         raise dtype_error(wrong[0], "float32")
-    for group, names in (("angle", [c for c in values if c in ANGLE_COLUMNS]), ("feature", [c for c in values if c not in ANGLE_COLUMNS])):
+    for group, names in (
+        ("angle", [c for c in values if c in ANGLE_COLUMNS]),
+        ("feature", [c for c in values if c not in ANGLE_COLUMNS]),
+    ):
         if not names:
             continue
         bad = ~np.isfinite(table[names].to_numpy())

@@ -27,8 +27,17 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from mdlt.data.aistpp import GENRES, MOTION_FPS, PIECES_PER_GENRE
-from mdlt.data.synthetic_music import (PLAIN, GenreStyle, MusicPlan, draw_production, genre_style, loudness, master,
-                                       plan_piece, render_mix)
+from mdlt.data.synthetic_music import (
+    PLAIN,
+    GenreStyle,
+    MusicPlan,
+    draw_production,
+    genre_style,
+    loudness,
+    master,
+    plan_piece,
+    render_mix,
+)
 from mdlt.fileio import atomic_dir
 
 # rad, σ of each choreography's perturbation of its genre's key poses: no two dancers move the same,
@@ -62,8 +71,10 @@ class SynthConfig:
             raise ValueError(f"data.synthetic.pieces must be 1..{PIECES_PER_GENRE}, got {self.pieces}")
         low, high = self.seconds
         if not 2.0 <= low <= high <= MAX_SECONDS:
-            raise ValueError(f"data.synthetic.seconds must be [min, max] with 2 <= min <= max <= {MAX_SECONDS} "
-                             f"(a piece is rendered whole in memory), got {self.seconds}")
+            raise ValueError(
+                f"data.synthetic.seconds must be [min, max] with 2 <= min <= max <= {MAX_SECONDS} "
+                f"(a piece is rendered whole in memory), got {self.seconds}"
+            )
         if not 8000 <= self.sample_rate <= 192_000:
             raise ValueError(f"data.synthetic.sample_rate must be 8000 to 192000 Hz, got {self.sample_rate}")
 
@@ -83,8 +94,16 @@ def arm_keyframes(style: GenreStyle, rng: np.random.Generator) -> np.ndarray:
     return np.clip(style.motif + rng.normal(0.0, _VARIATION, style.motif.shape), low, high)
 
 
-def _move_body(poses: np.ndarray, t: np.ndarray, beats: np.ndarray, loud: np.ndarray, amp: np.ndarray,
-               left: np.ndarray, ease: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def _move_body(
+    poses: np.ndarray,
+    t: np.ndarray,
+    beats: np.ndarray,
+    loud: np.ndarray,
+    amp: np.ndarray,
+    left: np.ndarray,
+    ease: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Everything but the right arm moves with the beat too, with its own phase: the left arm's `left`
     poses (N, 4), legs, spine, head and heading are set in `poses` (N, 24, 3); returns the pelvis
     translation (N, 3)."""

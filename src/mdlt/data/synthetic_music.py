@@ -48,7 +48,9 @@ class GenreStyle:
     odd_only: bool  # square-like timbre (odd harmonics only)
     minor: bool  # minor or major key
     keys_per_beat: float  # arm key poses per beat: 2 = moves on every half beat, 0.5 = every other beat
-    motif: np.ndarray = field(repr=False)  # (2, 2, 4) [quiet, loud] x [on-key, off-key] arm poses: pan, lift, elbow, wrist (rad)
+    motif: np.ndarray = field(
+        repr=False
+    )  # (2, 2, 4) [quiet, loud] x [on-key, off-key] arm poses: pan, lift, elbow, wrist (rad)
 
 
 def genre_style(genre: str) -> GenreStyle:
@@ -120,17 +122,17 @@ def plan_piece(music_id: str, rng: np.random.Generator, seconds: tuple[float, fl
 class Production:
     """How one piece is mixed and mastered: what makes two pieces of a genre sound unlike each other."""
 
-    timbre: float = 1.0          # multiplies the genre's harmonic rolloff (> 1: duller, < 1: brighter)
-    drums: float = 1.0           # mix gains of the drums, chords and bass
+    timbre: float = 1.0  # multiplies the genre's harmonic rolloff (> 1: duller, < 1: brighter)
+    drums: float = 1.0  # mix gains of the drums, chords and bass
     chords: float = 1.0
     bass: float = 1.0
-    lead: float = 0.0            # level of a frequency-modulated lead line with vibrato (0: none)
-    lead_ratio: float = 1.0      # its modulator / carrier frequency ratio (1: brass-like, 2: reed-like)
-    lowpass_hz: float = 0.0      # cutoff of a one-pole low-pass on the mix, as a dull room or speaker (0: none)
-    drive: float = 0.0           # tanh saturation of the master, as a loud master or a phone (0: none)
-    noise_db: float = 0.0        # coloured noise this many dB below the music's RMS (0: none)
-    noise_colour: float = 0.0    # its one-pole low-pass coefficient (0: white, towards 1: darker)
-    peak: float = 0.9            # peak level of the finished piece
+    lead: float = 0.0  # level of a frequency-modulated lead line with vibrato (0: none)
+    lead_ratio: float = 1.0  # its modulator / carrier frequency ratio (1: brass-like, 2: reed-like)
+    lowpass_hz: float = 0.0  # cutoff of a one-pole low-pass on the mix, as a dull room or speaker (0: none)
+    drive: float = 0.0  # tanh saturation of the master, as a loud master or a phone (0: none)
+    noise_db: float = 0.0  # coloured noise this many dB below the music's RMS (0: none)
+    noise_colour: float = 0.0  # its one-pole low-pass coefficient (0: white, towards 1: darker)
+    peak: float = 0.9  # peak level of the finished piece
 
 
 PLAIN = Production()
@@ -139,6 +141,7 @@ PLAIN = Production()
 def draw_production(rng: np.random.Generator) -> Production:
     """One piece's production: timbre, mix and level differ in every piece; the lead line, low-pass,
     saturation and noise are each in 40-50 % of them."""
+
     def sometimes(p: float, low: float, high: float) -> float:
         value = float(rng.uniform(low, high))  # drawn either way, so one effect's absence moves no other draw
         return value if rng.uniform() < p else 0.0
@@ -178,7 +181,9 @@ def _drum_samples(sr: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     sweep = 45.0 + 90.0 * np.exp(-t / 0.03)  # kick: pitch falls from 135 Hz to 45 Hz
     kick = np.sin(2 * np.pi * np.cumsum(sweep) / sr) * np.exp(-t / 0.09)
     noise = rng.standard_normal(len(t))
-    snare = 0.6 * np.diff(noise, prepend=0.0) * np.exp(-t / 0.05) + 0.5 * np.sin(2 * np.pi * 190 * t) * np.exp(-t / 0.03)
+    snare = 0.6 * np.diff(noise, prepend=0.0) * np.exp(-t / 0.05) + 0.5 * np.sin(2 * np.pi * 190 * t) * np.exp(
+        -t / 0.03
+    )
     hat = np.diff(np.diff(rng.standard_normal(len(t)), prepend=0.0), prepend=0.0) * np.exp(-t / 0.012)
     return {"kick": kick, "snare": snare / np.abs(snare).max(), "hat": 0.25 * hat / np.abs(hat).max()}
 
@@ -198,8 +203,14 @@ def render_music(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gen
     return master(render_mix(plan, style, sr, rng), PLAIN, sr, rng)
 
 
-def render_mix(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Generator,
-               production: Production = PLAIN, production_rng: np.random.Generator | None = None) -> np.ndarray:
+def render_mix(
+    plan: MusicPlan,
+    style: GenreStyle,
+    sr: int,
+    rng: np.random.Generator,
+    production: Production = PLAIN,
+    production_rng: np.random.Generator | None = None,
+) -> np.ndarray:
     """The piece's mix as float64 mono samples, before mastering (`master`).
 
     `production_rng` draws the lead line's notes (needed when `production.lead`); `rng` draws the rest,
@@ -239,7 +250,12 @@ def render_mix(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gener
         # Chords: a triad on the scale degree, one swell per bar, louder when intense.
         if degree not in chords:  # the progression has four chords: render each once
             chord = sum(
-                _tone(float(_midi_hz(60 + plan.key + scale[(degree + k) % 7] + 12 * ((degree + k) // 7))), bar_len, sr, style)
+                _tone(
+                    float(_midi_hz(60 + plan.key + scale[(degree + k) % 7] + 12 * ((degree + k) // 7))),
+                    bar_len,
+                    sr,
+                    style,
+                )
                 for k in (0, 2, 4)
             )
             envelope = np.minimum(1.0, np.arange(bar_len) / (0.05 * sr)) * np.exp(-np.arange(bar_len) / (sr * 2.0))
@@ -256,8 +272,9 @@ def render_mix(plan: MusicPlan, style: GenreStyle, sr: int, rng: np.random.Gener
             beats_per_note = int(production_rng.choice([1, 2]))
             for beat in range(0, 4, beats_per_note):
                 pitch = 72 + plan.key + scale[(degree + int(production_rng.choice([0, 2, 4, 7]))) % 7]
-                note = _lead_note(float(_midi_hz(pitch)), int(beats_per_note * 4 * step * sr * 0.95), sr,
-                                  production.lead_ratio)
+                note = _lead_note(
+                    float(_midi_hz(pitch)), int(beats_per_note * 4 * step * sr * 0.95), sr, production.lead_ratio
+                )
                 place(note, bar_start + 4 * beat * step, production.lead * level)
     audio = audio[:n]
     # Master gain follows the section intensity (smoothed), so loudness tracks the sections.
@@ -277,7 +294,9 @@ def master(music: np.ndarray, production: Production, sr: int, rng: np.random.Ge
     if production.drive:
         audio = np.tanh(production.drive * audio) / np.tanh(production.drive)
     if production.noise_db:
-        noise = lfilter([1.0 - production.noise_colour], [1.0, -production.noise_colour], rng.standard_normal(len(audio)))
+        noise = lfilter(
+            [1.0 - production.noise_colour], [1.0, -production.noise_colour], rng.standard_normal(len(audio))
+        )
         audio = audio + noise * np.sqrt(np.mean(audio**2)) / np.std(noise) * 10 ** (-production.noise_db / 20)
     return (production.peak * audio / np.abs(audio).max()).astype(np.float32)
 

@@ -3,5 +3,14 @@
 from mdlt.deploy.chain import STEPS, DeployConfig, Deployed, LiveChain, deploy, deploy_piece, music_beats
 from mdlt.deploy.steps import WideningConfig, dance_spread
 
-__all__ = ["STEPS", "DeployConfig", "Deployed", "LiveChain", "WideningConfig", "dance_spread", "deploy",
-           "deploy_piece", "music_beats"]
+__all__ = [
+    "STEPS",
+    "DeployConfig",
+    "Deployed",
+    "LiveChain",
+    "WideningConfig",
+    "dance_spread",
+    "deploy",
+    "deploy_piece",
+    "music_beats",
+]

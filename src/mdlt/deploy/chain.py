@@ -24,9 +24,18 @@ import numpy as np
 
 from mdlt.audio.recipe import FeatureConfig
 from mdlt.data.schema import beat_frames
+from mdlt.deploy.steps import (
+    StreamingSmoother,
+    WideningConfig,
+    arm_dynamics,
+    beats_to_ease,
+    ease_into_beats,
+    project_dynamics,
+    project_step,
+    smooth,
+    widen_slow_moves,
+)
 from mdlt.metrics import wrap_angle
-from mdlt.deploy.steps import (StreamingSmoother, WideningConfig, arm_dynamics, beats_to_ease, ease_into_beats,
-                               project_dynamics, project_step, smooth, widen_slow_moves)
 from mdlt.robot.safety import Limits, SafetyReport, limit_trajectory
 
 STEPS = ("project", "smooth", "widen", "ease", "filter")
@@ -38,18 +47,24 @@ class DeployConfig:
     """params.yaml `deploy:`; defaults match it. 0 (false) turns a step off; the filter is always on."""
 
     dynamics_fraction: float = 0.8  # project: within this fraction of the UR3's velocity and acceleration limits
-    smoothing_s: float = 0.1        # smooth: σ (s) of the zero-phase Gaussian
+    smoothing_s: float = 0.1  # smooth: σ (s) of the zero-phase Gaussian
     widening: WideningConfig = field(default_factory=WideningConfig)  # widen: floor, σ of the slow moves, gain cap
-    beat_easing: float = 0.9        # ease: the arm's speed on a beat is (1 - this) times its own
-    ease_weak_beats: bool = True    # ease also into the weak beats of a quiet intro and ending, which the beat
-                                    # tracker trims from the features' `beat` (mdlt.audio.with_weak_edge_beats)
-    limit_fraction: float = 1.0     # filter: keep within this fraction of the `robot:` limits (0.5 for a first run)
+    beat_easing: float = 0.9  # ease: the arm's speed on a beat is (1 - this) times its own
+    ease_weak_beats: bool = True  # ease also into the weak beats of a quiet intro and ending, which the beat
+    # tracker trims from the features' `beat` (mdlt.audio.with_weak_edge_beats)
+    limit_fraction: float = 1.0  # filter: keep within this fraction of the `robot:` limits (0.5 for a first run)
 
     def __post_init__(self) -> None:
-        if (not 0 <= self.dynamics_fraction <= 1 or not 0 <= self.smoothing_s < float("inf")
-                or not 0 <= self.beat_easing <= 1 or not 0 < self.limit_fraction <= 1):
-            raise ValueError("params.yaml: deploy needs 0 <= dynamics_fraction <= 1, smoothing_s >= 0 (finite), "
-                             f"0 <= beat_easing <= 1 and 0 < limit_fraction <= 1; got {self}")
+        if (
+            not 0 <= self.dynamics_fraction <= 1
+            or not 0 <= self.smoothing_s < float("inf")
+            or not 0 <= self.beat_easing <= 1
+            or not 0 < self.limit_fraction <= 1
+        ):
+            raise ValueError(
+                "params.yaml: deploy needs 0 <= dynamics_fraction <= 1, smoothing_s >= 0 (finite), "
+                f"0 <= beat_easing <= 1 and 0 < limit_fraction <= 1; got {self}"
+            )
         if not isinstance(self.ease_weak_beats, bool):
             raise ValueError(f"params.yaml: deploy.ease_weak_beats must be true or false, got {self.ease_weak_beats!r}")
 
@@ -58,9 +73,9 @@ class DeployConfig:
 class Deployed:
     """A trajectory after the chain, and what each step did."""
 
-    poses: np.ndarray          # (T, J) the safe angles, rad
+    poses: np.ndarray  # (T, J) the safe angles, rad
     changed: dict[str, float]  # step -> share of frames it changed (the steps that ran)
-    safety: SafetyReport       # the filter's own account
+    safety: SafetyReport  # the filter's own account
 
 
 def music_beats(onset: np.ndarray, beats: np.ndarray, recipe: FeatureConfig, config: DeployConfig) -> np.ndarray:
@@ -82,8 +97,14 @@ def _filter(poses: np.ndarray, fps: float, robot, config: DeployConfig) -> tuple
     return limit_trajectory(poses, 1.0 / fps, limits)
 
 
-def deploy(poses: np.ndarray, fps: float, robot, config: DeployConfig = DeployConfig(),
-           beats: np.ndarray | None = None, spread: np.ndarray | None = None) -> Deployed:
+def deploy(
+    poses: np.ndarray,
+    fps: float,
+    robot,
+    config: DeployConfig = DeployConfig(),
+    beats: np.ndarray | None = None,
+    spread: np.ndarray | None = None,
+) -> Deployed:
     """The whole chain (module docstring) on one piece's angles (T, J) at `fps`, for `robot` (a
     RobotConfig). `beats`: the frames to ease into (`music_beats`; None: not eased); `spread`: the
     training dances' spread per joint (`mdlt.deploy.dance_spread`; None or empty: not widened)."""
@@ -95,7 +116,8 @@ def deploy(poses: np.ndarray, fps: float, robot, config: DeployConfig = DeployCo
         "project": lambda q: project_dynamics(q, arm_dynamics(robot, config.dynamics_fraction, fps)),
         "smooth": lambda q: smooth(q, config.smoothing_s * fps),
         "widen": (lambda q: widen_slow_moves(q, np.asarray(spread), config.widening, fps, limits))
-        if spread is not None and len(spread) else None,
+        if spread is not None and len(spread)
+        else None,
         "ease": (lambda q: ease_into_beats(q, beats, config.beat_easing, limits)) if beats is not None else None,
     }
     changed = {}
@@ -108,8 +130,9 @@ def deploy(poses: np.ndarray, fps: float, robot, config: DeployConfig = DeployCo
     return Deployed(safe, changed, report)
 
 
-def deploy_piece(poses: np.ndarray, raw: np.ndarray, recipe: FeatureConfig, robot, config: DeployConfig,
-                 spread) -> tuple[Deployed, np.ndarray | None]:
+def deploy_piece(
+    poses: np.ndarray, raw: np.ndarray, recipe: FeatureConfig, robot, config: DeployConfig, spread
+) -> tuple[Deployed, np.ndarray | None]:
     """`deploy` of a piece's generated `poses`, eased into the beats of its raw features `raw` (T, F; the
     recipe's columns) and widened to `spread`; and the beats eased into (None: not eased). `mdlt dance`
     and the evaluation's `deployed` layer both run this, so the two are one computation."""
@@ -157,6 +180,9 @@ class LiveChain:
         """The stream's final frames (T, J) through the filter, with each step's share of changed frames."""
         raw, projected = np.asarray(self.raw), np.asarray(self.projected)
         safe, report = _filter(np.asarray(poses, np.float64), self.fps, self.robot, self.config)
-        changed = {"project": _share(raw, projected), "smooth": _share(projected, poses),
-                   "filter": report.frames_changed / max(report.frames, 1)}
+        changed = {
+            "project": _share(raw, projected),
+            "smooth": _share(projected, poses),
+            "filter": report.frames_changed / max(report.frames, 1),
+        }
         return Deployed(safe, changed, report)

@@ -33,8 +33,9 @@ def smooth(poses: np.ndarray, sigma_frames: float) -> np.ndarray:
     return np.angle(np.exp(1j * smoothed)).astype(poses.dtype)
 
 
-def beats_to_ease(onset: np.ndarray, beats: np.ndarray, recipe: FeatureConfig, strength: float,
-                  weak_edge_beats: bool) -> np.ndarray:
+def beats_to_ease(
+    onset: np.ndarray, beats: np.ndarray, recipe: FeatureConfig, strength: float, weak_edge_beats: bool
+) -> np.ndarray:
     """The frames `ease_into_beats` eases into: the features' `beat` column's (`beats`), with the weak beats
     of a quiet intro and ending found from their `onset` column (`mdlt.audio.with_weak_edge_beats` with the
     features' `recipe`) when the easing is on (`strength` > 0) and `weak_edge_beats` asks for them."""
@@ -43,8 +44,9 @@ def beats_to_ease(onset: np.ndarray, beats: np.ndarray, recipe: FeatureConfig, s
     return with_weak_edge_beats(onset, beats, recipe)
 
 
-def ease_into_beats(poses: np.ndarray, beats: np.ndarray, strength: float,
-                    dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def ease_into_beats(
+    poses: np.ndarray, beats: np.ndarray, strength: float, dynamics: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
     """Joint angles (T, J) re-timed within each interval between consecutive music beats (frame
     indices), so that the arm slows into every beat and speeds up between (0: unchanged).
 
@@ -104,8 +106,10 @@ def _beyond(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray]) -> tuple
     unwrapped angles (T, J) are past `dynamics`, the arm at rest before the first frame and after the last."""
     max_step, max_change = (np.asarray(d, np.float64) * (1 + 1e-9) for d in dynamics)
     resting = np.concatenate([poses[:1], poses, poses[-1:]])
-    return (np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1),
-            np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1))
+    return (
+        np.any(np.abs(np.diff(resting, axis=0)) > max_step, axis=1),
+        np.any(np.abs(np.diff(resting, 2, axis=0)) > max_change, axis=1),
+    )
 
 
 def beyond_mask(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
@@ -131,12 +135,14 @@ def frames_beyond(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | N
 class WideningConfig:
     """`widen_slow_moves`' settings (params.yaml `deploy.widening`)."""
 
-    floor: float = 0.8      # the arm's spread is widened to at least this share of the training dances'; 0 = off
-    seconds: float = 1.0    # σ (s) of the Gaussian that takes the slow moves (the arm's centre) from the motion
+    floor: float = 0.8  # the arm's spread is widened to at least this share of the training dances'; 0 = off
+    seconds: float = 1.0  # σ (s) of the Gaussian that takes the slow moves (the arm's centre) from the motion
     max_gain: float = 16.0  # the slow moves are scaled by at most this factor
 
     def __post_init__(self) -> None:
-        if not (0 <= self.floor < float("inf") and 0 < self.seconds < float("inf") and 1 <= self.max_gain < float("inf")):
+        if not (
+            0 <= self.floor < float("inf") and 0 < self.seconds < float("inf") and 1 <= self.max_gain < float("inf")
+        ):
             raise ValueError(f"widening needs floor >= 0, seconds > 0 and max_gain >= 1 (finite), got {self}")
 
 
@@ -147,8 +153,13 @@ def dance_spread(dances: Sequence[np.ndarray]) -> np.ndarray:
     return np.sqrt(np.mean(wrap_angle(frames - mean_pose([frames])) ** 2, axis=0))
 
 
-def widen_slow_moves(poses: np.ndarray, spread: np.ndarray, config: WideningConfig, fps: float,
-                     dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def widen_slow_moves(
+    poses: np.ndarray,
+    spread: np.ndarray,
+    config: WideningConfig,
+    fps: float,
+    dynamics: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """Joint angles (T, J) with their slow moves scaled up until the arm's spread reaches `config.floor`
     of `spread` (the training dances', `dance_spread`); floor 0: unchanged.
 
@@ -172,7 +183,7 @@ def widen_slow_moves(poses: np.ndarray, spread: np.ndarray, config: WideningConf
     ramp = max(1, min(n // 2, round(2 * sigma)))
     fade = np.ones(n)
     fade[:ramp] = np.sin(0.5 * np.pi * np.arange(ramp) / ramp) ** 2
-    fade[n - ramp:] = np.minimum(fade[n - ramp:], fade[:ramp][::-1])
+    fade[n - ramp :] = np.minimum(fade[n - ramp :], fade[:ramp][::-1])
     moves = (slow - slow.mean(axis=0)) * fade[:, None]
     # The spread² of poses + e·moves is V + 2e·C + e²·M (V, M: the summed variances of the poses and the
     # moves, C: their summed covariance); the excess gain e that meets the floor solves it.
@@ -191,13 +202,16 @@ def widen_slow_moves(poses: np.ndarray, spread: np.ndarray, config: WideningConf
 
 
 def arm_dynamics(robot, fraction: float, fps: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The largest step and change of step per frame (`project_dynamics`' `dynamics`) for `fraction` of the q1..q4 velocity and acceleration limits of `robot`
-    (a RobotConfig) at `fps`; None for 0 (off, the paper's)."""
+    """The largest step and change of step per frame (`project_dynamics`' `dynamics`) for `fraction` of
+    the q1..q4 velocity and acceleration limits of `robot` (a RobotConfig) at `fps`; None for 0 (off)."""
     return Limits.from_robot(robot, joints=4, fraction=fraction).per_frame(fps) if fraction else None
 
 
-def project_dynamics(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] | None,
-                     state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def project_dynamics(
+    poses: np.ndarray,
+    dynamics: tuple[np.ndarray, np.ndarray] | None,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """Joint angles (T, J) with each frame moved to the nearest pose the arm reaches from the previous
     output frame within `dynamics` (largest step, largest change of step per joint: `arm_dynamics`), from
     rest at the first frame; None: unchanged. Angles are unwrapped first, so a joint crossing ±π is a
@@ -209,9 +223,11 @@ def project_dynamics(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray] 
     return out.astype(np.asarray(poses).dtype)
 
 
-def project_step(poses: np.ndarray, dynamics: tuple[np.ndarray, np.ndarray],
-                 state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-                 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def project_step(
+    poses: np.ndarray,
+    dynamics: tuple[np.ndarray, np.ndarray],
+    state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """`project_dynamics` of the next frames (k, J), continuing from `state` (None: the start), and the
     state after them: the last input and output frames, unwrapped, and the step into the output's."""
     max_step, max_change = (np.asarray(d, np.float64) for d in dynamics)
@@ -257,8 +273,8 @@ class StreamingSmoother:
         if stop == self.emitted:
             return self.buffer[:0]
         lo, hi = max(0, self.emitted - self.reach), min(total, stop + self.reach)  # what their Gaussians reach
-        out = smooth(self.buffer[lo - self.first:hi - self.first], self.sigma)[self.emitted - lo:stop - lo]
+        out = smooth(self.buffer[lo - self.first : hi - self.first], self.sigma)[self.emitted - lo : stop - lo]
         self.emitted = stop
         keep = max(0, stop - self.reach)  # memory stays bounded however long the stream
-        self.buffer, self.first = self.buffer[keep - self.first:], keep
+        self.buffer, self.first = self.buffer[keep - self.first :], keep
         return out

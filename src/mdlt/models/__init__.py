@@ -16,8 +16,17 @@ VARIANTS: dict[str, tuple[type, type[nn.Module]]] = {
     "mamba": (MambaConfig, MDLTMamba),
 }
 
-__all__ = ["VARIANTS", "MambaConfig", "MDLTMamba", "MDLTTransformer", "TransformerConfig",
-           "build_model", "read_model_config", "count_parameters", "resolve_device"]
+__all__ = [
+    "VARIANTS",
+    "MambaConfig",
+    "MDLTMamba",
+    "MDLTTransformer",
+    "TransformerConfig",
+    "build_model",
+    "read_model_config",
+    "count_parameters",
+    "resolve_device",
+]
 
 
 def _check_variant(variant: str) -> None:

@@ -29,14 +29,14 @@ class Dropout(nn.Module):
         if not 0.0 <= p < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {p!r}")
         self.p = p
-        self._dropped = round(p * 65536)                  # integers below -32768 + this are dropped
-        self._kept_from = self._dropped - 32768           # the smallest int16 draw that keeps its element
+        self._dropped = round(p * 65536)  # integers below -32768 + this are dropped
+        self._kept_from = self._dropped - 32768  # the smallest int16 draw that keeps its element
         self._scale = 65536 / (65536 - self._dropped)
 
     def _draws(self, x: torch.Tensor) -> torch.Tensor:
         """One int16 per element of x, uniform, from torch's generator: dropped below _kept_from."""
         n = x.numel()
-        draws = torch.empty((n + 3) // 4, dtype=torch.int64).random_(-2**63, 2**63 - 1)  # 4 lanes per draw
+        draws = torch.empty((n + 3) // 4, dtype=torch.int64).random_(-(2**63), 2**63 - 1)  # 4 lanes per draw
         return draws.view(torch.int16)[:n].view(x.shape)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

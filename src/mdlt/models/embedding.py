@@ -28,11 +28,12 @@ class AudioEmbedding(nn.Linear):
     """Linear(audio_dim -> d) of `0.5 + gain * (audio - 0.5)`; gain per column: the frame features'
     or, for the last `tempogram_dim` columns, the tempogram's."""
 
-    def __init__(self, audio_dim: int, d_model: int, tempogram_dim: int, frame_gain: float,
-                 tempogram_gain: float) -> None:
+    def __init__(
+        self, audio_dim: int, d_model: int, tempogram_dim: int, frame_gain: float, tempogram_gain: float
+    ) -> None:
         super().__init__(audio_dim, d_model)
         gain = torch.full((audio_dim,), float(frame_gain))
-        gain[audio_dim - tempogram_dim:] = tempogram_gain
+        gain[audio_dim - tempogram_dim :] = tempogram_gain
         self.register_buffer("gain", gain, persistent=False)  # from the config, not a weight
 
     def forward(self, audio: torch.Tensor) -> torch.Tensor:
@@ -55,7 +56,7 @@ def check_sizes(section: str, config: object, names: tuple[str, ...]) -> None:
         value = getattr(config, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"params.yaml: {section}.{name} must be a positive integer, got {value!r}")
-    dropout = getattr(config, "dropout")
+    dropout = config.dropout
     if isinstance(dropout, bool) or not isinstance(dropout, (int, float)) or not 0 <= dropout < 1:
         raise ValueError(f"params.yaml: {section}.dropout must be in [0, 1), got {dropout!r}")
 

@@ -28,22 +28,25 @@ from mdlt.models.scan import conv_silu, gated_scan, selective_scan
 
 @dataclass(frozen=True)
 class MambaConfig:
-    d_model: int = 128           # width of the embeddings and of the residual stream
-    layers: int = 6              # Mamba blocks
-    d_state: int = 16            # SSM state size per channel (N)
-    d_conv: int = 4              # causal depthwise convolution width
-    expand: int = 2              # inner width = expand * d_model
-    dropout: float = 0.1         # on each block's output before the residual add
-    context: int = 120           # K: frames per training window (generation runs the whole piece)
-    frame_gain: float = 4.0      # audio embedding input gains about 0.5, the middle of the normalised range:
+    d_model: int = 128  # width of the embeddings and of the residual stream
+    layers: int = 6  # Mamba blocks
+    d_state: int = 16  # SSM state size per channel (N)
+    d_conv: int = 4  # causal depthwise convolution width
+    expand: int = 2  # inner width = expand * d_model
+    dropout: float = 0.1  # on each block's output before the residual add
+    context: int = 120  # K: frames per training window (generation runs the whole piece)
+    frame_gain: float = 4.0  # audio embedding input gains about 0.5, the middle of the normalised range:
     tempogram_gain: float = 0.25  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
-    audio_dim: int = 438         # audio features per frame (SPEC §3)
-    tempogram_dim: int = 384     # the tempogram: the last columns of the audio features (SPEC §3)
-    pose_dim: int = 4            # joint angles q1..q4 per frame
+    audio_dim: int = 438  # audio features per frame (SPEC §3)
+    tempogram_dim: int = 384  # the tempogram: the last columns of the audio features (SPEC §3)
+    pose_dim: int = 4  # joint angles q1..q4 per frame
 
     def __post_init__(self) -> None:
-        check_sizes("model.mamba", self, ("d_model", "layers", "d_state", "d_conv", "expand", "context", "audio_dim",
-                                          "pose_dim"))
+        check_sizes(
+            "model.mamba",
+            self,
+            ("d_model", "layers", "d_state", "d_conv", "expand", "context", "audio_dim", "pose_dim"),
+        )
         check_gains("model.mamba", self.audio_dim, self.tempogram_dim, self.frame_gain, self.tempogram_gain)
 
     @property
@@ -74,7 +77,7 @@ class MambaMixer(nn.Module):
         self.D = nn.Parameter(torch.ones(di))
         self.out_proj = nn.Linear(di, d, bias=False)
         # mamba_ssm's initialisation: softplus(dt bias) log-uniform in [dt_min, dt_max].
-        nn.init.uniform_(self.dt_proj.weight, -r ** -0.5, r ** -0.5)
+        nn.init.uniform_(self.dt_proj.weight, -(r**-0.5), r**-0.5)
         dt = torch.exp(torch.rand(di) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min)).clamp(min=1e-4)
         with torch.no_grad():
             self.dt_proj.bias.copy_(dt + torch.log(-torch.expm1(-dt)))
@@ -89,33 +92,34 @@ class MambaMixer(nn.Module):
         if not torch.is_grad_enabled() and u.device.type == "cpu" and self.D.dtype == torch.float32:
             return self._forward_cpu_no_grad(u)
         t = u.shape[1]
-        x, z = self.in_proj(u).chunk(2, dim=-1)                                        # (B, T, di) each
-        x = F.silu(self.conv1d(x.transpose(1, 2))[..., :t].transpose(1, 2))           # (B, T, di)
+        x, z = self.in_proj(u).chunk(2, dim=-1)  # (B, T, di) each
+        x = F.silu(self.conv1d(x.transpose(1, 2))[..., :t].transpose(1, 2))  # (B, T, di)
         dt, b, c = self._ssm_inputs(x)
-        dt = F.softplus(dt + self.dt_proj.bias)                                        # (B, T, di)
-        y = selective_scan(x, dt, -torch.exp(self.A_log), b, c) + self.D * x           # (B, T, di)
+        dt = F.softplus(dt + self.dt_proj.bias)  # (B, T, di)
+        y = selective_scan(x, dt, -torch.exp(self.A_log), b, c) + self.D * x  # (B, T, di)
         return self.out_proj(y * F.silu(z))
 
     def _forward_cpu_no_grad(self, u: torch.Tensor) -> torch.Tensor:
         """`forward` without autograd (training's rollout passes): the same sums, the elementwise work
         between its three matrix products in two numba kernels (models/scan.py); equal to rounding."""
-        xz = self.in_proj(u)                                                           # (B, T, 2 di)
-        x = conv_silu(xz, self.conv1d.weight, self.conv1d.bias)                        # (B, T, di)
-        y = gated_scan(x, xz, self.x_proj(x), self.dt_proj.weight, self.dt_proj.bias, -torch.exp(self.A_log),
-                       self.D)                                                         # (B, T, di)
+        xz = self.in_proj(u)  # (B, T, 2 di)
+        x = conv_silu(xz, self.conv1d.weight, self.conv1d.bias)  # (B, T, di)
+        y = gated_scan(
+            x, xz, self.x_proj(x), self.dt_proj.weight, self.dt_proj.bias, -torch.exp(self.A_log), self.D
+        )  # (B, T, di)
         return self.out_proj(y)
 
     def step(self, u: torch.Tensor, state: BlockState) -> tuple[torch.Tensor, BlockState]:
         """One frame: u (B, d) -> (B, d), with the state after the previous frame."""
         conv_state, ssm_state = state
-        x, z = self.in_proj(u).chunk(2, dim=-1)                                        # (B, di) each
-        conv_state = torch.cat([conv_state[:, :, 1:], x.unsqueeze(-1)], dim=-1)        # (B, di, d_conv)
+        x, z = self.in_proj(u).chunk(2, dim=-1)  # (B, di) each
+        conv_state = torch.cat([conv_state[:, :, 1:], x.unsqueeze(-1)], dim=-1)  # (B, di, d_conv)
         x = F.silu((conv_state * self.conv1d.weight[:, 0]).sum(-1) + self.conv1d.bias)  # (B, di)
         dt, b, c = self._ssm_inputs(x)
-        dt = F.softplus(dt + self.dt_proj.bias)                                        # (B, di)
+        dt = F.softplus(dt + self.dt_proj.bias)  # (B, di)
         A = -torch.exp(self.A_log)
         ssm_state = torch.exp(dt.unsqueeze(-1) * A) * ssm_state + (dt * x).unsqueeze(-1) * b.unsqueeze(1)
-        y = torch.einsum("bdn,bn->bd", ssm_state, c) + self.D * x                      # (B, di)
+        y = torch.einsum("bdn,bn->bd", ssm_state, c) + self.D * x  # (B, di)
         return self.out_proj(y * F.silu(z)), (conv_state, ssm_state)
 
 
@@ -142,8 +146,9 @@ class MDLTMamba(nn.Module):
     def __init__(self, config: MambaConfig = MambaConfig()) -> None:
         super().__init__()
         self.config = config
-        self.audio_embed = AudioEmbedding(config.audio_dim, config.d_model, config.tempogram_dim,
-                                          config.frame_gain, config.tempogram_gain)
+        self.audio_embed = AudioEmbedding(
+            config.audio_dim, config.d_model, config.tempogram_dim, config.frame_gain, config.tempogram_gain
+        )
         self.pose_embed = nn.Linear(config.pose_dim, config.d_model)
         self.blocks = nn.ModuleList(MambaBlock(config) for _ in range(config.layers))
         self.norm = nn.RMSNorm(config.d_model, eps=1e-5)
@@ -156,8 +161,13 @@ class MDLTMamba(nn.Module):
     def _out(self, h: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.head(self.norm(h))) * math.pi
 
-    def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor | None = None,
-                start: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        audio: torch.Tensor,
+        prev_poses: torch.Tensor,
+        valid: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Poses (B, T, 4) in radians; audio (B, T, 438), prev_poses (B, T, 4) as for MDLT-T.
 
         `valid` and `start` are accepted for a common interface and not needed: the model is causal,
@@ -165,35 +175,43 @@ class MDLTMamba(nn.Module):
         """
         return self.conditioned(audio)(prev_poses)
 
-    def conditioned(self, audio: torch.Tensor, valid: torch.Tensor | None = None,
-                    start: torch.Tensor | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+    def conditioned(
+        self, audio: torch.Tensor, valid: torch.Tensor | None = None, start: torch.Tensor | None = None
+    ) -> Callable[[torch.Tensor], torch.Tensor]:
         """`forward` as a function of prev_poses alone, the audio embedded once (as MDLT-T's)."""
-        music = self.audio_embed(audio)                               # (B, T, d)
+        music = self.audio_embed(audio)  # (B, T, d)
 
         def run(prev_poses: torch.Tensor) -> torch.Tensor:
-            h = music.float() + self.pose_embed(prev_poses)           # (B, T, d); float32 under autocast too
+            h = music.float() + self.pose_embed(prev_poses)  # (B, T, d); float32 under autocast too
             for block in self.blocks:
                 h = block(h)
             return self._out(h)
 
         return run
 
-    def initial_state(self, batch: int, device: torch.device | str = "cpu",
-                      audio: torch.Tensor | None = None) -> list[BlockState]:
+    def initial_state(
+        self, batch: int, device: torch.device | str = "cpu", audio: torch.Tensor | None = None
+    ) -> list[BlockState]:
         """The zero state before a piece's first frame, one (conv, ssm) pair per block. `audio`, the
         pieces' whole audio when generating offline, is accepted for a common interface and not needed."""
         c = self.config
-        return [(torch.zeros(batch, c.d_inner, c.d_conv, device=device),
-                 torch.zeros(batch, c.d_inner, c.d_state, device=device)) for _ in self.blocks]
+        return [
+            (
+                torch.zeros(batch, c.d_inner, c.d_conv, device=device),
+                torch.zeros(batch, c.d_inner, c.d_state, device=device),
+            )
+            for _ in self.blocks
+        ]
 
     def hear(self, state: list[BlockState], audio: torch.Tensor) -> list[BlockState]:
         """The state once the next frames' audio is known (live): unchanged, a recurrence needs none ahead."""
         return state
 
-    def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
-             state: list[BlockState]) -> tuple[torch.Tensor, list[BlockState]]:
+    def step(
+        self, audio: torch.Tensor, prev_pose: torch.Tensor, state: list[BlockState]
+    ) -> tuple[torch.Tensor, list[BlockState]]:
         """One frame: audio (B, 438), prev_pose (B, 4) -> pose (B, 4) and the next state."""
-        h = self.audio_embed(audio) + self.pose_embed(prev_pose)     # (B, d)
+        h = self.audio_embed(audio) + self.pose_embed(prev_pose)  # (B, d)
         new_state = []
         for block, block_state in zip(self.blocks, state):
             h, block_state = block.step(h, block_state)

@@ -30,18 +30,19 @@ except ImportError:  # pragma: no cover - depends on the installation
     selective_scan_fn = None
 
 _LOG2E = np.float32(1.4426950408889634)
-_LN2_HI = np.float32(0.693359375)     # ln 2 in two parts (Cody-Waite), so k·ln 2 is exact in float32
+_LN2_HI = np.float32(0.693359375)  # ln 2 in two parts (Cody-Waite), so k·ln 2 is exact in float32
 _LN2_LO = np.float32(-2.12194440e-4)
+
 
 @numba.njit(fastmath=True, cache=True, inline="always")
 def _exp_nonpositive(z: np.float32) -> np.float32:
     """exp(z) for float32 z <= 0: 2^k · p(r), r = z - k ln 2, with 2^k built from its bits. Scalar and
     inlined, so a loop that calls it vectorises with the exp in registers."""
-    v = max(z, np.float32(-87.0))                                 # below: exp underflows float32 anyway
-    k = np.int32(v * _LOG2E - np.float32(0.5))                    # round(v / ln 2) for v <= 0
+    v = max(z, np.float32(-87.0))  # below: exp underflows float32 anyway
+    k = np.int32(v * _LOG2E - np.float32(0.5))  # round(v / ln 2) for v <= 0
     kf = np.float32(k)
-    r = v - kf * _LN2_HI - kf * _LN2_LO                           # |r| <= ln 2 / 2
-    p = np.float32(1.9875691500e-4)                               # Cephes' expf polynomial
+    r = v - kf * _LN2_HI - kf * _LN2_LO  # |r| <= ln 2 / 2
+    p = np.float32(1.9875691500e-4)  # Cephes' expf polynomial
     p = p * r + np.float32(1.3981999507e-3)
     p = p * r + np.float32(8.3334519073e-3)
     p = p * r + np.float32(4.1665795894e-2)
@@ -64,7 +65,7 @@ def _softplus(v: np.float32) -> np.float32:
     e = _exp_nonpositive(-abs(v))
     u = e / (np.float32(2.0) + e)
     u2 = u * u
-    series = np.float32(1 / 15)                                   # the next term, u^16 / 17, is below 1e-8
+    series = np.float32(1 / 15)  # the next term, u^16 / 17, is below 1e-8
     series = series * u2 + np.float32(1 / 13)
     series = series * u2 + np.float32(1 / 11)
     series = series * u2 + np.float32(1 / 9)
@@ -108,17 +109,16 @@ def _backward_cpu(dt, x, a_t, b, c, grad_y, grad_dt, grad_x, grad_a_t, grad_b, g
     batch, frames, width = x.shape
     states = a_t.shape[0]
     for s in numba.prange(batch):
-        h = np.zeros((frames + 1, states, width), np.float32)   # h[t + 1] = state after frame t
+        h = np.zeros((frames + 1, states, width), np.float32)  # h[t + 1] = state after frame t
         for t in range(frames):
             delta = dt[s, t]
             for n in range(states):
                 an, bn = a_t[n], b[s, t, n]
                 for d in range(width):
-                    h[t + 1, n, d] = (_exp_nonpositive(delta[d] * an[d]) * h[t, n, d]
-                                      + delta[d] * x[s, t, d] * bn)
-        adjoint = np.zeros((states, width), np.float32)          # a_{t+1} ⊙ dL/dh_{t+1}
-        to_drive = np.empty(width, np.float32)                  # dL/d(Δ_t x_t)
-        to_log_decay = np.empty(width, np.float32)              # dL/dΔ_t through exp(Δ_t A)
+                    h[t + 1, n, d] = _exp_nonpositive(delta[d] * an[d]) * h[t, n, d] + delta[d] * x[s, t, d] * bn
+        adjoint = np.zeros((states, width), np.float32)  # a_{t+1} ⊙ dL/dh_{t+1}
+        to_drive = np.empty(width, np.float32)  # dL/d(Δ_t x_t)
+        to_log_decay = np.empty(width, np.float32)  # dL/dΔ_t through exp(Δ_t A)
         for t in range(frames - 1, -1, -1):
             delta = dt[s, t]
             xs, gy = x[s, t], grad_y[s, t]
@@ -132,10 +132,10 @@ def _backward_cpu(dt, x, a_t, b, c, grad_y, grad_dt, grad_x, grad_a_t, grad_b, g
                 for d in range(width):
                     decay = _exp_nonpositive(delta[d] * an[d])
                     gc += gy[d] * h[t + 1, n, d]
-                    g = adjoint[n, d] + gy[d] * cn                  # dL/dh_t
+                    g = adjoint[n, d] + gy[d] * cn  # dL/dh_t
                     to_drive[d] += g * bn
                     gb += g * delta[d] * xs[d]
-                    q = g * decay * h[t, n, d]                      # dL/d(Δ_t A) elementwise
+                    q = g * decay * h[t, n, d]  # dL/d(Δ_t A) elementwise
                     to_log_decay[d] += q * an[d]
                     grad_a_t[s, n, d] += q * delta[d]
                     adjoint[n, d] = decay * g
@@ -155,7 +155,7 @@ def _conv_silu_cpu(xz, w_t, bias, out):  # pragma: no cover - compiled
         for t in range(frames):
             row = out[s, t]
             row[:] = bias
-            for j in range(max(0, taps - 1 - t), taps):      # tap j sees frame t - (K - 1) + j
+            for j in range(max(0, taps - 1 - t), taps):  # tap j sees frame t - (K - 1) + j
                 src = xz[s, t - (taps - 1) + j]
                 for d in range(width):
                     row[d] += w_t[j, d] * src[d]
@@ -184,7 +184,7 @@ def _gated_scan_cpu(x, xz, proj, dt_w_t, dt_bias, a_t, d_skip, y):  # pragma: no
                 delta[d] = _softplus(delta[d])
                 drive[d] = delta[d] * xs[d]
                 row[d] = d_skip[d] * xs[d]
-            _scan_frame(h, delta, drive, a_t, p[rank:rank + states], p[rank + states:], row)
+            _scan_frame(h, delta, drive, a_t, p[rank : rank + states], p[rank + states :], row)
             for d in range(width):
                 gate = xz[s, t, width + d]
                 row[d] *= gate * _sigmoid(gate)
@@ -201,7 +201,7 @@ class _CPUScan(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, dt, A, b, c):
         x, dt, b, c = (v.detach().contiguous() for v in (x, dt, b, c))
-        a_t = A.detach().t().contiguous()                               # (N, D)
+        a_t = A.detach().t().contiguous()  # (N, D)
         y = torch.empty_like(x)
         numba.set_num_threads(kernel_threads())
         _forward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), y.numpy())
@@ -215,8 +215,19 @@ class _CPUScan(torch.autograd.Function):
         grad_b, grad_c = torch.empty_like(b), torch.empty_like(c)
         grad_a_t = torch.zeros(x.shape[0], *a_t.shape, dtype=x.dtype)  # one (N, D) per sequence
         numba.set_num_threads(kernel_threads())
-        _backward_cpu(dt.numpy(), x.numpy(), a_t.numpy(), b.numpy(), c.numpy(), grad_y.contiguous().numpy(),
-                      grad_dt.numpy(), grad_x.numpy(), grad_a_t.numpy(), grad_b.numpy(), grad_c.numpy())
+        _backward_cpu(
+            dt.numpy(),
+            x.numpy(),
+            a_t.numpy(),
+            b.numpy(),
+            c.numpy(),
+            grad_y.contiguous().numpy(),
+            grad_dt.numpy(),
+            grad_x.numpy(),
+            grad_a_t.numpy(),
+            grad_b.numpy(),
+            grad_c.numpy(),
+        )
         return grad_x, grad_dt, grad_a_t.sum(0).t(), grad_b, grad_c
 
 
@@ -238,8 +249,15 @@ def conv_silu(xz: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> tor
 
 
 @torch.no_grad()
-def gated_scan(x: torch.Tensor, xz: torch.Tensor, proj: torch.Tensor, dt_weight: torch.Tensor,
-               dt_bias: torch.Tensor, A: torch.Tensor, D: torch.Tensor) -> torch.Tensor:
+def gated_scan(
+    x: torch.Tensor,
+    xz: torch.Tensor,
+    proj: torch.Tensor,
+    dt_weight: torch.Tensor,
+    dt_bias: torch.Tensor,
+    A: torch.Tensor,
+    D: torch.Tensor,
+) -> torch.Tensor:
     """The rest of a Mamba mixer before its out-projection, on CPU without autograd: (B, T, D) float32,
     (selective_scan(x, Δ, A, B, C) + D x) * SiLU(z) with Δ = softplus(proj[..., :R] @ dt_weight.T + dt_bias).
 
@@ -271,13 +289,13 @@ def chunked_scan(a: torch.Tensor, x: torch.Tensor, h0: torch.Tensor) -> torch.Te
         x = torch.cat([x, x.new_zeros(b, pad, *shape)], dim=1)
     a = a.reshape(b, chunks, length, *shape)
     x = x.reshape(b, chunks, length, *shape)
-    h = torch.empty_like(x)                      # (B, C, L, *S)
+    h = torch.empty_like(x)  # (B, C, L, *S)
     acc = h[:, :, 0] = x[:, :, 0]
-    for i in range(1, length):                   # inside every chunk at once, from a zero state
+    for i in range(1, length):  # inside every chunk at once, from a zero state
         acc = h[:, :, i] = torch.addcmul(x[:, :, i], a[:, :, i], acc)
-    decay = a.cumprod(dim=2)                     # (B, C, L, *S): decay from the chunk's entry
+    decay = a.cumprod(dim=2)  # (B, C, L, *S): decay from the chunk's entry
     carry = h0
-    for c in range(chunks):                      # across chunks
+    for c in range(chunks):  # across chunks
         h[:, c].addcmul_(decay[:, c], carry.unsqueeze(1))
         carry = h[:, c, -1]
     return h.reshape(b, chunks * length, *shape)[:, :t]
@@ -302,22 +320,29 @@ class _LinearRecurrence(torch.autograd.Function):
         return grad * h_prev, grad, a[:, 0] * grad[:, 0]
 
 
-def reference_scan(x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
-                   c: torch.Tensor) -> torch.Tensor:
+def reference_scan(
+    x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.Tensor, c: torch.Tensor
+) -> torch.Tensor:
     """The selective scan in PyTorch, on any device and dtype (materialises (B, T, D, N) tensors)."""
-    decay = torch.exp(dt.unsqueeze(-1) * A)                                        # (B, T, D, N)
-    drive = (dt * x).unsqueeze(-1) * b.unsqueeze(2)                                # (B, T, D, N)
+    decay = torch.exp(dt.unsqueeze(-1) * A)  # (B, T, D, N)
+    drive = (dt * x).unsqueeze(-1) * b.unsqueeze(2)  # (B, T, D, N)
     h = _LinearRecurrence.apply(decay, drive, drive.new_zeros(drive.shape[0], *drive.shape[2:]))
-    return torch.einsum("btdn,btn->btd", h, c)                                     # (B, T, D)
+    return torch.einsum("btdn,btn->btd", h, c)  # (B, T, D)
 
 
-def selective_scan(x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.Tensor,
-                   c: torch.Tensor) -> torch.Tensor:
+def selective_scan(
+    x: torch.Tensor, dt: torch.Tensor, A: torch.Tensor, b: torch.Tensor, c: torch.Tensor
+) -> torch.Tensor:
     """y (B, T, D) from x, dt (B, T, D; dt > 0, after softplus), A (D, N; A < 0), b, c (B, T, N)."""
     if x.is_cuda and selective_scan_fn is not None:
         x, dt, b, c = (v.float() for v in (x, dt, b, c))  # one dtype for the kernel (autocast mixes them)
-        y = selective_scan_fn(x.transpose(1, 2).contiguous(), dt.transpose(1, 2).contiguous(), A.float(),
-                              b.transpose(1, 2).contiguous(), c.transpose(1, 2).contiguous())
+        y = selective_scan_fn(
+            x.transpose(1, 2).contiguous(),
+            dt.transpose(1, 2).contiguous(),
+            A.float(),
+            b.transpose(1, 2).contiguous(),
+            c.transpose(1, 2).contiguous(),
+        )
         return y.transpose(1, 2)
     if x.device.type == "cpu" and all(v.dtype in (torch.float32, torch.bfloat16) for v in (x, dt, A, b, c)):
         return _CPUScan.apply(*(v.float() for v in (x, dt, A, b, c)))  # bfloat16 (autocast): in float32

@@ -49,12 +49,11 @@ training runs.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from collections.abc import Callable, Iterator
-from typing import Any
-
 import copy
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -66,32 +65,46 @@ from mdlt.models.embedding import AudioEmbedding, PoseHead, check_gains, check_s
 
 @dataclass(frozen=True)
 class TransformerConfig:
-    d_model: int = 128           # width of the embeddings and of every layer
-    encoder_layers: int = 6      # encoder blocks (audio)
-    decoder_layers: int = 6      # decoder blocks (previous poses, cross-attending to the audio)
-    heads: int = 8               # attention heads; must divide d_model
-    feedforward: int = 2048      # hidden units of each block's feed-forward layer
-    dropout: float = 0.1         # on the embeddings and inside every block
-    context: int = 20            # K: frames per window, in training and in generation
-    max_positions: int = 8001    # positional vocabulary: longest piece in frames + 1 (the paper: up to 8000)
+    d_model: int = 128  # width of the embeddings and of every layer
+    encoder_layers: int = 6  # encoder blocks (audio)
+    decoder_layers: int = 6  # decoder blocks (previous poses, cross-attending to the audio)
+    heads: int = 8  # attention heads; must divide d_model
+    feedforward: int = 2048  # hidden units of each block's feed-forward layer
+    dropout: float = 0.1  # on the embeddings and inside every block
+    context: int = 20  # K: frames per window, in training and in generation
+    max_positions: int = 8001  # positional vocabulary: longest piece in frames + 1 (the paper: up to 8000)
     position_init_std: float = 0.02  # std of the initial positional embedding (the paper: nn.Embedding's 1.0)
     causal_encoder: bool = True  # encoder self-attention causal (the paper: bidirectional, False)
     causal_cross_attention: bool = True  # decoder frame j attends to audio frames <= j (the paper: all, False)
-    frame_gain: float = 4.0      # audio embedding input gains about 0.5, the middle of the normalised range:
+    frame_gain: float = 4.0  # audio embedding input gains about 0.5, the middle of the normalised range:
     tempogram_gain: float = 0.25  # the frame features' and the tempogram's (the paper: 1, 1; models/embedding.py)
-    audio_dim: int = 438         # audio features per frame (SPEC §3)
-    tempogram_dim: int = 384     # the tempogram: the last columns of the audio features (SPEC §3)
-    pose_dim: int = 4            # joint angles q1..q4 per frame
+    audio_dim: int = 438  # audio features per frame (SPEC §3)
+    tempogram_dim: int = 384  # the tempogram: the last columns of the audio features (SPEC §3)
+    pose_dim: int = 4  # joint angles q1..q4 per frame
 
     def __post_init__(self) -> None:
-        check_sizes("model.transformer", self, ("d_model", "encoder_layers", "decoder_layers", "heads", "feedforward",
-                                                "context", "max_positions", "audio_dim", "pose_dim"))
+        check_sizes(
+            "model.transformer",
+            self,
+            (
+                "d_model",
+                "encoder_layers",
+                "decoder_layers",
+                "heads",
+                "feedforward",
+                "context",
+                "max_positions",
+                "audio_dim",
+                "pose_dim",
+            ),
+        )
         check_gains("model.transformer", self.audio_dim, self.tempogram_dim, self.frame_gain, self.tempogram_gain)
         if self.d_model % self.heads:
             raise ValueError(f"model.transformer: heads ({self.heads}) must divide d_model ({self.d_model})")
         if not 1 <= self.context <= self.max_positions:
-            raise ValueError(f"model.transformer: context must be in 1..max_positions ({self.max_positions}), "
-                             f"got {self.context}")
+            raise ValueError(
+                f"model.transformer: context must be in 1..max_positions ({self.max_positions}), got {self.context}"
+            )
         if not isinstance(self.position_init_std, (int, float)) or not self.position_init_std > 0:
             raise ValueError(f"model.transformer: position_init_std must be positive, got {self.position_init_std!r}")
         for key in ("causal_encoder", "causal_cross_attention"):
@@ -123,7 +136,7 @@ def window_positions(start: torch.Tensor, valid: torch.Tensor, max_positions: in
     (right padding). Windows running past the vocabulary are shifted down (module docstring).
     """
     t = valid.shape[1]
-    overflow = (start + valid.sum(dim=1) - max_positions).clamp(min=0)         # (B,)
+    overflow = (start + valid.sum(dim=1) - max_positions).clamp(min=0)  # (B,)
     positions = (start - overflow)[:, None] + torch.arange(t, device=start.device)  # (B, T)
     return positions.clamp(0, max_positions - 1)  # padded tail elements (masked anyway)
 
@@ -173,11 +186,16 @@ class Attention(nn.Module):
     def _heads(self, x: torch.Tensor, rows: slice, parts: int) -> tuple[torch.Tensor, ...]:
         """(N, T, d) -> `parts` of queries, keys, values (N, H, T, d/H), from in_proj's `rows`, in one product."""
         d = x.shape[-1]
-        out = F.linear(x, self.in_proj_weight[rows], self.in_proj_bias[rows])          # (N, T, parts·d)
+        out = F.linear(x, self.in_proj_weight[rows], self.in_proj_bias[rows])  # (N, T, parts·d)
         return out.unflatten(-1, (parts, self.heads, d // self.heads)).permute(2, 0, 3, 1, 4).unbind(0)
 
-    def forward(self, query: torch.Tensor, source: torch.Tensor | None, mask: torch.Tensor | None,
-                cache: SlotCache | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        query: torch.Tensor,
+        source: torch.Tensor | None,
+        mask: torch.Tensor | None,
+        cache: SlotCache | None = None,
+    ) -> torch.Tensor:
         """query (N, T, d) attends over source (N, S, d) -> (N, T, d); mask broadcastable to (N, H, T, S),
         True where a query may attend. With `cache`, the source's keys and values join the cached ones;
         source None: the cache holds them all."""
@@ -190,8 +208,9 @@ class Attention(nn.Module):
             (q,), (key, value) = self._heads(query, slice(0, d), 1), self._heads(source, slice(d, None), 2)
         if cache is not None:
             key, value = cache.update(key, value)
-        out = F.scaled_dot_product_attention(q, key, value, attn_mask=mask,
-                                             dropout_p=self.dropout if self.training else 0.0)  # (N, H, T, d/H)
+        out = F.scaled_dot_product_attention(
+            q, key, value, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0
+        )  # (N, H, T, d/H)
         return self.out_proj(out.transpose(1, 2).flatten(2))
 
 
@@ -199,7 +218,7 @@ def feedforward(block: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """A block's position-wise ReLU layer (torch's names: linear1, dropout, linear2)."""
     # On rows (N·T, d): linear1's output is then a tensor of its own, not a view, so an in-place ReLU
     # saves that output's memory without autograd copying it back into a base in the backward pass.
-    hidden = block.dropout.after_relu(block.linear1(x.flatten(0, -2)))                       # (N·T, hidden)
+    hidden = block.dropout.after_relu(block.linear1(x.flatten(0, -2)))  # (N·T, hidden)
     return block.linear2(hidden).view(x.shape)
 
 
@@ -230,9 +249,15 @@ class DecoderBlock(nn.Module):
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
         self.dropout1, self.dropout2, self.dropout3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
 
-    def forward(self, y: torch.Tensor, memory: torch.Tensor | None, self_mask: torch.Tensor | None,
-                memory_mask: torch.Tensor | None, self_cache: SlotCache | None = None,
-                memory_cache: SlotCache | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        y: torch.Tensor,
+        memory: torch.Tensor | None,
+        self_mask: torch.Tensor | None,
+        memory_mask: torch.Tensor | None,
+        self_cache: SlotCache | None = None,
+        memory_cache: SlotCache | None = None,
+    ) -> torch.Tensor:
         h = self.norm1(y)
         y = y + self.dropout1(self.self_attn(h, h, self_mask, self_cache))
         y = y + self.dropout2(self.multihead_attn(self.norm2(y), memory, memory_mask, memory_cache))
@@ -267,8 +292,9 @@ class MDLTTransformer(nn.Module):
         self.config = config
         self.generation = check_generation(generation, config.context)  # an inference setting (module docstring)
         d = config.d_model
-        self.audio_embed = AudioEmbedding(config.audio_dim, d, config.tempogram_dim, config.frame_gain,
-                                          config.tempogram_gain)
+        self.audio_embed = AudioEmbedding(
+            config.audio_dim, d, config.tempogram_dim, config.frame_gain, config.tempogram_gain
+        )
         self.pose_embed = nn.Linear(config.pose_dim, d)
         self.position_embed = nn.Embedding(config.max_positions, d)
         # By default small positions (GPT-2's 0.02), not nn.Embedding's N(0, 1): unit-size random vectors
@@ -276,8 +302,12 @@ class MDLTTransformer(nn.Module):
         nn.init.normal_(self.position_embed.weight, std=config.position_init_std)
         self.dropout = nn.Dropout(config.dropout)
         # Pre-norm blocks (as the published code), a final LayerNorm on each side: stable to train.
-        self.encoder = Stack(EncoderBlock(d, config.heads, config.feedforward, config.dropout), config.encoder_layers, d)
-        self.decoder = Stack(DecoderBlock(d, config.heads, config.feedforward, config.dropout), config.decoder_layers, d)
+        self.encoder = Stack(
+            EncoderBlock(d, config.heads, config.feedforward, config.dropout), config.encoder_layers, d
+        )
+        self.decoder = Stack(
+            DecoderBlock(d, config.heads, config.feedforward, config.dropout), config.decoder_layers, d
+        )
         self.head = PoseHead(d, config.pose_dim)  # float32 under autocast too (models/embedding.py)
         use_fast_dropout(self)  # models/dropout.py
 
@@ -295,8 +325,9 @@ class MDLTTransformer(nn.Module):
         weight = (t % hop + 1) / hop
         return [(newest, weight), (newest - hop, 1.0 - weight)] if weight < 1 else [(newest, 1.0)]
 
-    def initial_state(self, batch: int, device: torch.device | str = "cpu",
-                      audio: torch.Tensor | None = None) -> TransformerState:
+    def initial_state(
+        self, batch: int, device: torch.device | str = "cpu", audio: torch.Tensor | None = None
+    ) -> TransformerState:
         """The generation state before a piece's first frame (no frames, no open windows).
 
         audio: the pieces' whole audio (B, T, 438), when generating offline: crossfade windows are then
@@ -307,12 +338,19 @@ class MDLTTransformer(nn.Module):
         cache = []
         if self._cached:  # one (keys, values) pair per attention layer
             shape = (batch, 2, 2 * (c.context // 2), c.heads, c.d_model // c.heads)
-            cache = [(torch.zeros(shape, device=device), torch.zeros(shape, device=device))
-                     for _ in range(len(self.encoder.layers) + 2 * len(self.decoder.layers))]
-        return {"t": 0, "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
-                "prev": torch.zeros(batch, 0, c.pose_dim, device=device), "cache": cache,
-                "ahead": audio if self._cached else None, "ahead_from": 0,  # the piece frame of ahead[:, 0]
-                "encoded": [(-1, 0), (-1, 0)]}  # per cache slot: (window start, frames encoded)
+            cache = [
+                (torch.zeros(shape, device=device), torch.zeros(shape, device=device))
+                for _ in range(len(self.encoder.layers) + 2 * len(self.decoder.layers))
+            ]
+        return {
+            "t": 0,
+            "audio": torch.zeros(batch, 0, c.audio_dim, device=device),
+            "prev": torch.zeros(batch, 0, c.pose_dim, device=device),
+            "cache": cache,
+            "ahead": audio if self._cached else None,
+            "ahead_from": 0,  # the piece frame of ahead[:, 0]
+            "encoded": [(-1, 0), (-1, 0)],
+        }  # per cache slot: (window start, frames encoded)
 
     def hear(self, state: TransformerState, audio: torch.Tensor) -> TransformerState:
         """The state once the audio (B, k, 438) of the next k frames is known too (live: a chunk).
@@ -328,8 +366,8 @@ class MDLTTransformer(nn.Module):
         if state["ahead"] is None and t > 0:
             raise ValueError("hear: give the audio from the piece's first frame on (or none at all)")
         ahead = state["ahead"] if state["ahead"] is not None else audio[:, :0]
-        keep = max(0, t - t % h - h)                                  # the older open window's first frame
-        ahead = torch.cat([ahead[:, keep - state["ahead_from"]:], audio], dim=1)  # (B, frames from keep, 438)
+        keep = max(0, t - t % h - h)  # the older open window's first frame
+        ahead = torch.cat([ahead[:, keep - state["ahead_from"] :], audio], dim=1)  # (B, frames from keep, 438)
         return {**state, "ahead": ahead, "ahead_from": keep}
 
     @property
@@ -337,16 +375,18 @@ class MDLTTransformer(nn.Module):
         """Whether generation extends windows from cached keys and values (crossfade, causal model)."""
         return self.generation == "crossfade" and self.config.causal
 
-    def _encode(self, x: torch.Tensor, mask: torch.Tensor | None,
-                caches: Iterator[SlotCache] | None = None) -> torch.Tensor:
+    def _encode(
+        self, x: torch.Tensor, mask: torch.Tensor | None, caches: Iterator[SlotCache] | None = None
+    ) -> torch.Tensor:
         """The encoder over embedded audio x (N, T, d) -> memory (N, T, d); `caches`, one per layer, when stepping."""
         for block in self.encoder.layers:
             x = block(x, mask, None if caches is None else next(caches))
         return self.encoder.norm(x)
 
     @torch.no_grad()
-    def step(self, audio: torch.Tensor, prev_pose: torch.Tensor,
-             state: TransformerState) -> tuple[torch.Tensor, TransformerState]:
+    def step(
+        self, audio: torch.Tensor, prev_pose: torch.Tensor, state: TransformerState
+    ) -> tuple[torch.Tensor, TransformerState]:
         """One frame in generation (eval mode): audio (B, 438), prev_pose (B, 4) -> pose (B, 4), next state.
 
         The pose is the weighted output at frame t of the windows of `generation_windows(t)`. Crossfade
@@ -356,8 +396,8 @@ class MDLTTransformer(nn.Module):
         shift), is re-run from the last K frames.
         """
         t, k = state["t"], self.config.context
-        recent_audio = torch.cat([state["audio"], audio[:, None]], dim=1)[:, -k:]     # (B, <=K, 438)
-        recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]   # (B, <=K, 4)
+        recent_audio = torch.cat([state["audio"], audio[:, None]], dim=1)[:, -k:]  # (B, <=K, 438)
+        recent_prev = torch.cat([state["prev"], prev_pose[:, None]], dim=1)[:, -k:]  # (B, <=K, 4)
         windows = self.generation_windows(t)
         if self._cached and windows[0][0] + k <= self.config.max_positions:
             pose = self._extend_windows(audio, prev_pose, windows, state)
@@ -374,31 +414,41 @@ class MDLTTransformer(nn.Module):
         """Encode the window from frame lo, its known audio (B, n <= 2h, 438), at once; write its keys
         and values into the decoder's cross-attention caches at `slots`; give n."""
         n = audio.shape[1]
-        x = self.audio_embed(audio) + self.position_embed.weight[lo:lo + n]
+        x = self.audio_embed(audio) + self.position_embed.weight[lo : lo + n]
         memory = self._encode(x, torch.ones(n, n, dtype=torch.bool, device=audio.device).tril())  # (B, n, d)
-        for block, (keys, values) in zip(self.decoder.layers, cache[len(self.encoder.layers) + 1::2]):
+        for block, (keys, values) in zip(self.decoder.layers, cache[len(self.encoder.layers) + 1 :: 2]):
             key, value = block.multihead_attn._heads(memory, slice(self.config.d_model, None), 2)  # (B, H, n, d/H)
             for slot in slots:
                 keys[:, slot, :n], values[:, slot, :n] = key.transpose(1, 2), value.transpose(1, 2)
         return n
 
-    def _encode_known(self, ahead: torch.Tensor, ahead_from: int, starts: list[int], index: list[int],
-                      encoded: list[tuple[int, int]], cache: list[KeyValues]) -> None:
+    def _encode_known(
+        self,
+        ahead: torch.Tensor,
+        ahead_from: int,
+        starts: list[int],
+        index: list[int],
+        encoded: list[tuple[int, int]],
+        cache: list[KeyValues],
+    ) -> None:
         """(Re-)encode each slot's window (from frame starts[s]) whose encoding does not reach index[s],
         from the audio `ahead` (B, T, 438) of frames ahead_from on; `encoded` is updated in place."""
         h = self.config.context // 2
         for lo in sorted(set(starts)):  # at frame 0 both slots hold window 0: encoded once
             slots = [s for s in (0, 1) if starts[s] == lo and (encoded[s][0] != lo or encoded[s][1] <= index[s])]
             if slots:
-                n = self._open_window(ahead[:, lo - ahead_from:lo - ahead_from + 2 * h], lo, slots, cache)
+                n = self._open_window(ahead[:, lo - ahead_from : lo - ahead_from + 2 * h], lo, slots, cache)
                 if n <= max(index[s] for s in slots):
-                    raise ValueError(f"generation: frame {lo + max(index[s] for s in slots)}'s audio is not "
-                                     "known yet (`hear` it first)")
+                    raise ValueError(
+                        f"generation: frame {lo + max(index[s] for s in slots)}'s audio is not "
+                        "known yet (`hear` it first)"
+                    )
                 for s in slots:
                     encoded[s] = (lo, n)
 
-    def _extend_windows(self, audio: torch.Tensor, prev_pose: torch.Tensor, windows: list[tuple[int, float]],
-                        state: TransformerState) -> torch.Tensor:
+    def _extend_windows(
+        self, audio: torch.Tensor, prev_pose: torch.Tensor, windows: list[tuple[int, float]], state: TransformerState
+    ) -> torch.Tensor:
         """Frame t's pose (B, 4): both open crossfade windows extended by frame t in one batched pass.
 
         The window starting at frame j·h (h = K // 2) lives in slot j % 2 of every layer's cache and
@@ -411,7 +461,7 @@ class MDLTTransformer(nn.Module):
         """
         t, cache, ahead = state["t"], state["cache"], state["ahead"]
         h, device, batch = self.config.context // 2, audio.device, audio.shape[0]
-        index, weights, starts = [t % h] * 2, [0.0, 0.0], [t - t % h] * 2                   # per slot
+        index, weights, starts = [t % h] * 2, [0.0, 0.0], [t - t % h] * 2  # per slot
         if t >= h:
             older = 1 - (t // h) % 2
             index[older] += h
@@ -421,28 +471,29 @@ class MDLTTransformer(nn.Module):
         for lo, weight in windows:
             weights[(lo // h) % 2] += weight
         index, weights = torch.tensor(index, device=device), torch.tensor(weights, device=device)  # (2,) each
-        mask = (torch.arange(2 * h, device=device) <= index[:, None])[:, None, None]          # (2, 1, 1, 2h)
-        mask = mask.repeat(batch, 1, 1, 1)                                                    # (B·2, 1, 1, 2h)
+        mask = (torch.arange(2 * h, device=device) <= index[:, None])[:, None, None]  # (2, 1, 1, 2h)
+        mask = mask.repeat(batch, 1, 1, 1)  # (B·2, 1, 1, 2h)
         caches = iter([SlotCache(keys, values, index) for keys, values in cache])
 
         def both_windows(x: torch.Tensor) -> torch.Tensor:
-            return x[:, None].expand(-1, 2, -1).reshape(batch * 2, 1, -1)                     # (B·2, 1, d)
+            return x[:, None].expand(-1, 2, -1).reshape(batch * 2, 1, -1)  # (B·2, 1, d)
 
-        place = self.position_embed.weight[t]                                                   # (d,)
+        place = self.position_embed.weight[t]  # (d,)
         if ahead is None:
             memory = self._encode(both_windows(self.audio_embed(audio) + place), mask, caches)  # (B·2, 1, d)
         else:
-            memory = None                                                                       # all in the caches
+            memory = None  # all in the caches
             for _ in self.encoder.layers:
                 next(caches)
         y = both_windows(self.pose_embed(prev_pose) + place)
         for block in self.decoder.layers:
             y = block(y, memory, mask, mask, next(caches), next(caches))
-        out = torch.tanh(self.head(self.decoder.norm(y))) * math.pi                             # (B·2, 1, 4)
-        return (out.view(batch, 2, -1) * weights[:, None]).sum(1)                              # (B, 4)
+        out = torch.tanh(self.head(self.decoder.norm(y))) * math.pi  # (B·2, 1, 4)
+        return (out.view(batch, 2, -1) * weights[:, None]).sum(1)  # (B, 4)
 
-    def forward(self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor,
-                start: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, audio: torch.Tensor, prev_poses: torch.Tensor, valid: torch.Tensor, start: torch.Tensor
+    ) -> torch.Tensor:
         """Poses (B, T, 4) in radians of a batch of windows.
 
         audio (B, T, 438) normalised features; prev_poses (B, T, 4) the true (training) or generated
@@ -451,20 +502,21 @@ class MDLTTransformer(nn.Module):
         """
         return self.conditioned(audio, valid, start)(prev_poses)
 
-    def conditioned(self, audio: torch.Tensor, valid: torch.Tensor,
-                    start: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    def conditioned(
+        self, audio: torch.Tensor, valid: torch.Tensor, start: torch.Tensor
+    ) -> Callable[[torch.Tensor], torch.Tensor]:
         """`forward` as a function of prev_poses alone, the encoder run once (training's rollout passes)."""
         t = audio.shape[1]
         positions = self.position_embed(window_positions(start, valid, self.config.max_positions))  # (B, T, d)
-        src = self.dropout(self.audio_embed(audio) + positions)       # (B, T, d)
-        keys = valid[:, None, None, :]                                # (B, 1, 1, T) True = may attend
+        src = self.dropout(self.audio_embed(audio) + positions)  # (B, T, d)
+        keys = valid[:, None, None, :]  # (B, 1, 1, T) True = may attend
         causal = keys & torch.ones(t, t, dtype=torch.bool, device=audio.device).tril()  # (B, 1, T, T)
         # Causal in the audio too, by default (module docstring): frame j sees the music up to frame j only.
         c = self.config
         memory = self._encode(src, causal if c.causal_encoder else keys)  # (B, T, d)
 
         def decode(prev_poses: torch.Tensor) -> torch.Tensor:
-            y = self.dropout(self.pose_embed(prev_poses) + positions)     # (B, T, d)
+            y = self.dropout(self.pose_embed(prev_poses) + positions)  # (B, T, d)
             for block in self.decoder.layers:
                 y = block(y, memory, causal, causal if c.causal_cross_attention else keys)
             return torch.tanh(self.head(self.decoder.norm(y))) * math.pi  # (B, T, 4)

@@ -35,15 +35,24 @@ import numpy as np
 from mdlt.data.schema import ANGLE_COLUMNS, beat_frames, read_table
 from mdlt.evaluate import EvalConfig
 from mdlt.fileio import atomic_path, check_output_folder
-from mdlt.report.aggregate import (PAPER, VARIANT_NAMES, ReportConfig, aggregate, aggregate_dance_ranges, headline,
-                                   load_dance_ranges, load_evaluations, load_paper_selection)
+from mdlt.report.aggregate import (
+    PAPER,
+    VARIANT_NAMES,
+    ReportConfig,
+    aggregate,
+    aggregate_dance_ranges,
+    headline,
+    load_dance_ranges,
+    load_evaluations,
+    load_paper_selection,
+    run_name,
+)
 from mdlt.report.figures import find_audio, plot_angles, plot_beats, plot_dance_range, plot_learning_curves
-from mdlt.report.page import report_blocks, to_html, to_markdown, summary_text
+from mdlt.report.page import report_blocks, summary_text, to_html, to_markdown
 from mdlt.robot import RobotConfig
 from mdlt.robot.video import write_video
 
-__all__ = ["PAPER", "ReportConfig", "aggregate", "load_evaluations", "summary_text",
-           "write_report"]
+__all__ = ["PAPER", "ReportConfig", "aggregate", "load_evaluations", "summary_text", "write_report"]
 
 
 def _read_angles(path: Path, track: str) -> np.ndarray:
@@ -51,21 +60,38 @@ def _read_angles(path: Path, track: str) -> np.ndarray:
     return table.loc[table["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
 
 
-def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str | Path, audio_dir: str | Path,
-                 out_dir: str | Path, dataset: str, protocol: str, folds: list[int],
-                 config: ReportConfig = ReportConfig(), robot_config=None, progress: bool = True,
-                 dance_range_dir: str | Path | None = None) -> dict[str, Any]:
+def write_report(
+    evals_dir: str | Path,
+    models_dir: str | Path,
+    pairs_path: str | Path,
+    audio_dir: str | Path,
+    out_dir: str | Path,
+    dataset: str,
+    protocol: str,
+    folds: list[int],
+    seeds: list[int],
+    config: ReportConfig = ReportConfig(),
+    robot_config=None,
+    progress: bool = True,
+    dance_range_dir: str | Path | None = None,
+) -> dict[str, Any]:
     """Aggregate the fold results (and the dance_range results in `dance_range_dir`, if given) and
     write metrics.json, index.md, index.html and media/ (see module)."""
     evals_dir, models_dir, out_dir = Path(evals_dir), Path(models_dir), Path(out_dir)
-    inputs = {"the evaluations": evals_dir, "the models": models_dir, "the pairs table": pairs_path, "the music": audio_dir,
-              "the dance ranges": dance_range_dir}
+    inputs = {
+        "the evaluations": evals_dir,
+        "the models": models_dir,
+        "the pairs table": pairs_path,
+        "the music": audio_dir,
+        "the dance ranges": dance_range_dir,
+    }
     check_output_folder(out_dir, "the report folder", {k: p for k, p in inputs.items() if p is not None})
-    results = load_evaluations(evals_dir, folds)
+    results = load_evaluations(evals_dir, folds, seeds)
     variants = list(results)
-    metrics, pieces = aggregate(results, config, load_paper_selection(models_dir, folds, tuple(results)))
+    metrics, pieces = aggregate(results, config, load_paper_selection(models_dir, folds, seeds, tuple(results)))
     if dance_range_dir is not None:
-        metrics["dance_range"] = aggregate_dance_ranges(load_dance_ranges(dance_range_dir, folds, tuple(results)))
+        ranges = load_dance_ranges(dance_range_dir, folds, seeds, tuple(results))
+        metrics["dance_range"] = aggregate_dance_ranges(ranges)
     metrics["dataset"], metrics["protocol"], metrics["folds"] = dataset, protocol, len(folds)
     media = out_dir / "media"
     media.mkdir(parents=True, exist_ok=True)
@@ -78,23 +104,55 @@ def write_report(evals_dir: str | Path, models_dir: str | Path, pairs_path: str 
     fps = float(first["fps"])
     pairs = read_table(pairs_path, "pairs")
     true = pairs.loc[pairs["track"] == track].sort_values("frame")[list(ANGLE_COLUMNS)].to_numpy(np.float64)
-    predicted = {VARIANT_NAMES[v]: _read_angles(evals_dir / f"{v}-{folds[0]}.parquet", track)  # own layer
-                 for v in variants if track in {t["track"] for t in results[v][0]["tracks"]}}
+    predicted = {
+        VARIANT_NAMES[v]: _read_angles(evals_dir / f"{run_name(v, folds[0], seeds[0])}.parquet", track)  # own layer
+        for v in variants
+        if track in {t["track"] for t in results[v][0]["tracks"]}
+    }
     angles_png = plot_angles(true, predicted, fps, track, media / f"angles_{track}.png")
     music_beats = beat_frames(pairs.loc[pairs["track"] == track].sort_values("frame")["beat"])
     beat_smoothing = float(first.get("config", {}).get("beat_smoothing", EvalConfig().beat_smoothing))
-    beats_png = plot_beats(true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing,
-                           media / f"beats_{track}.png")
+    beats_png = plot_beats(
+        true, predicted, music_beats, fps, track, config.video_seconds, beat_smoothing, media / f"beats_{track}.png"
+    )
     curves_png = plot_learning_curves(models_dir, media / "learning_curves.png")
-    range_png = (plot_dance_range(metrics["dance_range"], VARIANT_NAMES, media / "dance_range.png")
-                 if metrics.get("dance_range") else None)
-    video = write_video([_read_angles(evals_dir / f"{config.video_variant}-{folds[0]}.deployed.parquet", track), true],
-                        fps,
-                        find_audio(audio_dir, track), media / f"dance_{config.video_variant}_{track}.mp4",
-                        config.video_fps, config.video_seconds, robot_config or RobotConfig(), progress=progress)
+    range_png = (
+        plot_dance_range(metrics["dance_range"], VARIANT_NAMES, media / "dance_range.png")
+        if metrics.get("dance_range")
+        else None
+    )
+    video = write_video(
+        [
+            _read_angles(evals_dir / f"{run_name(config.video_variant, folds[0], seeds[0])}.deployed.parquet", track),
+            true,
+        ],
+        fps,
+        find_audio(audio_dir, track),
+        media / f"dance_{config.video_variant}_{track}.mp4",
+        config.video_fps,
+        config.video_seconds,
+        robot_config or RobotConfig(),
+        progress=progress,
+    )
 
-    blocks = report_blocks(metrics, variants, dataset, protocol, folds, first, track, config, out_dir,
-                     angles_png, beats_png, curves_png, video, models_dir, results[variants[0]], range_png)
+    blocks = report_blocks(
+        metrics,
+        variants,
+        dataset,
+        protocol,
+        folds,
+        first,
+        track,
+        config,
+        out_dir,
+        angles_png,
+        beats_png,
+        curves_png,
+        video,
+        models_dir,
+        results[variants[0]],
+        range_png,
+    )
     title = f"mdlt report: {dataset}"
     with atomic_path(out_dir / "metrics.json") as tmp:
         tmp.write_text(json.dumps(metrics, indent=1) + "\n")

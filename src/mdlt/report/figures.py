@@ -94,8 +94,16 @@ def find_audio(audio_dir: str | Path, track: str) -> Path:
     raise FileNotFoundError(f"{audio_dir}: no music file for track {track} ({track}.wav or similar)")
 
 
-def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: np.ndarray, fps: float,
-               track: str, seconds: float, sigma: float, out: str | Path) -> Path:
+def plot_beats(
+    true: np.ndarray,
+    predicted: dict[str, np.ndarray],
+    music_beats: np.ndarray,
+    fps: float,
+    track: str,
+    seconds: float,
+    sigma: float,
+    out: str | Path,
+) -> Path:
     """The arm's mean angular speed (smoothed as BAS smooths it) of the true and generated dances over
     `seconds` from one second before the first music beat, with the music's beats as vertical lines and
     each motion beat as a dot."""
@@ -110,11 +118,17 @@ def plot_beats(true: np.ndarray, predicted: dict[str, np.ndarray], music_beats: 
     for beat in music_beats[(music_beats >= start) & (music_beats < start + n)]:
         ax.axvline(beat / fps, color="0.6", lw=0.9)
     for name, q in {"true": true, **predicted}.items():
-        window = q[start:start + n]
-        speed = arm_speed(window, sigma) * fps                                # rad/s
+        window = q[start : start + n]
+        speed = arm_speed(window, sigma) * fps  # rad/s
         t = (start + np.arange(len(speed)) + 1) / fps
-        line, = ax.plot(t, speed, lw=1.6 if name == "true" else 1.1, color="black" if name == "true" else None,
-                        label=name, zorder=3 if name == "true" else 2)
+        (line,) = ax.plot(
+            t,
+            speed,
+            lw=1.6 if name == "true" else 1.1,
+            color="black" if name == "true" else None,
+            label=name,
+            zorder=3 if name == "true" else 2,
+        )
         beats = motion_beats(window, sigma) - 1
         ax.plot(t[beats], speed[beats], "o", ms=3.5, color=line.get_color(), zorder=4)
     ax.set_xlabel("time (s)")

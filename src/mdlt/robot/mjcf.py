@@ -57,7 +57,9 @@ def _chain(limits: np.ndarray) -> list[str]:
                 f'{pad}  <geom name="link{i + 1}_bar" type="capsule" fromto="0 0 0 {_num(*tip)}" '
                 f'size="{LINK_RADII[i]:g}" mass="{0.6 * LINK_MASSES[i]:g}" material="link"/>'
             )
-        body_lines.append(f'{pad}  <site name="frame{i + 1}" pos="{_num(*tip)}" quat="{_rx_quat(DH_ALPHA[i])}" size="0.012"/>')
+        body_lines.append(
+            f'{pad}  <site name="frame{i + 1}" pos="{_num(*tip)}" quat="{_rx_quat(DH_ALPHA[i])}" size="0.012"/>'
+        )
         close.append(f"{pad}</body>")
     return body_lines + close[::-1]
 
@@ -87,7 +89,8 @@ def build_mjcf(config: RobotConfig = RobotConfig()) -> str:
             '    <site rgba="0.9 0.2 0.2 0"/>',
             "  </default>",
             "  <asset>",
-            '    <texture name="sky" type="skybox" builtin="gradient" rgb1="1 1 1" rgb2="0.82 0.86 0.9" width="64" height="64"/>',
+            '    <texture name="sky" type="skybox" builtin="gradient" rgb1="1 1 1" rgb2="0.82 0.86 0.9"'
+            ' width="64" height="64"/>',
             '    <material name="link" rgba="0.75 0.78 0.82 1" specular="0.4"/>',
             '    <material name="joint" rgba="0.22 0.45 0.72 1" specular="0.4"/>',
             '    <material name="mount" rgba="0.3 0.3 0.3 1"/>',

@@ -68,14 +68,17 @@ class Limits:
             object.__setattr__(self, name, array)
 
     @classmethod
-    def from_robot(cls, config, joints: int = 6, fraction: float = 1.0) -> "Limits":
+    def from_robot(cls, config, joints: int = 6, fraction: float = 1.0) -> Limits:
         """The first `joints` limits of a `RobotConfig` (params.yaml `robot:`), scaled by `fraction`."""
         if not 0 < fraction <= 1:
             raise ValueError(f"dance.limit_fraction must be in (0, 1], got {fraction}")
-        return cls(config.position_limits[:joints] * fraction, config.velocity_limits[:joints] * fraction,
-                   config.acceleration_limits[:joints] * fraction)
+        return cls(
+            config.position_limits[:joints] * fraction,
+            config.velocity_limits[:joints] * fraction,
+            config.acceleration_limits[:joints] * fraction,
+        )
 
-    def scaled(self, factor: float) -> "Limits":
+    def scaled(self, factor: float) -> Limits:
         return Limits(self.position * factor, self.velocity * factor, self.acceleration * factor)
 
     def per_frame(self, fps: float) -> tuple[np.ndarray, np.ndarray]:
@@ -96,9 +99,12 @@ class SafetyReport:
     def summary(self) -> str:
         if not self.frames_changed:
             return f"safety filter: all {self.frames} frames within the UR3 limits, none changed"
-        return (f"safety filter: changed {self.frames_changed} of {self.frames} frames "
-                f"({100 * self.frames_changed / self.frames:.1f} %), deviation max "
-                f"{math.degrees(self.max_deviation):.2f}°, mean {math.degrees(self.mean_deviation):.2f}° over changed frames")
+        return (
+            f"safety filter: changed {self.frames_changed} of {self.frames} frames "
+            f"({100 * self.frames_changed / self.frames:.1f} %), deviation max "
+            f"{math.degrees(self.max_deviation):.2f}°, mean {math.degrees(self.mean_deviation):.2f}° "
+            "over changed frames"
+        )
 
 
 def extended(q: np.ndarray, start: np.ndarray) -> np.ndarray:
@@ -168,8 +174,13 @@ def _forward(q: np.ndarray, start: np.ndarray, inner: Limits, dt: float) -> np.n
     """The causal pass over every joint, from rest at `start` (limits already shrunk)."""
     out = np.empty_like(q)
     for j in range(q.shape[1]):
-        out[:, j] = _filter_joint(q[:, j], float(start[j]), float(inner.position[j]),
-                                  float(inner.velocity[j] * dt), float(inner.acceleration[j] * dt**2))
+        out[:, j] = _filter_joint(
+            q[:, j],
+            float(start[j]),
+            float(inner.position[j]),
+            float(inner.velocity[j] * dt),
+            float(inner.acceleration[j] * dt**2),
+        )
     return out
 
 
@@ -200,7 +211,9 @@ def limit_trajectory(
     else:
         start = np.asarray(start, np.float64)
         if start.shape != (q.shape[1],) or (np.abs(start) > inner.position).any():
-            raise ValueError(f"safety filter: the start pose {start} must be {q.shape[1]} values within the position limits")
+            raise ValueError(
+                f"safety filter: the start pose {start} must be {q.shape[1]} values within the position limits"
+            )
         out = _forward(q, start, inner, dt)
     excess = limit_excess(out, dt, limits, start)
     if max(excess.values()) > 1.0:  # a bug, never a result to export

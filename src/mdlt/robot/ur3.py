@@ -8,13 +8,12 @@ Rendering is headless: an offscreen OpenGL context of the back end MUJOCO_GL nam
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import mujoco
 import numpy as np
-
 
 UR3_XML = Path(__file__).with_name("ur3.xml")
 JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
@@ -134,7 +133,7 @@ class Ur3:
         self._sites = [self.model.site(f"frame{i + 1}").id for i in range(6)]
         self._renderer: _Offscreen | None = None
 
-    def __enter__(self) -> "Ur3":
+    def __enter__(self) -> Ur3:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -259,8 +258,9 @@ class _Offscreen:
         self.rect = mujoco.MjrRect(0, 0, width, height)
 
     def update(self, data: mujoco.MjData) -> mujoco.MjvScene:
-        mujoco.mjv_updateScene(self.model, data, self.option, self.perturb, self.camera,
-                               mujoco.mjtCatBit.mjCAT_ALL, self.scene)
+        mujoco.mjv_updateScene(
+            self.model, data, self.option, self.perturb, self.camera, mujoco.mjtCatBit.mjCAT_ALL, self.scene
+        )
         return self.scene
 
     def read(self) -> np.ndarray:
@@ -280,7 +280,13 @@ def _add_segments(scene: mujoco.MjvScene, segments: np.ndarray) -> None:
         if scene.ngeom >= scene.maxgeom:
             return
         geom = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
-                            np.array([0.9, 0.15, 0.1, 0.85], dtype=np.float32))
+        mujoco.mjv_initGeom(
+            geom,
+            mujoco.mjtGeom.mjGEOM_CAPSULE,
+            np.zeros(3),
+            np.zeros(3),
+            np.eye(3).ravel(),
+            np.array([0.9, 0.15, 0.1, 0.85], dtype=np.float32),
+        )
         mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.015, start, end)
         scene.ngeom += 1

@@ -36,19 +36,24 @@ class URScriptConfig:
 
     def __post_init__(self) -> None:
         if not 0.03 <= self.lookahead_time <= 0.2:
-            raise ValueError(f"dance.urscript.lookahead_time must be within 0.03-0.2 s (UR's range), got {self.lookahead_time}")
+            raise ValueError(
+                f"dance.urscript.lookahead_time must be within 0.03-0.2 s (UR's range), got {self.lookahead_time}"
+            )
         if not 100 <= self.gain <= 2000:
             raise ValueError(f"dance.urscript.gain must be within 100-2000 (UR's range), got {self.gain}")
         if not (0 < self.move_speed <= 1.0 and 0 < self.move_acceleration <= 2.0):
-            raise ValueError("dance.urscript: move_speed must be in (0, 1] rad/s and move_acceleration in (0, 2] rad/s²")
+            raise ValueError(
+                "dance.urscript: move_speed must be in (0, 1] rad/s and move_acceleration in (0, 2] rad/s²"
+            )
 
 
 def _pose(q: np.ndarray) -> str:
     return "[" + ", ".join(format(float(v), ".17g") for v in q) + "]"
 
 
-def urscript_program(joints: np.ndarray, fps: float, config: URScriptConfig = URScriptConfig(),
-                     name: str = "mdlt_dance") -> str:
+def urscript_program(
+    joints: np.ndarray, fps: float, config: URScriptConfig = URScriptConfig(), name: str = "mdlt_dance"
+) -> str:
     """The URScript text for a (N, 6) joint trajectory (radians) sampled at `fps`."""
     joints = np.asarray(joints, np.float64)
     if joints.ndim != 2 or joints.shape[1] != 6 or not len(joints) or not np.isfinite(joints).all():

@@ -72,10 +72,34 @@
 """
 
 from mdlt.train.config import TrainConfig, VariantWeights
-from mdlt.train.data import TrackSet, Windows, draw_window_ends, drop_tempogram, gather_windows, load_fold, sample_windows
+from mdlt.train.data import (
+    TrackSet,
+    Windows,
+    draw_window_ends,
+    drop_tempogram,
+    gather_windows,
+    load_fold,
+    sample_windows,
+)
 from mdlt.train.loop import keep_freed_memory, mean_scores, train_fold, validate
 from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
 
-__all__ = ["TrackSet", "TrainConfig", "VariantWeights", "Windows", "draw_window_ends", "drop_tempogram",
-           "gather_windows", "load_fold", "keep_freed_memory", "mean_scores", "precision", "rollout_inputs",
-           "sample_windows", "start_at_pose", "train_fold", "validate", "window_loss"]
+__all__ = [
+    "TrackSet",
+    "TrainConfig",
+    "VariantWeights",
+    "Windows",
+    "draw_window_ends",
+    "drop_tempogram",
+    "gather_windows",
+    "load_fold",
+    "keep_freed_memory",
+    "mean_scores",
+    "precision",
+    "rollout_inputs",
+    "sample_windows",
+    "start_at_pose",
+    "train_fold",
+    "validate",
+    "window_loss",
+]

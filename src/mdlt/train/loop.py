@@ -18,16 +18,17 @@ from torch import nn
 from tqdm import tqdm
 
 from mdlt.audio import FeatureConfig, Normaliser
-from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from mdlt.fileio import atomic_path
-from mdlt.deploy import dance_spread
-from mdlt.generate import generate, torch_threads
 from mdlt.baselines import mean_pose
+from mdlt.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from mdlt.deploy import dance_spread
+from mdlt.fileio import atomic_path
+from mdlt.generate import generate, torch_threads
 from mdlt.metrics import aje, fid_paper
 from mdlt.models import build_model, resolve_device
 from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
-from mdlt.train.objective import precision, rollout_inputs, start_at_pose, window_loss
+from mdlt.train.distributed import Ranks
+from mdlt.train.objective import BatchTotals, precision, rollout_inputs, start_at_pose, window_loss
 from mdlt.train.resume import code_fingerprint, fresh_folder, rng_state, set_rng_state, truncate_live
 
 
@@ -40,27 +41,32 @@ def keep_freed_memory(mmap_below: int = 32 << 20, keep: int = 1 << 30) -> None:
     MALLOC_MMAP_THRESHOLD_ or MALLOC_TRIM_THRESHOLD_ to choose otherwise; elsewhere than glibc this
     does nothing.
     """
-    if not sys.platform.startswith("linux") or any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_",
-                                                                          "MALLOC_TRIM_THRESHOLD_")):
+    if not sys.platform.startswith("linux") or any(
+        k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")
+    ):
         return
     try:
         mallopt = ctypes.CDLL("libc.so.6").mallopt
     except (OSError, AttributeError):
         return
-    mallopt(-3, mmap_below)   # M_MMAP_THRESHOLD (fixed: glibc stops adapting it)
-    mallopt(-1, keep)         # M_TRIM_THRESHOLD
+    mallopt(-3, mmap_below)  # M_MMAP_THRESHOLD (fixed: glibc stops adapting it)
+    mallopt(-1, keep)  # M_TRIM_THRESHOLD
 
 
-def validate(model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1,
-             generation: str | None = None) -> dict[str, dict[str, float]]:
+def validate(
+    model: nn.Module, tracks: TrackSet, device: torch.device, threads: int = 1, generation: str | None = None
+) -> dict[str, dict[str, float]]:
     """Free-running generation of every piece of `tracks` in one batch: AJE and paper FID per piece
     (rad, rad²), by track name."""
     pieces = [tracks.piece(i) for i in range(len(tracks.names))]
     with torch_threads(threads or os.cpu_count() or 1):
-        generated = generate(model, [audio for audio, _ in pieces], device=device, progress=False,
-                             generation=generation)
-    return {name: {"aje": aje(g, true), "fid": fid_paper(g, true)}
-            for name, g, (_, true) in zip(tracks.names, generated, pieces)}
+        generated = generate(
+            model, [audio for audio, _ in pieces], device=device, progress=False, generation=generation
+        )
+    return {
+        name: {"aje": aje(g, true), "fid": fid_paper(g, true)}
+        for name, g, (_, true) in zip(tracks.names, generated, pieces)
+    }
 
 
 def mean_scores(scores: dict[str, dict[str, float]], tracks: list[str]) -> dict[str, float]:
@@ -72,25 +78,34 @@ def mean_scores(scores: dict[str, dict[str, float]], tracks: list[str]) -> dict[
 class FoldData:
     """A fold's pieces, normalised with the normaliser fitted on its training pieces."""
 
-    chosen: dict                # the fold: name, train, select and test tracks
+    chosen: dict  # the fold: name, train, select and test tracks
     normaliser: Normaliser
     train_set: TrackSet
-    validation_set: TrackSet    # the select pieces, then the test pieces
-    tempogram: torch.Tensor     # (438,) bool, the tempogram's columns
+    validation_set: TrackSet  # the select pieces, then the test pieces
+    tempogram: torch.Tensor  # (438,) bool, the tempogram's columns
 
 
-def load_fold_data(pairs_path: str | Path, folds_path: str | Path, fold: int, variant: str, model_config: Any,
-                   feature_config: FeatureConfig) -> FoldData:
+def load_fold_data(
+    pairs_path: str | Path,
+    folds_path: str | Path,
+    fold: int,
+    variant: str,
+    model_config: Any,
+    feature_config: FeatureConfig,
+) -> FoldData:
     """The fold's tables as tensors; ValueError if the model's input layout does not fit the features."""
     table, chosen = load_fold(pairs_path, folds_path, fold)
     columns = feature_config.columns
     tempogram = torch.tensor([c.startswith("tempo_") for c in columns])
     # The model scales its last tempogram_dim inputs as the tempogram (models/embedding.py).
-    if not torch.equal(tempogram, torch.arange(model_config.audio_dim)
-                       >= model_config.audio_dim - model_config.tempogram_dim):
-        raise ValueError(f"model.{variant}: audio_dim {model_config.audio_dim} and tempogram_dim "
-                         f"{model_config.tempogram_dim} do not match the features ({len(columns)} columns, "
-                         f"the last {int(tempogram.sum())} the tempogram)")
+    if not torch.equal(
+        tempogram, torch.arange(model_config.audio_dim) >= model_config.audio_dim - model_config.tempogram_dim
+    ):
+        raise ValueError(
+            f"model.{variant}: audio_dim {model_config.audio_dim} and tempogram_dim "
+            f"{model_config.tempogram_dim} do not match the features ({len(columns)} columns, "
+            f"the last {int(tempogram.sum())} the tempogram)"
+        )
     normaliser = Normaliser.fit_tracks(table, chosen["train"], columns)
     train_set = TrackSet.from_table(table, chosen["train"], normaliser, columns)
     # Selection and test pieces are generated in one batch: a step of the batch costs about 1.25 times
@@ -105,31 +120,59 @@ class Progress:
 
     step: int = 0
     smoothed: float | None = None  # the smoothed training loss
-    best: float = math.inf         # the best select AJE so far
+    best: float = math.inf  # the best select AJE so far
     metrics: dict = field(default_factory=dict)  # the latest select AJE and FID
     paper: dict = field(default_factory=lambda: {"aje": math.inf, "step": None})  # lowest test AJE over training
-    resumed: int | None = None     # the step the run continued from
+    resumed: int | None = None  # the step the run continued from
 
     @classmethod
-    def from_checkpoint(cls, last: Checkpoint) -> "Progress":
-        return cls(last.step, last.metrics.get("train_loss_ema"), last.metrics.get("best_aje", math.inf),
-                   {k: last.metrics[k] for k in ("aje", "fid") if k in last.metrics},
-                   {"aje": last.metrics.get("paper_aje", math.inf), "step": last.metrics.get("paper_step")},
-                   last.step)
+    def from_checkpoint(cls, last: Checkpoint) -> Progress:
+        return cls(
+            last.step,
+            last.metrics.get("train_loss_ema"),
+            last.metrics.get("best_aje", math.inf),
+            {k: last.metrics[k] for k in ("aje", "fid") if k in last.metrics},
+            {"aje": last.metrics.get("paper_aje", math.inf), "step": last.metrics.get("paper_step")},
+            last.step,
+        )
 
 
-def resume_or_start(out: Path, run: dict, variant: str, model: nn.Module, optimiser: torch.optim.Optimizer,
-                    generator: torch.Generator, steps: int) -> Progress:
-    """Continue from `out`/last.pt when run.json there is `run` (module docstring), else start afresh."""
+def resume(
+    out: Path,
+    run: dict,
+    variant: str,
+    model: nn.Module,
+    optimiser: torch.optim.Optimizer,
+    generator: torch.Generator,
+    steps: int,
+) -> Progress | None:
+    """Load `out`/last.pt into the model, optimiser and generator when run.json there is `run` and the
+    run has not gone past `steps`; its progress, or None (nothing is written either way)."""
     last_path = out / "last.pt"
     previous = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else None
     last = load_checkpoint(last_path, variant) if previous == run and last_path.is_file() else None
-    if last is not None and last.step <= steps:
-        model.load_state_dict(last.state_dict)
-        optimiser.load_state_dict(last.optimizer)
-        set_rng_state(last.rng, generator)
-        truncate_live(out / "live", last.step)
-        return Progress.from_checkpoint(last)
+    if last is None or last.step > steps:
+        return None
+    model.load_state_dict(last.state_dict)
+    optimiser.load_state_dict(last.optimizer)
+    set_rng_state(last.rng, generator)
+    return Progress.from_checkpoint(last)
+
+
+def resume_or_start(
+    out: Path,
+    run: dict,
+    variant: str,
+    model: nn.Module,
+    optimiser: torch.optim.Optimizer,
+    generator: torch.Generator,
+    steps: int,
+) -> Progress:
+    """Continue from `out`/last.pt when run.json there is `run` (module docstring), else start afresh."""
+    resumed = resume(out, run, variant, model, optimiser, generator, steps)
+    if resumed is not None:
+        truncate_live(out / "live", resumed.step)
+        return resumed
     fresh_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "run.json") as tmp:
@@ -137,51 +180,101 @@ def resume_or_start(out: Path, run: dict, variant: str, model: nn.Module, optimi
     return Progress()
 
 
-def train_step(model: nn.Module, variant: str, optimiser: torch.optim.Optimizer, data: FoldData,
-               config: TrainConfig, generator: torch.Generator, device: torch.device) -> float:
-    """One optimisation step of `variant`'s `model` on a batch of training windows; the batch's loss."""
-    batch: Windows = sample_windows(data.train_set, config.batch_size, model.context, generator)
+def train_step(
+    model: nn.Module,
+    variant: str,
+    optimiser: torch.optim.Optimizer,
+    data: FoldData,
+    config: TrainConfig,
+    generator: torch.Generator,
+    device: torch.device,
+    ranks: Ranks = Ranks(),
+) -> float:
+    """One optimisation step of `variant`'s `model` (under DistributedDataParallel: this rank's share
+    of it, `mdlt.train.distributed`) on a batch of training windows; the batch's loss."""
+    module = model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+    batch: Windows = sample_windows(data.train_set, config.batch_size, module.context, generator)
     if config.tempogram_dropout:
         drop_tempogram(batch, data.tempogram, config.tempogram_dropout, generator)
-    batch = batch.to(device)
-    if config.pose_offset:
-        offset = config.pose_offset * torch.randn(len(batch.prev), 1, batch.prev.shape[-1], device=device)
-        batch.prev = batch.prev + offset * batch.valid[..., None]
+    totals = BatchTotals.of(batch.valid.to(device))
+    batch = ranks.share(batch).to(device)
+    if config.pose_offset:  # drawn for the whole batch: every rank the same draws
+        offset = config.pose_offset * torch.randn(config.batch_size, 1, batch.prev.shape[-1], device=device)
+        batch.prev = batch.prev + ranks.share_rows(offset) * batch.valid[..., None]
     with precision(device, config.precision):
-        prev = rollout_inputs(model, batch, config.rollout_passes, config.rollout_dropout)
+        prev = rollout_inputs(module, batch, config.rollout_passes, config.rollout_dropout)
         predicted = model(batch.audio, prev, batch.valid, batch.start)
-    loss = window_loss(predicted.float(), batch.target, batch.valid, config.velocity_weight,
-                       config.swing_weight.of(variant))
+    loss = window_loss(
+        predicted.float(), batch.target, batch.valid, config.velocity_weight, config.swing_weight.of(variant), totals
+    )
     optimiser.zero_grad(set_to_none=True)
-    loss.backward()
+    (loss * ranks.world if ranks.world > 1 else loss).backward()  # DDP averages the ranks' gradients
     optimiser.step()
-    return loss.item()
+    return ranks.total(loss)
 
 
-def run_identity(variant: str, model_config: Any, feature_config: FeatureConfig, config: TrainConfig,
-                 data: FoldData) -> dict[str, Any]:
+def run_identity(
+    variant: str, model_config: Any, feature_config: FeatureConfig, config: TrainConfig, data: FoldData
+) -> dict[str, Any]:
     """What makes a run this run (run.json): a folder holding another is not continued (`resume`)."""
     chosen = data.chosen
-    return {"variant": variant, "model_config": dataclasses.asdict(model_config),
-            "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in RESUMABLE_CHANGES},
-            "fold": chosen["name"], "train_tracks": chosen["train"], "select_tracks": chosen["select"],
-            "test_tracks": chosen["test"], "normaliser": data.normaliser.to_dict(),
-            "features": dataclasses.asdict(feature_config), "code": code_fingerprint()}
+    return {
+        "variant": variant,
+        "model_config": dataclasses.asdict(model_config),
+        "train": {k: v for k, v in dataclasses.asdict(config).items() if k not in RESUMABLE_CHANGES},
+        "fold": chosen["name"],
+        "train_tracks": chosen["train"],
+        "select_tracks": chosen["select"],
+        "test_tracks": chosen["test"],
+        "normaliser": data.normaliser.to_dict(),
+        "features": dataclasses.asdict(feature_config),
+        "code": code_fingerprint(),
+    }
 
 
-def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, variant: str, out: str | Path,
-               model_config: Any, feature_config: FeatureConfig, config: TrainConfig = TrainConfig(),
-               progress: bool = True) -> dict[str, Any]:
+def train_fold(
+    pairs_path: str | Path,
+    folds_path: str | Path,
+    fold: int,
+    variant: str,
+    out: str | Path,
+    model_config: Any,
+    feature_config: FeatureConfig,
+    config: TrainConfig = TrainConfig(),
+    progress: bool = True,
+) -> dict[str, Any] | None:
     """Train `variant` on fold `fold`, writing `out`/best.pt, last.pt, run.json, live/; returns a summary.
 
-    Continues from `out`/last.pt when the folder holds a matching earlier run (module docstring).
+    Continues from `out`/last.pt when the folder holds a matching earlier run (module docstring). Under
+    torchrun, each process trains its share of every batch (`mdlt.train.distributed`); rank 0 validates
+    and writes, and the others return None.
     """
+    ranks = Ranks.from_environment()
+    try:
+        return _train_fold(
+            pairs_path, folds_path, fold, variant, Path(out), model_config, feature_config, config, progress, ranks
+        )
+    finally:
+        ranks.finish()
+
+
+def _train_fold(
+    pairs_path: str | Path,
+    folds_path: str | Path,
+    fold: int,
+    variant: str,
+    out: Path,
+    model_config: Any,
+    feature_config: FeatureConfig,
+    config: TrainConfig,
+    progress: bool,
+    ranks: Ranks,
+) -> dict[str, Any] | None:
     from dvclive import Live
 
-    out = Path(out)
     data = load_fold_data(pairs_path, folds_path, fold, variant, model_config, feature_config)
     chosen = data.chosen
-    device = resolve_device(config.device)
+    device = ranks.start(resolve_device(config.device), config.batch_size)
     torch.set_num_threads(config.threads or os.cpu_count() or 1)
     keep_freed_memory()
     torch.manual_seed(config.seed)
@@ -193,51 +286,91 @@ def train_fold(pairs_path: str | Path, folds_path: str | Path, fold: int, varian
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)  # one kernel for all tensors
     run = run_identity(variant, model_config, feature_config, config, data)
     selection = "select" if chosen["select"] else "last"
-    state = resume_or_start(out, run, variant, model, optimiser, generator, config.steps)
+    if ranks.main:
+        state = resume_or_start(out, run, variant, model, optimiser, generator, config.steps)
+    ranks.barrier()  # rank 0 has cleared or kept the folder: the others take the same start from it
+    if not ranks.main:
+        state = resume(out, run, variant, model, optimiser, generator, config.steps) or Progress()
+    trained = ranks.wrap(model, device)
 
     spread = dance_spread([data.train_set.poses.numpy()]).tolist()  # what generation may widen to
 
     def checkpoint(path: Path, extra: dict[str, float]) -> None:
-        save_checkpoint(Checkpoint(
-            variant=variant, model_config=run["model_config"],
-            state_dict={k: v.detach().cpu() for k, v in model.state_dict().items()},
-            normaliser=run["normaliser"], features=run["features"], train_tracks=list(chosen["train"]),
-            select_tracks=list(chosen["select"]), selection=selection, step=state.step,
-            optimizer=optimiser.state_dict(), rng=rng_state(generator), metrics={**state.metrics, **extra},
-            dance_spread=spread,
-        ), path)
+        save_checkpoint(
+            Checkpoint(
+                variant=variant,
+                model_config=run["model_config"],
+                state_dict={k: v.detach().cpu() for k, v in model.state_dict().items()},
+                normaliser=run["normaliser"],
+                features=run["features"],
+                train_tracks=list(chosen["train"]),
+                select_tracks=list(chosen["select"]),
+                selection=selection,
+                step=state.step,
+                optimizer=optimiser.state_dict(),
+                rng=rng_state(generator),
+                seed=config.seed,
+                metrics={**state.metrics, **extra},
+                dance_spread=spread,
+            ),
+            path,
+        )
 
+    if not ranks.main:  # the other ranks train their shares; rank 0 validates and writes
+        while state.step < config.steps:
+            train_step(trained, variant, optimiser, data, config, generator, device, ranks)
+            state.step += 1
+        return None
     # save_dvc_exp=False: outside `dvc exp run`, dvclive would otherwise commit an experiment to git.
     live = Live(str(out / "live"), dvcyaml=False, save_dvc_exp=False, resume=state.resumed is not None, report=None)
-    bar = tqdm(total=config.steps, initial=state.step, desc=f"train {variant} {chosen['name']}", unit="step",
-               disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=config.steps,
+        initial=state.step,
+        desc=f"train {variant} {chosen['name']}",
+        unit="step",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     try:
         while state.step < config.steps:
-            value = train_step(model, variant, optimiser, data, config, generator, device)
+            value = train_step(trained, variant, optimiser, data, config, generator, device, ranks)
             state.step += 1
-            state.smoothed = value if state.smoothed is None else (
-                config.loss_smoothing * state.smoothed + (1 - config.loss_smoothing) * value)
+            state.smoothed = (
+                value
+                if state.smoothed is None
+                else (config.loss_smoothing * state.smoothed + (1 - config.loss_smoothing) * value)
+            )
             bar.update(1)
             if state.step % config.log_every == 0:
                 live.step = state.step
                 live.log_metric("train/loss", state.smoothed)
-                bar.set_postfix(loss=f"{state.smoothed:.4f}",
-                                **({"select_aje": f"{state.metrics['aje']:.3f}"} if state.metrics else {}))
+                bar.set_postfix(
+                    loss=f"{state.smoothed:.4f}",
+                    **({"select_aje": f"{state.metrics['aje']:.3f}"} if state.metrics else {}),
+                )
             if state.step % config.eval_every == 0 or state.step == config.steps:
                 validation_round(model, data, config, device, state, live)
                 if not chosen["select"] or state.metrics["aje"] < state.best:
                     state.best = state.metrics.get("aje", math.nan)
                     checkpoint(out / "best.pt", {"train_loss_ema": state.smoothed})
-                checkpoint(out / "last.pt", {"train_loss_ema": state.smoothed, "best_aje": state.best,
-                                             "paper_aje": state.paper["aje"], "paper_step": state.paper["step"]})
+                checkpoint(
+                    out / "last.pt",
+                    {
+                        "train_loss_ema": state.smoothed,
+                        "best_aje": state.best,
+                        "paper_aje": state.paper["aje"],
+                        "paper_step": state.paper["step"],
+                    },
+                )
     finally:
         bar.close()
         live.end()
     return write_summary(out, variant, chosen["name"], selection, state)
 
 
-def validation_round(model: nn.Module, data: FoldData, config: TrainConfig, device: torch.device, state: Progress,
-                     live: Any) -> None:
+def validation_round(
+    model: nn.Module, data: FoldData, config: TrainConfig, device: torch.device, state: Progress, live: Any
+) -> None:
     """Generate the select and test pieces; log the select scores and the paper's test figure into `state`."""
     scores = validate(model, data.validation_set, device, config.val_threads, config.val_generation)
     test = mean_scores(scores, data.chosen["test"])
@@ -257,9 +390,16 @@ def write_summary(out: Path, variant: str, fold_name: str, selection: str, state
     `resumed_from`, the step this call continued from (None: from the start). That is left out of the
     file, so a finished run continued by `dvc repro` writes the bytes a fresh run writes."""
     best = load_checkpoint(out / "best.pt", variant)
-    summary = {"variant": variant, "fold": fold_name, "step": state.step, "selection": selection,
-               "best_step": best.step, "best_select_aje": best.metrics.get("aje"),
-               "paper_aje": state.paper["aje"], "paper_step": state.paper["step"]}
+    summary = {
+        "variant": variant,
+        "fold": fold_name,
+        "step": state.step,
+        "selection": selection,
+        "best_step": best.step,
+        "best_select_aje": best.metrics.get("aje"),
+        "paper_aje": state.paper["aje"],
+        "paper_step": state.paper["step"],
+    }
     with atomic_path(out / "summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=1) + "\n")
     return {**summary, "resumed_from": state.resumed}
