@@ -100,7 +100,7 @@ stages:
       - data/folds/${protocol}.json
   train:
     # One run per variant, fold and seed. The model folder persists (DVC does not delete it before a re-run),
-    # so a killed or extended run continues from its last.pt when run.json matches (src/mdlt/train.py);
+    # so a killed or extended run continues from its last.pt when run.json matches (src/mdlt/train/);
     # any other change starts that run afresh.
     matrix:
       variant: [transformer, mamba]

@@ -187,7 +187,7 @@ other_music:
   swing_seconds: 2.0        # the beat-scale swing: the motion less its centred moving mean over this long
   jobs: 0                   # worker processes over the clips while dancing; 0 = all cores
 
-# The report (src/mdlt/report.py): reports/index.md, index.html, metrics.json, plots and a robot video.
+# The report (src/mdlt/report/): reports/index.md, index.html, metrics.json, headline.json, pieces.parquet, plots, a robot video.
 report:
   aje_bar: 0.20             # the AJE a variant must beat the mean-pose baseline by (SPEC §6: 20 % on the embedded data)
   video_variant: transformer  # whose generated dance the video shows (first fold, first validation track)
@@ -211,7 +211,7 @@ train:
   val_threads: 1            # threads for validation's generation (small steps: more threads are slower)
   val_generation: crossfade # MDLT-T's generation when validating, which picks best.pt (the paper: sliding)
   start_at_pose: true       # a fresh model's output starts at the training mean pose (the paper: false)
-  # Against exposure bias (src/mdlt/train.py; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
+  # Against exposure bias (src/mdlt/train/; the paper: teacher forcing, rollout_passes 1, pose_offset 0):
   rollout_passes: 3         # pose input = the model's own poses after 2 parallel rollout passes (docs/pipeline.md)
   rollout_dropout: false    # the rollout passes with the step's dropout (slower); false: without, as generation
   precision: float32        # float32 (the paper) or bfloat16: matrix products in bfloat16 (torch.autocast), weights,

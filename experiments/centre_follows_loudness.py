@@ -1,6 +1,6 @@
 """Does the arm's centre follow the music's loudness on unlike music, as the training dances' does?
 
-The widening (`dance.widening`) scales a dance's slow moves up to the training dances' spread, by at
+The widening (`deploy.widening`) scales a dance's slow moves up to the training dances' spread, by at
 most `max_gain`. Where a model hardly moves that gain is large, so what it scales had better be a
 move the music asks for. In the embedded set the arm rises as the music grows (docs/synthetic.md).
 This check dances the selection songs that change in loudness (`write_other_music(..., selection=True)`:

@@ -40,7 +40,8 @@ from mdlt.data.schema import read_table
 from mdlt.fileio import check_output_folder, check_outputs
 from mdlt.project import ProjectConfig
 from mdlt.report.aggregate import aggregate_dance_ranges
-from mdlt.report.page import _dance_range, to_markdown
+from mdlt.report.markup import to_markdown
+from mdlt.report.page import _dance_range
 
 
 def main() -> None:
@@ -51,15 +52,14 @@ def main() -> None:
     parser.add_argument("--raw", type=Path, default=Path("data/raw/synthetic"))
     parser.add_argument("--out", type=Path, default=Path("data/experiments/other_music"))
     parser.add_argument("--selection", action="store_true", help="the selection songs, without the test pieces")
-    parser.add_argument("--widening-floor", type=float, help="dance.widening.floor instead of params.yaml's (0: off)")
-    parser.add_argument("--widening-max-gain", type=float, help="dance.widening.max_gain instead of params.yaml's")
+    parser.add_argument("--widening-floor", type=float, help="deploy.widening.floor instead of params.yaml's (0: off)")
+    parser.add_argument("--widening-max-gain", type=float, help="deploy.widening.max_gain instead of params.yaml's")
     args = parser.parse_args()
     project = ProjectConfig.load()
-    config = project.dance
     widening = {
         k: v for k, v in (("floor", args.widening_floor), ("max_gain", args.widening_max_gain)) if v is not None
     }
-    config = dataclasses.replace(config, widening=dataclasses.replace(config.widening, **widening))
+    chain = dataclasses.replace(project.deploy, widening=dataclasses.replace(project.deploy.widening, **widening))
     inputs = {"--models": args.models, "--evals": args.evals, "--pairs": args.pairs, "--raw": args.raw}
     songs_dir = args.out / ("selection" if args.selection else "clips")
     check_output_folder(songs_dir, "--out's songs folder", inputs)  # rewritten whole
@@ -70,12 +70,14 @@ def main() -> None:
     results: dict[str, list[dict]] = {}
     for run in sorted(p for p in args.models.iterdir() if (p / "best.pt").is_file()):
         variant = load_checkpoint(run / "best.pt").variant
-        generated = read_table(args.evals / f"{run.name}.parquet", "angles")
+        generated = read_table(args.evals / f"{run.name}.deployed.parquet", "angles")  # as the stage
         if args.selection:
             generated = generated.iloc[:0]  # no test piece
         songs = {**{t: music[t] for t in sorted(set(generated["track"]))}, **clips}
         results.setdefault(variant, []).append(
-            dance_range(run / "best.pt", songs, pairs, generated, config, project.robot, project.other_music)
+            dance_range(
+                run / "best.pt", songs, pairs, generated, project.dance, project.robot, project.other_music, chain=chain
+            )
         )
     (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")  # per fold, for a closer look
     print(to_markdown(_dance_range(aggregate_dance_ranges(results), list(results), None)))

@@ -50,6 +50,7 @@ LAYERS = [
 LAZY = {
     ("mdlt.cli.data", "*"): "a subcommand imports what it needs when it runs, so `mdlt --help` starts fast",
     ("mdlt.cli.models", "*"): "the same",
+    ("mdlt.cli.tables", "*"): "the same",
     ("mdlt.data.phantomdance", "mdlt.skeleton"): "skeleton loads torch and smplx, which checking files does not need",
 }
 
@@ -155,3 +156,9 @@ def test_the_command_applies_the_process_settings() -> None:
     )
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.split()[-1] == "True"
+
+
+def test_no_module_is_over_400_lines() -> None:
+    """A module a reader takes in whole: past 400 lines, split it where its parts meet."""
+    long = {module_name(p): n for p in MODULES if (n := len(p.read_text().splitlines())) > 400}
+    assert not long, f"modules over 400 lines: {long}"

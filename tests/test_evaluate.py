@@ -312,3 +312,23 @@ def test_cli_evaluate_prints_a_table_and_writes_json(files: dict[str, Path], cap
     assert [t["track"] for t in result["tracks"]] == ["mHO1"] and result["generation"] == "sliding"
     assert "model_crossfade" not in result["methods"] and "second_dancer" not in result["methods"]
     assert cli_main(["evaluate", "--model", str(files["root"] / "none.pt"), "--pairs", str(files["pairs"])]) == 2
+
+
+def test_the_second_dancer_is_scored_on_the_pieces_that_have_one(files: dict[str, Path], tmp_path: Path) -> None:
+    """A piece only one dancer danced has no second-dancer row; the fold's other pieces keep theirs."""
+    dancers = _dancers(_pairs())
+    write_table(dancers[dancers["track"] == "mBR1"], tmp_path / "dancers.parquet", "dancers")
+    out = tmp_path / "eval.json"
+    evaluate_files(
+        files["model"],
+        files["pairs"],
+        folds_path=files["folds"],
+        fold=1,
+        out=out,
+        dancers_path=tmp_path / "dancers.parquet",
+        progress=False,
+    )
+    result = json.loads(out.read_text())
+    for layer in ("own", "deployed"):
+        assert set(_rows(result, "second_dancer", layer)) == {"mBR1"}
+        assert set(_rows(result, "ground_truth", layer)) == {"mBR1", "mHO1"}

@@ -21,9 +21,10 @@ from mdlt.models import (
     count_parameters,
     read_model_config,
 )
+from mdlt.models.attention import Attention
 from mdlt.models.dropout import Dropout
 from mdlt.models.scan import _LinearRecurrence, chunked_scan, reference_scan, selective_scan
-from mdlt.models.transformer import Attention, window_positions
+from mdlt.models.transformer import window_positions
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_T = TransformerConfig(

@@ -93,7 +93,7 @@ def test_every_switch_of_the_paper_command_has_the_papers_value() -> None:
     paper = ProjectConfig.from_params(paper_params())
     for key, value in PAPER_TRAIN.items():
         assert getattr(paper.train, key) == value, f"train.{key}"
-    assert paper.train_folds == (0, 1, 2, 3, 4, 5)
+    assert paper.train_folds == (0, 1, 2, 3, 4, 5) and paper.train_seeds == (0,)  # one run per fold
     for key, value in PAPER_TRANSFORMER.items():
         assert getattr(paper.models["transformer"], key) == value, f"model.transformer.{key}"
     for key, value in PAPER_MAMBA.items():

@@ -9,9 +9,10 @@ filter included) on the clips of `mdlt.data.other_music` and measures, per clip:
                   `other_music.swing_seconds`, against the training dances' own swing
     filter_share  the share of frames the UR3 safety filter changed; filter_max_deg its largest change
 
-For comparison it measures the same of the model's own test pieces (the `evaluate` stage's headline
-angles, before the filter) and of those pieces' true dances: how much of the training range one
-piece spans. The training dances are the checkpoint's own training tracks in the pairs table.
+For comparison it measures the same of the model's test pieces as the `evaluate` stage deployed them
+(its `.deployed.parquet`: through the deployment chain, as `mdlt dance` does) and of those pieces' true
+dances: how much of the training range one piece spans. The training dances are the checkpoint's own
+training tracks in the pairs table.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def swing(arm: np.ndarray, fps: float, seconds: float) -> np.ndarray:
 def training_spreads(
     pairs: pd.DataFrame, tracks: list[str], fps: float, seconds: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The training dances' spread per joint (`mdlt.generate.dance_spread`, what `mdlt dance` reports
+    """The training dances' spread per joint (`mdlt.deploy.dance_spread`, what `mdlt dance` reports
     against) and that of their beat-scale swing (each track's own)."""
     chosen = pairs[pairs["track"].isin(tracks)]
     if chosen.empty:

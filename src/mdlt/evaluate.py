@@ -194,7 +194,7 @@ def trajectories(
         "nearest_neighbour": nearest_neighbour(
             [norm[t] for t in train_tracks], train_angles, [norm[t] for t in tracks], config.nn_window
         ),
-        **({"second_dancer": others} if all(o is not None for o in others) else {}),
+        **({"second_dancer": others} if any(o is not None for o in others) else {}),  # None: no other dancer
         "ground_truth": [true[t] for t in tracks],
     }
     return methods, modes
@@ -237,8 +237,12 @@ def evaluate(
     spread = np.asarray(checkpoint.dance_spread) if checkpoint.dance_spread else dance_spread(train_angles)
     deployed, changed = {}, {}
     for method, paths in own.items():
-        done = [deploy_piece(q, raw[t], recipe, robot_config, chain, spread)[0] for t, q in zip(tracks, paths)]
-        deployed[method] = [d.poses for d in done]
+        done = [
+            None if q is None else deploy_piece(q, raw[t], recipe, robot_config, chain, spread)[0]
+            for t, q in zip(tracks, paths)
+        ]
+        deployed[method] = [None if d is None else d.poses for d in done]
+        done = [d for d in done if d is not None]
         changed[method] = {step: float(np.mean([d.changed[step] for d in done])) for step in done[0].changed}
     wrists = (robot_config.wrist_2, robot_config.wrist_3)
     reference = metrics.clip_features(train_angles, fps, config.clip_frames(fps), wrists)
@@ -268,6 +272,9 @@ def evaluate(
         for layer, methods in layers.items():
             for method, paths in methods.items():
                 for t, q in zip(tracks, paths):
+                    if q is None:  # the second dancer of a piece only one dancer danced
+                        bar.update()
+                        continue
                     scores = score_track(
                         np.asarray(q, np.float64), true[t], music_beats[t], reference, fps, config, robot
                     )

@@ -243,7 +243,7 @@ def beat_lock(music_beats: np.ndarray, motion_beat_frames: np.ndarray, n_frames:
 
 def circular_spread(q: np.ndarray) -> np.ndarray:
     """Each joint's spread (J,) over the frames of q (T, J), radians: the RMS of its wrapped distance
-    from the joint's circular mean (as `mdlt.generate.dance_spread` computes it)."""
+    from the joint's circular mean (as `mdlt.deploy.dance_spread` computes it)."""
     q = _checked_trajectory(q, "circular_spread", min_frames=1)
     centre = np.arctan2(np.sin(q).mean(0), np.cos(q).mean(0))
     return np.sqrt(np.mean(wrap_angle(q - centre) ** 2, axis=0))

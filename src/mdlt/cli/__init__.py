@@ -3,7 +3,8 @@
 The DVC stages in `stages/` are shims over the same subcommands (`stage`): one argument definition,
 one library call, whether a stage runs under `dvc repro` or a user runs `mdlt <command>` by hand.
 
-    data.py     check-params, download, synth, synth-other, fetch, features, retarget, show-pose, sync, folds, inspect
+    data.py     check-params, download, synth, synth-other, fetch
+    tables.py   features, retarget, show-pose, sync, folds, inspect
     models.py   model-info, train, evaluate, dance-range, report, dance
 """
 
@@ -15,7 +16,7 @@ import sys
 from collections.abc import Callable
 
 from mdlt import __version__
-from mdlt.cli import data, models
+from mdlt.cli import data, models, tables
 from mdlt.workers import configure_process, terminate_cleanly
 
 # The errors a user's input can cause: reported in one line (a traceback only with MDLT_DEBUG=1).
@@ -49,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mdlt {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in (*data.COMMANDS, *models.COMMANDS):
+    for add in (*data.COMMANDS, *tables.COMMANDS, *models.COMMANDS):
         add(sub)
     return parser
 

@@ -204,7 +204,7 @@ def _add_dance_range(sub: argparse._SubParsersAction) -> None:
         "--generated",
         required=True,
         type=Path,
-        help="the checkpoint's generated test pieces (the angles parquet of mdlt evaluate --angles)",
+        help="the checkpoint's deployed test pieces (the parquet of mdlt evaluate --deployed)",
     )
     p.add_argument("--out", required=True, type=Path, help="the figures, as JSON")
     p.add_argument(

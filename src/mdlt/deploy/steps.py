@@ -61,7 +61,7 @@ def ease_into_beats(
     interval where the easing puts a frame beyond them that the angles did not have get their α
     halved, up to three times and then 0, beat by beat, so a fast passage eases less and the rest of
     the piece as much as asked; if the piece still has more frames beyond them than it had, it is left
-    as it is. An offline inference setting (`evaluate.beat_easing`, `dance.beat_easing`): it needs the
+    as it is. An offline inference setting (`deploy.beat_easing`): it needs the
     frames up to the next beat, and the beats of the whole piece (the features' `beat`).
     """
     if not 0 <= strength <= 1:

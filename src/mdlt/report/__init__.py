@@ -48,7 +48,8 @@ from mdlt.report.aggregate import (
     run_name,
 )
 from mdlt.report.figures import find_audio, plot_angles, plot_beats, plot_dance_range, plot_learning_curves
-from mdlt.report.page import report_blocks, summary_text, to_html, to_markdown
+from mdlt.report.markup import to_html, to_markdown
+from mdlt.report.page import report_blocks, summary_text
 from mdlt.robot import RobotConfig
 from mdlt.robot.video import write_video
 

@@ -71,7 +71,7 @@ class Limits:
     def from_robot(cls, config, joints: int = 6, fraction: float = 1.0) -> Limits:
         """The first `joints` limits of a `RobotConfig` (params.yaml `robot:`), scaled by `fraction`."""
         if not 0 < fraction <= 1:
-            raise ValueError(f"dance.limit_fraction must be in (0, 1], got {fraction}")
+            raise ValueError(f"deploy.limit_fraction must be in (0, 1], got {fraction}")
         return cls(
             config.position_limits[:joints] * fraction,
             config.velocity_limits[:joints] * fraction,

@@ -8,7 +8,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +29,7 @@ from mdlt.train.config import RESUMABLE_CHANGES, TrainConfig
 from mdlt.train.data import TrackSet, Windows, drop_tempogram, load_fold, sample_windows
 from mdlt.train.distributed import Ranks
 from mdlt.train.objective import BatchTotals, precision, rollout_inputs, start_at_pose, window_loss
-from mdlt.train.resume import code_fingerprint, fresh_folder, rng_state, set_rng_state, truncate_live
+from mdlt.train.resume import Progress, code_fingerprint, resume, resume_or_start, rng_state
 
 
 def keep_freed_memory(mmap_below: int = 32 << 20, keep: int = 1 << 30) -> None:
@@ -112,72 +112,6 @@ def load_fold_data(
     # one of either alone (measured), against twice for two runs.
     validation_set = TrackSet.from_table(table, chosen["select"] + chosen["test"], normaliser, columns)
     return FoldData(chosen, normaliser, train_set, validation_set, tempogram)
-
-
-@dataclass
-class Progress:
-    """Where a run stands: what a resumed run takes over from last.pt."""
-
-    step: int = 0
-    smoothed: float | None = None  # the smoothed training loss
-    best: float = math.inf  # the best select AJE so far
-    metrics: dict = field(default_factory=dict)  # the latest select AJE and FID
-    paper: dict = field(default_factory=lambda: {"aje": math.inf, "step": None})  # lowest test AJE over training
-    resumed: int | None = None  # the step the run continued from
-
-    @classmethod
-    def from_checkpoint(cls, last: Checkpoint) -> Progress:
-        return cls(
-            last.step,
-            last.metrics.get("train_loss_ema"),
-            last.metrics.get("best_aje", math.inf),
-            {k: last.metrics[k] for k in ("aje", "fid") if k in last.metrics},
-            {"aje": last.metrics.get("paper_aje", math.inf), "step": last.metrics.get("paper_step")},
-            last.step,
-        )
-
-
-def resume(
-    out: Path,
-    run: dict,
-    variant: str,
-    model: nn.Module,
-    optimiser: torch.optim.Optimizer,
-    generator: torch.Generator,
-    steps: int,
-) -> Progress | None:
-    """Load `out`/last.pt into the model, optimiser and generator when run.json there is `run` and the
-    run has not gone past `steps`; its progress, or None (nothing is written either way)."""
-    last_path = out / "last.pt"
-    previous = json.loads((out / "run.json").read_text()) if (out / "run.json").is_file() else None
-    last = load_checkpoint(last_path, variant) if previous == run and last_path.is_file() else None
-    if last is None or last.step > steps:
-        return None
-    model.load_state_dict(last.state_dict)
-    optimiser.load_state_dict(last.optimizer)
-    set_rng_state(last.rng, generator)
-    return Progress.from_checkpoint(last)
-
-
-def resume_or_start(
-    out: Path,
-    run: dict,
-    variant: str,
-    model: nn.Module,
-    optimiser: torch.optim.Optimizer,
-    generator: torch.Generator,
-    steps: int,
-) -> Progress:
-    """Continue from `out`/last.pt when run.json there is `run` (module docstring), else start afresh."""
-    resumed = resume(out, run, variant, model, optimiser, generator, steps)
-    if resumed is not None:
-        truncate_live(out / "live", resumed.step)
-        return resumed
-    fresh_folder(out)
-    out.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out / "run.json") as tmp:
-        tmp.write_text(json.dumps(run, indent=1) + "\n")
-    return Progress()
 
 
 def train_step(
