@@ -223,6 +223,6 @@ train:
                             # paper): halves the jitter of models that follow the frame features (docs/pipeline.md)
   swing_weight:             # per variant: weight of the squared error of each window's per-joint standard deviation,
     transformer: 0.0        # added to the loss (0 = the paper): asks for the dance's amplitude where L2 alone settles
-    mamba: 3.0              # on the mean of the dances the music allows (docs/pipeline.md)
+    mamba: 0.0              # on the mean of the dances the music allows; 0: no gain on selection pieces (docs/experiments.md)
   log_every: 10             # steps between logged training losses (dvclive train/loss)
   loss_smoothing: 0.9       # exponential smoothing of the logged training loss

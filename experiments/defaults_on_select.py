@@ -45,7 +45,7 @@ ARMS = {
     "rollout1": {"train.rollout_passes": 1},
     "rollout_dropout": {"train.rollout_dropout": True},  # not the paper's: the earlier default
     "bfloat16": {"train.precision": "bfloat16"},  # not the paper's: matrix products in bfloat16 (faster)
-    "swing": {"train.swing_weight.mamba": 0.0},
+    "swing": {"train.swing_weight.mamba": 3.0},  # not the paper's: the earlier default
     # Trials of the swing loss's weight (docs/pipeline.md), not the paper's values:
     "swing10": {"train.swing_weight.transformer": 10.0, "train.swing_weight.mamba": 10.0},
     "swing_t30": {"train.swing_weight.transformer": 30.0},

@@ -70,7 +70,7 @@ def test_the_swing_weight_is_a_weight_per_variant(value: object, message: str) -
     with pytest.raises(ValueError, match=message):
         ProjectConfig.from_params({"train": {"swing_weight": value}})
     weights = ProjectConfig.from_params({"train": {"swing_weight": {"transformer": 1}}}).train.swing_weight
-    assert (weights.of("transformer"), weights.of("mamba")) == (1.0, 3.0)  # a variant left out keeps its default
+    assert (weights.of("transformer"), weights.of("mamba")) == (1.0, 0.0)  # a variant left out keeps its default
 
 
 @pytest.mark.parametrize(

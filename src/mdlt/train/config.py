@@ -20,7 +20,7 @@ class VariantWeights:
     A variant left out of the mapping keeps its default (= params.yaml)."""
 
     transformer: float = 0.0  # MDLT-T (the paper: 0)
-    mamba: float = 3.0  # MDLT-M (the paper: 0)
+    mamba: float = 0.0  # MDLT-M (the paper: 0)
 
     def __post_init__(self) -> None:
         for variant in ("transformer", "mamba"):
