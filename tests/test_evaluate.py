@@ -242,16 +242,23 @@ def test_baselines_are_what_they_claim(files: dict[str, Path], evaluated: dict) 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 46, not met: on this fixture (2 training pieces per genre) FID_k "
-    "against the training clips ranks the mean pose (16.1) below the ground truth (17.6)",
+    reason="issue 46, not met: on this fixture (2 training pieces per genre) FID_k against the training "
+    "clips ranks the mean pose (16.1) below the ground truth (17.6); and a random dance, being training "
+    "motion, scores at or below the truth against a training reference (embedded set: 6.3 against 8.8)",
 )
 def test_fid_k_against_the_training_dances_tells_standing_from_dancing(evaluated: dict) -> None:
     """Standing still scores worse than a random dance, and both worse than the true dance (which is of
     the training dances' kind): the reference is the fold's training clips, not the test clips."""
     own = summary(evaluated["result"], "own")
     assert own["mean_pose"]["fid_k"] > own["random_dance"]["fid_k"] > own["ground_truth"]["fid_k"]
-    assert own["mean_pose"]["range"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_beat_lock_tells_the_true_dance_from_a_random_one_and_standing(evaluated: dict) -> None:
+    """The true dance locks to its music's beats well above a random training dance; standing still has
+    no range and no beats."""
+    own = summary(evaluated["result"], "own")
     assert own["ground_truth"]["beat_lock"] > own["random_dance"]["beat_lock"] + 0.3
+    assert own["mean_pose"]["range"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_circular_mean_pose_crosses_pi() -> None:

@@ -184,3 +184,41 @@ def test_a_second_clone_pulls_what_the_first_pushed_and_runs_nothing(project: Pa
 
 def _digest_file(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _queue_done(project: Path) -> bool:
+    status = _run(["dvc", "queue", "status"], project)
+    return not any(word in status for word in ("Queued", "Running"))
+
+
+@pytest.mark.slow
+def test_a_queued_grid_runs_and_a_second_clone_pulls_its_experiments(project: Path, tmp_path: Path) -> None:
+    """`dvc exp run --queue` over two values, `dvc queue start -j 2`, `dvc exp push` to a bare git remote,
+    `dvc exp pull` in a second clone: the experiments and their params arrive there."""
+    import csv
+    import time
+
+    remote = tmp_path / "origin.git"
+    _run(["git", "init", "-q", "--bare", "-b", "main", str(remote)], tmp_path)
+    _run(["git", "remote", "add", "origin", str(remote)], project)
+    _run(["git", "push", "-q", "origin", "main"], project)
+    _run(["dvc", "exp", "run", "--queue", "-S", "data.synthetic.seed=1,2", "download"], project)
+    _run(["dvc", "queue", "start", "-j", "2"], project)
+    deadline = time.monotonic() + 240
+    while not _queue_done(project):
+        assert time.monotonic() < deadline, _run(["dvc", "queue", "status"], project)
+        time.sleep(2)
+    status = _run(["dvc", "queue", "status"], project)
+    assert status.count("Success") == 2, status
+    names = [line.split(",")[0] for line in _run(["dvc", "exp", "ls", "--name-only"], project).split()]
+    names = [n for n in names if n and n != "main:"]
+    assert len(names) == 2, names
+    for name in names:
+        _run(["dvc", "exp", "push", "origin", name], project)
+    clone = tmp_path / "second"
+    _run(["git", "clone", "-q", str(remote), str(clone)], tmp_path)
+    for name in names:
+        _run(["dvc", "exp", "pull", "origin", name], clone)
+    rows = list(csv.DictReader(_run(["dvc", "exp", "show", "--csv"], clone).splitlines()))
+    seeds = {row["Experiment"]: row["data.synthetic.seed"] for row in rows if row["Experiment"] in names}
+    assert sorted(seeds.values()) == ["1", "2"], rows
