@@ -42,16 +42,16 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-# The runs' training and evaluation stages are independent of each other. `repro` reproduces the
-# stages before them, then JOBS `dvc repro -s train@<run> evaluate@<run>` at a time (DVC's parallel
-# stage execution; -s leaves the shared stages alone, which a parallel call would lock), then the
-# rest. MDLT-T's runs, the longer ones, come first in the list.
+# The runs' training, evaluation and dance_range stages are independent of other runs'. `repro`
+# reproduces the shared stages before them, then JOBS `dvc repro -s train@<run> evaluate@<run>
+# dance_range@<run>` at a time (-s leaves the shared stages alone, which a parallel call would lock),
+# then the rest. MDLT-T's runs, the longer ones, come first in the list.
 JOBS ?= $(shell nproc 2>/dev/null || echo 1)
 
 repro: setup
-	dvc repro params folds
+	dvc repro params folds other_music
 	dvc stage list --name-only | sed -n 's/^evaluate@//p' \
-	    | xargs -I{} -P $(JOBS) dvc --wait-for-lock repro -s train@{} evaluate@{}
+	    | xargs -I{} -P $(JOBS) dvc --wait-for-lock repro -s train@{} evaluate@{} dance_range@{}
 	dvc repro
 
 clean-venv:

@@ -39,6 +39,9 @@ ARMS = {
         "model.mamba.tempogram_gain": 1.0,
     },
     "velocity": {"train.velocity_weight": 0.0},
+    # Not the paper's: a heavier velocity loss, for a smoother own output (issue 47):
+    "velocity300": {"train.velocity_weight": 300.0},
+    "velocity1000": {"train.velocity_weight": 1000.0},
     "offset": {"train.pose_offset": 0.0},
     "rollout2": {"train.rollout_passes": 2},
     "rollout3": {"train.rollout_passes": 3},

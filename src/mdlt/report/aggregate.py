@@ -292,7 +292,7 @@ def aggregate(
     paper's table); each deployment step's share of changed frames per method; `floor_aje` (the second
     dancer's AJE / √2); the paper's selection figure; the AJE bar (own layer)."""
     table = pieces_table(results)
-    methods = list(dict.fromkeys(table["method"]))
+    methods = sorted(dict.fromkeys(table["method"]), key=lambda m: not m.startswith(tuple(results)))  # models first
     out: dict[str, Any] = {}
     for layer in LAYERS:
         rows = table[table["layer"] == layer]

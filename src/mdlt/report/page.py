@@ -135,7 +135,8 @@ def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
         (
             "p",
             f"Data set `{dataset}`, protocol `{protocol}`, {len(folds)} fold(s) (indices "
-            f"{', '.join(map(str, folds))}), {n_tracks} test track(s) in the first. A metric is computed "
+            f"{', '.join(map(str, folds))}) × {len({r.get('seed', 0) for r in fold_results})} seed(s), "
+            f"{n_tracks} test track(s) in the first. A metric is computed "
             f"per test piece (FID_k, Div_k over its {_fmt(settings.get('clip_seconds'), 2)}-s clips), "
             "then averaged over pieces, with a bootstrap 95 % interval over pieces; the paper's layout "
             "shows the mean ± sample std across folds. Each fold's best.pt was chosen on the selection "
@@ -146,11 +147,13 @@ def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
     blocks.append(
         (
             "ul",
-            [
-                f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
-                f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
-                for r in fold_results
-            ],
+            list(  # a line per fold, however many seeds and variants ran on it
+                dict.fromkeys(
+                    f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
+                    f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
+                    for r in fold_results
+                )
+            ),
         )
     )
     return blocks
