@@ -144,18 +144,12 @@ def _introduction(dataset, protocol, folds, first, fold_results) -> list[tuple]:
             "once. Every table: reports/pieces.parquet, a row per fold, seed, piece, method and layer.",
         )
     )
-    blocks.append(
-        (
-            "ul",
-            list(  # a line per fold, however many seeds and variants ran on it
-                dict.fromkeys(
-                    f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
-                    f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
-                    for r in fold_results
-                )
-            ),
-        )
+    lines = dict.fromkeys(  # a line per fold, however many seeds and variants ran on it
+        f"fold {r.get('fold')}: selection {', '.join(r.get('select_tracks') or []) or 'none'} "
+        f"(best.pt: {r.get('selection', 'unknown')}); test {', '.join(t['track'] for t in r['tracks'])}"
+        for r in fold_results
     )
+    blocks.append(("ul", list(lines)))
     return blocks
 
 
