@@ -37,14 +37,19 @@ SEQUENCES = 1400  # AIST++: 1 408
 CLIP_FRAMES = 768  # 12.8 s at 60 fps, AIST++'s mean sequence length
 
 
+def split_lists(root: Path) -> tuple[list[str], list[str]]:
+    """The sequences of `root`'s split lists and their music ids, sorted."""
+    splits = root / "annotations" / "splits"
+    sequences = sorted({n for f in SPLIT_FILES if (splits / f).is_file() for n in (splits / f).read_text().split()})
+    return sequences, sorted({name.split("_")[4] for name in sequences})
+
+
 def build(root: Path) -> Path:
     """The AIST++-sized set in `root` (kept between runs: built once)."""
     if (root / "annotations" / "splits" / "crossmodal_train.txt").is_file() and (root / "BENCH").is_file():
         return root
     generate(root, SynthConfig(seed=0, genres=GENRES, pieces=6, seconds=(45.0, 75.0)))
-    splits = root / "annotations" / "splits"
-    listed = sorted({n for f in SPLIT_FILES if (splits / f).is_file() for n in (splits / f).read_text().split()})
-    music = sorted({name.split("_")[4] for name in listed})
+    listed, music = split_lists(root)
     extra, names = SEQUENCES - len(listed), []
     rng = np.random.default_rng(0)
     for k in range(extra):
@@ -63,7 +68,7 @@ def build(root: Path) -> Path:
             pickle.dumps({"timestamps": stamps[cut] - stamps[cut][0]}, protocol=4)
         )
         names.append(name)
-    with open(splits / "crossmodal_train.txt", "a") as f:
+    with open(root / "annotations" / "splits" / "crossmodal_train.txt", "a") as f:
         f.write("".join(f"{name}\n" for name in names))
     (root / "BENCH").write_text("built by bench/scale.py\n")
     return root
@@ -71,9 +76,7 @@ def build(root: Path) -> Path:
 
 def subset(root: Path, fraction: float, out: Path) -> tuple[Path, int, int]:
     """A raw folder of the first `fraction` of the pieces and all their dances (links to `root`'s files)."""
-    splits = root / "annotations" / "splits"
-    listed = sorted({n for f in SPLIT_FILES if (splits / f).is_file() for n in (splits / f).read_text().split()})
-    music = sorted({name.split("_")[4] for name in listed})
+    listed, music = split_lists(root)
     kept = set(music[: max(1, round(fraction * len(music)))])
     sequences = [n for n in listed if n.split("_")[4] in kept]
     shutil.rmtree(out, ignore_errors=True)
